@@ -1,0 +1,38 @@
+# hexfdi: two commands do everything on a fresh machine: `make run` and `make test`.
+SHELL := /bin/bash
+PY ?= python3
+VENV := .venv
+STAMP := $(VENV)/.installed
+export PATH := $(CURDIR)/$(VENV)/bin:$(PATH)
+export DVC_NO_ANALYTICS := 1
+export MLFLOW_DISABLE_TELEMETRY := true
+PYTEST_ARGS ?=
+
+.PHONY: setup run test bench ui clean
+
+setup: $(STAMP)
+
+# The venv is rebuilt from the lock when the lock or the package metadata changes.
+$(STAMP): requirements.lock pyproject.toml
+	test -x $(VENV)/bin/python || $(PY) -m venv $(VENV)
+	$(VENV)/bin/python -m pip install --quiet --upgrade pip
+	$(VENV)/bin/python -m pip install --quiet -r requirements.lock
+	$(VENV)/bin/python -m pip install --quiet --no-deps --no-build-isolation -e .
+	touch $(STAMP)
+
+# The main job: simulate the default flights, train, evaluate and track (DVC decides what reruns).
+run: setup
+	test -d .dvc || dvc init --quiet
+	dvc repro
+
+test: setup
+	$(VENV)/bin/python -m pytest -q $(PYTEST_ARGS)
+
+bench: setup
+	$(VENV)/bin/python -m bench.run
+
+ui: setup
+	$(VENV)/bin/mlflow ui --host 127.0.0.1 --port 5000 --backend-store-uri "sqlite:///$(CURDIR)/mlflow.db"
+
+clean:
+	rm -rf data/raw/sim data/interim data/processed models dvc_plots .pytest_cache

@@ -1,0 +1,98 @@
+# hexfdi parameters: one block per DVC stage. Units are in the names (s, Hz, m, m/s, rad/s, deg).
+
+simulate:
+  seed: 2024
+  airframe: typhoon_h480          # a name from `airframes` below
+  flights_per_motor: 12           # faulty flights per motor (the thesis: 10 missions per motor)
+  healthy_flights: 12
+  severity: null                  # null: drawn from `faults`; a number forces it (remaining thrust fraction)
+  batch_size: 128                 # flights integrated together as arrays
+  timing:
+    physics_hz: 500.0
+    rate_loop_hz: 250.0           # rate, attitude and position loops
+    log_hz: 50.0                  # rows of the flight table
+  control:                        # PX4 parameters of the same names; Typhoon H480 rate gains
+    rate_p: [0.08, 0.08, 0.2]     # MC_ROLLRATE_P, MC_PITCHRATE_P, MC_YAWRATE_P
+    rate_i: [0.04, 0.04, 0.1]
+    rate_d: [0.001, 0.001, 0.0]
+    rate_int_lim: [0.3, 0.3, 0.3]
+    rate_max_deg_s: [220.0, 220.0, 200.0]
+    dterm_cutoff_hz: 30.0
+    att_p: [6.5, 6.5, 2.8]        # MC_ROLL_P, MC_PITCH_P, MC_YAW_P
+    yaw_weight: 0.4               # MC_YAW_WEIGHT
+    pos_p: [0.95, 0.95, 1.0]      # MPC_XY_P, MPC_Z_P
+    vel_p: [1.8, 1.8, 4.0]        # MPC_XY_VEL_P_ACC, MPC_Z_VEL_P_ACC
+    vel_i: [0.4, 0.4, 2.0]
+    vel_d: [0.2, 0.2, 0.0]
+    vel_int_lim: 3.0              # m/s^2
+    vel_max_xy_ms: 12.0
+    vel_max_up_ms: 3.0
+    vel_max_down_ms: 1.5
+    tilt_max_deg: 45.0            # MPC_TILTMAX_AIR
+    thr_min: 0.12
+    thr_max: 1.0
+  sensors:
+    gyro_noise_density: 3.394e-4  # rad/s/sqrt(Hz)
+    gyro_random_walk: 3.8785e-5   # rad/s^2/sqrt(Hz)
+    gyro_bias_max_rad_s: 0.0087   # turn-on bias, uniform in +-this per axis
+    gyro_cutoff_hz: 30.0          # low-pass on the rates the controller sees and logs
+  wind:
+    mean_max_ms: 3.0
+    turbulence_std_ms: 0.5
+    turbulence_tau_s: 1.0
+    gust_probability: 0.5
+    gust_max_ms: 3.0
+    gust_duration_s: [1.0, 3.0]
+  mission:
+    weights: {hover: 0.5, waypoints: 0.3, yaw_turns: 0.2}
+    arm_idle_s: 0.5
+    takeoff_speed_ms: 1.5         # MPC_TKO_SPEED
+    altitude_m: [2.5, 5.0]
+    hover_settle_s: 1.0
+    onset_s: [2.0, 5.0]           # fault onset after the mission part starts
+    post_fault_s: 3.0             # flight ends this long after onset, or at impact
+    max_duration_s: 120.0         # no flight is longer; a fault onset after it is an error
+    speed_ms: [1.0, 4.0]
+    leg_m: [4.0, 12.0]
+    yaw_rate_deg_s: [20.0, 60.0]
+    yaw_step_deg: [45.0, 180.0]
+    payload_kg: [0.0, 0.3]
+  faults:
+    stop_fraction: 1.0            # the thesis's case: complete stops
+    partial_severity: [0.3, 0.8]  # remaining thrust fraction of partial faults
+
+# Airframes (REFERENCE.md sections 3-4). A new planar layout: give `rotors: [{x, y, spin}, ...]`
+# in PX4 motor order (m, spin +1 = CW seen from above) instead of `layout` and `arm_m`.
+airframes:
+  typhoon_h480:
+    layout: hexa_x
+    arm_m: 0.243
+    mass_kg: 2.665
+    inertia_kgm2: [0.011, 0.015, 0.021]
+    k_thrust: 8.54858e-6          # N/(rad/s)^2
+    k_moment: 0.06                # rotor yaw moment per N of thrust (Gazebo)
+    k_moment_alloc: 0.05          # what PX4's allocation assumes
+    tau_up_s: 0.0125
+    tau_down_s: 0.025
+    w_max_rad_s: 1500.0
+    cmd_slope_rad_s: 1500.0       # w_ref = 1500 u + 100
+    cmd_offset_rad_s: 100.0
+    axial_zero_speed_ms: 25.0
+    rotor_drag_coef: 8.06428e-4
+    body_drag_coef: 0.05
+  quad_x:                         # numbering PX4 4001; constants of PX4's Gazebo iris (not in REFERENCE.md)
+    layout: quad_x
+    arm_m: 0.255
+    mass_kg: 1.5
+    inertia_kgm2: [0.029125, 0.029125, 0.055225]
+    k_thrust: 5.84e-6
+    k_moment: 0.06
+    k_moment_alloc: 0.05
+    tau_up_s: 0.0125
+    tau_down_s: 0.025
+    w_max_rad_s: 1100.0
+    cmd_slope_rad_s: 1000.0
+    cmd_offset_rad_s: 100.0
+    axial_zero_speed_ms: 25.0
+    rotor_drag_coef: 8.06428e-4
+    body_drag_coef: 0.05

@@ -1,0 +1,49 @@
+"""Reading params.yaml: the one place every knob lives."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from pipeline.errors import ParamError
+
+PARAMS_FILE = "params.yaml"
+
+
+def repo_root(start: str | os.PathLike | None = None) -> Path:
+    """The project root: $DVC_ROOT when DVC runs a stage, else the nearest folder upwards
+    holding params.yaml (or the current folder)."""
+    if os.environ.get("DVC_ROOT"):
+        return Path(os.environ["DVC_ROOT"]).resolve()
+    here = Path(start or os.getcwd()).resolve()
+    for d in (here, *here.parents):
+        if (d / PARAMS_FILE).exists():
+            return d
+    return here
+
+
+def load_params(path: str | os.PathLike | None = None) -> dict[str, Any]:
+    """Load params.yaml (default: the one at the repo root); {} when there is none."""
+    p = Path(path) if path else repo_root() / PARAMS_FILE
+    if not p.exists():
+        if path:
+            raise ParamError(str(p), "params file not found")
+        return {}
+    try:
+        data = yaml.safe_load(p.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise ParamError(str(p), f"not valid YAML: {exc}") from exc
+    if not isinstance(data, dict):
+        raise ParamError(str(p), "must hold a mapping of stage blocks")
+    return data
+
+
+def block(params: dict[str, Any], name: str) -> dict[str, Any]:
+    """One stage's block of params (a copy); {} when absent."""
+    b = params.get(name) or {}
+    if not isinstance(b, dict):
+        raise ParamError(name, f"must be a mapping, got {type(b).__name__}")
+    return dict(b)

@@ -1,0 +1,186 @@
+"""Simulator settings: every knob of the ``simulate`` block of params.yaml, with defaults.
+
+Defaults are PX4's for the Typhoon H480 where REFERENCE.md section 4 gives them (rate gains,
+gyro noise) and PX4's parameter defaults otherwise (named after the PX4 parameter they mirror).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+from pipeline.errors import ParamError
+
+
+@dataclass(frozen=True)
+class Timing:
+    physics_hz: float = 500.0  # rigid-body integration rate
+    rate_loop_hz: float = 250.0  # rate, attitude and position controllers (PX4 runs rate >= 250 Hz)
+    log_hz: float = 50.0  # rows of the flight table
+
+
+@dataclass(frozen=True)
+class ControlGains:
+    # Body-rate PID, normalised torque per rad/s (MC_ROLLRATE_P/I/D etc., Typhoon airframe file)
+    rate_p: tuple = (0.08, 0.08, 0.2)
+    rate_i: tuple = (0.04, 0.04, 0.1)
+    rate_d: tuple = (0.001, 0.001, 0.0)
+    rate_int_lim: tuple = (0.3, 0.3, 0.3)  # MC_RR_INT_LIM, MC_PR_INT_LIM, MC_YR_INT_LIM
+    rate_max_deg_s: tuple = (220.0, 220.0, 200.0)  # MC_ROLLRATE_MAX, MC_PITCHRATE_MAX, MC_YAWRATE_MAX
+    dterm_cutoff_hz: float = 30.0  # IMU_DGYRO_CUTOFF
+    # Attitude P (MC_ROLL_P, MC_PITCH_P, MC_YAW_P) and MC_YAW_WEIGHT
+    att_p: tuple = (6.5, 6.5, 2.8)
+    yaw_weight: float = 0.4
+    # Position / velocity (MPC_XY_P, MPC_Z_P, MPC_XY_VEL_*_ACC, MPC_Z_VEL_*_ACC)
+    pos_p: tuple = (0.95, 0.95, 1.0)
+    vel_p: tuple = (1.8, 1.8, 4.0)
+    vel_i: tuple = (0.4, 0.4, 2.0)
+    vel_d: tuple = (0.2, 0.2, 0.0)
+    vel_int_lim: float = 3.0  # m/s^2, clamp of the velocity integrator
+    vel_max_xy_ms: float = 12.0  # MPC_XY_VEL_MAX
+    vel_max_up_ms: float = 3.0  # MPC_Z_VEL_MAX_UP
+    vel_max_down_ms: float = 1.5  # MPC_Z_VEL_MAX_DN
+    tilt_max_deg: float = 45.0  # MPC_TILTMAX_AIR
+    thr_min: float = 0.12  # MPC_THR_MIN
+    thr_max: float = 1.0  # MPC_THR_MAX
+
+
+@dataclass(frozen=True)
+class Sensors:
+    gyro_noise_density: float = 3.394e-4  # rad/s/sqrt(Hz), Gazebo typhoon IMU
+    gyro_random_walk: float = 3.8785e-5  # rad/s^2/sqrt(Hz)
+    gyro_bias_max_rad_s: float = 0.0087  # turn-on bias drawn uniformly in +-this, per axis
+    gyro_cutoff_hz: float = 30.0  # first-order low-pass on the rates the controller sees and logs
+
+
+@dataclass(frozen=True)
+class Wind:
+    mean_max_ms: float = 3.0  # mean wind speed drawn uniformly in [0, this], random direction
+    turbulence_std_ms: float = 0.5  # per-axis std of the Gauss-Markov turbulence
+    turbulence_tau_s: float = 1.0  # its correlation time
+    gust_probability: float = 0.5  # chance a flight has a (1 - cos) gust
+    gust_max_ms: float = 3.0  # gust peak drawn in [0, this]
+    gust_duration_s: tuple = (1.0, 3.0)
+
+
+@dataclass(frozen=True)
+class Mission:
+    weights: Mapping[str, float] = field(default_factory=lambda: {"hover": 0.5, "waypoints": 0.3, "yaw_turns": 0.2})
+    arm_idle_s: float = 0.5  # armed on the ground before take-off
+    takeoff_speed_ms: float = 1.5  # MPC_TKO_SPEED
+    altitude_m: tuple = (2.5, 5.0)  # hover altitude above ground
+    hover_settle_s: float = 1.0  # after reaching altitude, before the mission part starts
+    onset_s: tuple = (2.0, 5.0)  # fault onset after the mission part starts (thesis: ~5 s hover)
+    post_fault_s: float = 3.0  # flight continues this long after onset (or until impact)
+    max_duration_s: float = 120.0  # no flight is longer; an onset after it is an error
+    speed_ms: tuple = (1.0, 4.0)  # waypoint leg speed
+    leg_m: tuple = (4.0, 12.0)  # waypoint leg length
+    yaw_rate_deg_s: tuple = (20.0, 60.0)  # yaw-turn rate
+    yaw_step_deg: tuple = (45.0, 180.0)  # yaw-turn size
+    payload_kg: tuple = (0.0, 0.3)  # extra mass carried, drawn per flight
+
+
+@dataclass(frozen=True)
+class Faults:
+    stop_fraction: float = 1.0  # fraction of faulty flights that are complete stops
+    partial_severity: tuple = (0.3, 0.8)  # remaining thrust fraction range for partial faults
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    timing: Timing = field(default_factory=Timing)
+    control: ControlGains = field(default_factory=ControlGains)
+    sensors: Sensors = field(default_factory=Sensors)
+    wind: Wind = field(default_factory=Wind)
+    mission: Mission = field(default_factory=Mission)
+    faults: Faults = field(default_factory=Faults)
+    batch_size: int = 128  # flights integrated together as arrays
+
+
+_SECTIONS = {"timing": Timing, "control": ControlGains, "sensors": Sensors, "wind": Wind,
+             "mission": Mission, "faults": Faults}
+
+
+def _coerce(path: str, default: Any, value: Any) -> Any:
+    if isinstance(default, tuple):
+        if not isinstance(value, (list, tuple)) or len(value) != len(default):
+            raise ParamError(path, f"must be a list of {len(default)} numbers, got {value!r}")
+        return tuple(_coerce(f"{path}[{i}]", d, v) for i, (d, v) in enumerate(zip(default, value)))
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ParamError(path, f"must be true or false, got {value!r}")
+        return value
+    if isinstance(default, (int, float)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ParamError(path, f"must be a number, got {value!r}")
+        if value != value or value in (float("inf"), float("-inf")):
+            raise ParamError(path, f"must be finite, got {value!r}")
+        return type(default)(value) if isinstance(default, float) else value
+    if isinstance(default, Mapping):
+        if not isinstance(value, Mapping):
+            raise ParamError(path, f"must be a mapping, got {value!r}")
+        return {str(k): _coerce(f"{path}.{k}", 1.0, v) for k, v in value.items()}
+    return value
+
+
+def _build(cls, path: str, values: Mapping[str, Any] | None):
+    values = dict(values or {})
+    defaults = cls()
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(values) - names
+    if unknown:
+        raise ParamError(path, f"unknown keys {sorted(unknown)} (known: {sorted(names)})")
+    kwargs = {k: _coerce(f"{path}.{k}", getattr(defaults, k), v) for k, v in values.items()}
+    return dataclasses.replace(defaults, **kwargs)
+
+
+def sim_config_from_params(block: Mapping[str, Any] | None, path: str = "simulate") -> SimConfig:
+    """Build and validate a :class:`SimConfig` from a mapping shaped like params.yaml's
+    ``simulate`` block (keys other than the section names are ignored here)."""
+    block = block or {}
+    kwargs: dict[str, Any] = {}
+    for name, cls in _SECTIONS.items():
+        kwargs[name] = _build(cls, f"{path}.{name}", block.get(name))
+    cfg = SimConfig(**kwargs, batch_size=int(block.get("batch_size", SimConfig.batch_size)))
+    _check(cfg, path)
+    return cfg
+
+
+def _check(cfg: SimConfig, path: str) -> None:
+    t = cfg.timing
+    for name in ("physics_hz", "rate_loop_hz", "log_hz"):
+        if getattr(t, name) <= 0:
+            raise ParamError(f"{path}.timing.{name}", "must be > 0")
+    for a, b in (("physics_hz", "rate_loop_hz"), ("rate_loop_hz", "log_hz")):
+        ratio = getattr(t, a) / getattr(t, b)
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ParamError(f"{path}.timing.{a}", f"must be a whole multiple of {b}")
+    m = cfg.mission
+    if not m.weights or any(v < 0 for v in m.weights.values()) or sum(m.weights.values()) <= 0:
+        raise ParamError(f"{path}.mission.weights", "needs non-negative weights with a positive sum")
+    bad = set(m.weights) - {"hover", "waypoints", "yaw_turns"}
+    if bad:
+        raise ParamError(f"{path}.mission.weights", f"unknown missions {sorted(bad)} (known: hover, waypoints, yaw_turns)")
+    for name in ("altitude_m", "onset_s", "speed_ms", "leg_m", "yaw_rate_deg_s", "yaw_step_deg", "payload_kg"):
+        lo, hi = getattr(m, name)
+        if lo > hi or lo < 0:
+            raise ParamError(f"{path}.mission.{name}", f"must be [low, high] with 0 <= low <= high, got {[lo, hi]}")
+    if m.altitude_m[0] <= 0:
+        raise ParamError(f"{path}.mission.altitude_m", "must be above the ground (> 0 m)")
+    if m.post_fault_s <= 0:
+        raise ParamError(f"{path}.mission.post_fault_s", "must be > 0")
+    if m.takeoff_speed_ms <= 0:
+        raise ParamError(f"{path}.mission.takeoff_speed_ms", "must be > 0")
+    latest_onset = m.arm_idle_s + m.altitude_m[1] / m.takeoff_speed_ms + m.hover_settle_s + m.onset_s[1]
+    if latest_onset >= m.max_duration_s:
+        raise ParamError(f"{path}.mission.onset_s", f"the latest fault onset ({latest_onset:.2f} s after arming) "
+                         f"is after the end of the flight (max_duration_s {m.max_duration_s} s)")
+    f = cfg.faults
+    if not 0.0 <= f.stop_fraction <= 1.0:
+        raise ParamError(f"{path}.faults.stop_fraction", "must be in [0, 1]")
+    lo, hi = f.partial_severity
+    if not (0.0 <= lo <= hi < 1.0):
+        raise ParamError(f"{path}.faults.partial_severity", "must be [low, high] within [0, 1)")
+    if cfg.batch_size < 1:
+        raise ParamError(f"{path}.batch_size", "must be >= 1")

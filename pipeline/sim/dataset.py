@@ -1,0 +1,79 @@
+"""Generate a simulated dataset on disk: one CSV per flight plus ``manifest.csv``.
+
+This is the one function the ``simulate`` DVC stage and ``hexfdi simulate`` both call.
+CSV columns (DESIGN.md): ``t`` (s) and the six rates (rad/s) and ``label``; the manifest holds
+one row of flight metadata per flight (``file`` names its CSV).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, Mapping
+
+import pandas as pd
+
+from pipeline.errors import ParamError
+from pipeline.sim.airframes import airframe_from_params
+from pipeline.sim.config import sim_config_from_params
+from pipeline.sim.scenario import dataset_specs, mixed_specs
+from pipeline.sim.simulator import FlightResult, simulate_flights
+
+FLOAT_FORMAT = "%.9g"  # enough digits to round-trip float32 rates exactly
+MANIFEST = "manifest.csv"
+_DATASET_KEYS = {"seed", "airframe", "flights_per_motor", "healthy_flights", "severity", "format", "batch_size",
+                 "timing", "control", "sensors", "wind", "mission", "faults"}
+
+
+def simulate_dataset(params: Mapping[str, Any], airframes: Mapping[str, Any] | None = None, *,
+                     flights: int | None = None, seed: int | None = None, airframe: str | None = None,
+                     fault_motor: int | None = None, severity: float | None = None,
+                     progress: bool | None = None) -> list[FlightResult]:
+    """Simulate the dataset that ``params`` (the ``simulate`` block) describes.
+
+    Without ``flights``: the default dataset (``healthy_flights`` + ``flights_per_motor`` per
+    motor). With ``flights``: that many flights, all with ``fault_motor`` if given (0 = healthy),
+    else cycling healthy, motor 1, ..., N. ``severity`` (remaining thrust fraction, 0 = stop)
+    replaces the drawn severity of every faulty flight.
+    """
+    params = dict(params or {})
+    unknown = set(params) - _DATASET_KEYS
+    if unknown:
+        raise ParamError("simulate", f"unknown keys {sorted(unknown)}")
+    cfg = sim_config_from_params(params)
+    name = airframe or params.get("airframe", "typhoon_h480")
+    af = airframe_from_params(name, airframes)
+    seed = int(params.get("seed", 0) if seed is None else seed)
+    if severity is None and params.get("severity") is not None:
+        severity = float(params["severity"])
+    if flights is None:
+        specs = dataset_specs(seed, af.n_motors, cfg, int(params.get("flights_per_motor", 10)),
+                              int(params.get("healthy_flights", 10)), severity)
+        if fault_motor is not None:
+            raise ParamError("fault_motor", "needs --flights (the default dataset has its own mix)")
+    else:
+        specs = mixed_specs(seed, af.n_motors, cfg, int(flights), fault_motor, severity)
+    return simulate_flights(specs, af, cfg, progress=progress)
+
+
+def write_dataset(results: list[FlightResult], out_dir: str | os.PathLike, overwrite: bool = False) -> pd.DataFrame:
+    """Write each flight as ``<flight_id>.csv`` and the manifest; returns the manifest.
+
+    Refuses to overwrite an existing manifest or flight file unless ``overwrite``.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    targets = [out / MANIFEST] + [out / f"{r.spec.flight_id}.csv" for r in results]
+    if not overwrite:
+        clash = [str(p) for p in targets if p.exists()]
+        if clash:
+            raise ParamError("out", f"{clash[0]} already exists ({len(clash)} files would be overwritten); "
+                                    "choose another folder or pass --force")
+    rows = []
+    for r in results:
+        fname = f"{r.spec.flight_id}.csv"
+        r.frame().to_csv(out / fname, index=False, float_format=FLOAT_FORMAT, lineterminator="\n")
+        rows.append({**r.manifest_row(), "file": fname})
+    manifest = pd.DataFrame(rows)
+    manifest.to_csv(out / MANIFEST, index=False, float_format=FLOAT_FORMAT, lineterminator="\n")
+    return manifest

@@ -1,0 +1,224 @@
+"""Flight scenarios: what each simulated flight does (mission, fault, wind, payload) and the
+time series it is driven by (setpoints, wind, gyro noise), all drawn from per-flight seeds.
+
+Each flight draws from its own generator ``np.random.default_rng([seed, index])``, so a flight
+is the same whichever batch it is simulated in.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import lfilter
+
+from pipeline.errors import ParamError
+from pipeline.sim.config import SimConfig
+
+MISSIONS = ("hover", "waypoints", "yaw_turns")
+
+
+@dataclass(frozen=True)
+class FlightSpec:
+    """One flight to simulate.
+
+    fault_motor: 0 for a healthy flight, else the PX4 motor number (1..N).
+    onset_s: fault onset, seconds since arming (for a healthy flight: where the fault would have
+        been; the flight has the same length).
+    severity: remaining thrust fraction of the faulty motor (0 = stopped, 1 = healthy).
+    end_s: planned end (onset + post-fault duration); impact ends it earlier.
+    """
+
+    flight_id: str
+    seed: int
+    index: int
+    mission: str
+    fault_motor: int
+    onset_s: float
+    severity: float
+    altitude_m: float
+    payload_kg: float
+    end_s: float
+    mission_start_s: float
+
+
+@dataclass
+class Tracks:
+    """Per-flight inputs sampled at the rate-loop rate, length T = number of control steps.
+
+    pos_sp_m (T, 3) NED, vel_ff_ms (T, 3), yaw_sp_rad (T,), yawrate_ff_rad_s (T,),
+    wind_ms (T, 3) NED, gyro_noise_rad_s (T, 3) (white noise plus random walk), gyro_bias_rad_s (3,).
+    """
+
+    pos_sp_m: np.ndarray
+    vel_ff_ms: np.ndarray
+    yaw_sp_rad: np.ndarray
+    yawrate_ff_rad_s: np.ndarray
+    wind_ms: np.ndarray
+    gyro_noise_rad_s: np.ndarray
+    gyro_bias_rad_s: np.ndarray
+
+
+def flight_rng(seed: int, index: int, stream: int) -> np.random.Generator:
+    """The generator of one flight's stream (0: scenario draw, 1: tracks)."""
+    return np.random.default_rng([int(seed), int(index), int(stream)])
+
+
+def _u(rng: np.random.Generator, lohi) -> float:
+    lo, hi = lohi
+    return float(lo + (hi - lo) * rng.random())
+
+
+def draw_spec(seed: int, index: int, fault_motor: int, n_motors: int, cfg: SimConfig,
+              severity: float | None = None, mission: str | None = None) -> FlightSpec:
+    """Draw one flight's scenario. ``severity`` None draws it from ``cfg.faults``."""
+    if not 0 <= fault_motor <= n_motors:
+        raise ParamError("fault_motor", f"must be 0 (healthy) or a motor 1..{n_motors}, got {fault_motor}")
+    if severity is not None and not 0.0 <= severity <= 1.0:
+        raise ParamError("severity", f"remaining thrust fraction must be in [0, 1], got {severity}")
+    rng = flight_rng(seed, index, 0)
+    m = cfg.mission
+    names = [k for k in MISSIONS if k in m.weights]
+    w = np.array([m.weights[k] for k in names], dtype=float)
+    drawn_mission = names[int(rng.choice(len(names), p=w / w.sum()))]
+    mission = mission or drawn_mission
+    if mission not in MISSIONS:
+        raise ParamError("mission", f"unknown mission {mission!r} (known: {list(MISSIONS)})")
+    altitude = _u(rng, m.altitude_m)
+    payload = _u(rng, m.payload_kg)
+    stop = rng.random() < cfg.faults.stop_fraction
+    drawn_sev = 0.0 if stop else _u(rng, cfg.faults.partial_severity)
+    onset_after = _u(rng, m.onset_s)
+    if fault_motor == 0:
+        sev = 1.0
+    else:
+        sev = drawn_sev if severity is None else float(severity)
+    mission_start = m.arm_idle_s + altitude / m.takeoff_speed_ms + m.hover_settle_s
+    onset = mission_start + onset_after
+    return FlightSpec(
+        flight_id=f"sim-{int(seed)}-{int(index)}", seed=int(seed), index=int(index), mission=mission,
+        fault_motor=int(fault_motor), onset_s=float(onset), severity=float(sev), altitude_m=altitude,
+        payload_kg=payload, end_s=float(min(onset + m.post_fault_s, m.max_duration_s)),
+        mission_start_s=float(mission_start),
+    )
+
+
+def dataset_specs(seed: int, n_motors: int, cfg: SimConfig, flights_per_motor: int, healthy_flights: int,
+                  severity: float | None = None) -> list[FlightSpec]:
+    """The default dataset: ``healthy_flights`` healthy flights plus ``flights_per_motor`` for each
+    motor, in a fixed order (healthy first, then motor 1, 2, ...)."""
+    if flights_per_motor < 0 or healthy_flights < 0 or flights_per_motor + healthy_flights == 0:
+        raise ParamError("simulate.flights_per_motor", "flights_per_motor and healthy_flights must be >= 0, not both 0")
+    motors = [0] * healthy_flights + [i for i in range(1, n_motors + 1) for _ in range(flights_per_motor)]
+    return [draw_spec(seed, n, fm, n_motors, cfg, severity) for n, fm in enumerate(motors)]
+
+
+def mixed_specs(seed: int, n_motors: int, cfg: SimConfig, flights: int, fault_motor: int | None = None,
+                severity: float | None = None) -> list[FlightSpec]:
+    """``flights`` flights: all with ``fault_motor`` when given, else cycling healthy, 1, .., N."""
+    if flights < 1:
+        raise ParamError("flights", f"must be >= 1, got {flights}")
+    if fault_motor is not None and not 0 <= fault_motor <= n_motors:
+        raise ParamError("fault_motor", f"must be 0 (healthy) or a motor 1..{n_motors}, got {fault_motor}")
+    motors = [fault_motor if fault_motor is not None else n % (n_motors + 1) for n in range(flights)]
+    return [draw_spec(seed, n, fm, n_motors, cfg, severity) for n, fm in enumerate(motors)]
+
+
+# --------------------------------------------------------------------------- time series
+
+
+def _knot_series(t: np.ndarray, kt: np.ndarray, kv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Piecewise-linear values at times t from knots (kt strictly increasing), and the slope."""
+    vals = np.interp(t, kt, kv)
+    slopes = np.diff(kv) / np.diff(kt)
+    seg = np.clip(np.searchsorted(kt, t, side="right") - 1, 0, len(slopes) - 1)
+    slope = np.where((t >= kt[0]) & (t < kt[-1]), slopes[seg], 0.0)
+    return vals, slope
+
+
+def make_tracks(spec: FlightSpec, cfg: SimConfig, t_end_s: float) -> Tracks:
+    """Setpoints, wind and gyro noise for one flight, sampled at the rate-loop rate up to t_end_s."""
+    m, wc, sc = cfg.mission, cfg.wind, cfg.sensors
+    dt = 1.0 / cfg.timing.rate_loop_hz
+    T = int(math.ceil(t_end_s / dt)) + 1
+    t = np.arange(T) * dt
+    rng = flight_rng(spec.seed, spec.index, 1)
+    yaw0 = float(rng.uniform(-math.pi, math.pi))
+    h = spec.altitude_m
+    t_climb_end = m.arm_idle_s + h / m.takeoff_speed_ms
+    # Position knots: on the ground, climb, then hold; waypoints add legs.
+    pk_t = [0.0, m.arm_idle_s, t_climb_end, spec.mission_start_s]
+    pk = [(0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, -h), (0.0, 0.0, -h)]
+    yk_t = [0.0, spec.mission_start_s]
+    yk = [yaw0, yaw0]
+    horizon = t_end_s + 1.0
+    if spec.mission == "waypoints":
+        tt, (x, y), yaw = spec.mission_start_s, (0.0, 0.0), yaw0
+        while tt < horizon:
+            heading = float(rng.uniform(-math.pi, math.pi))
+            length, speed = _u(rng, m.leg_m), _u(rng, m.speed_ms)
+            yaw_rate = math.radians(_u(rng, m.yaw_rate_deg_s))
+            dyaw = (heading - yaw + math.pi) % (2 * math.pi) - math.pi
+            t_turn = abs(dyaw) / yaw_rate
+            yaw = yaw + dyaw
+            yk_t.append(tt + t_turn)
+            yk.append(yaw)
+            x2, y2 = x + length * math.cos(heading), y + length * math.sin(heading)
+            pk_t += [tt + t_turn, tt + t_turn + length / speed, tt + t_turn + length / speed + 1.0]
+            pk += [(x, y, -h), (x2, y2, -h), (x2, y2, -h)]
+            tt = pk_t[-1]
+            yk_t.append(tt)
+            yk.append(yaw)
+            x, y = x2, y2
+    elif spec.mission == "yaw_turns":
+        tt, yaw = spec.mission_start_s, yaw0
+        while tt < horizon:
+            step = math.radians(_u(rng, m.yaw_step_deg)) * (1 if rng.random() < 0.5 else -1)
+            rate = math.radians(_u(rng, m.yaw_rate_deg_s))
+            yaw += step
+            yk_t += [tt + abs(step) / rate, tt + abs(step) / rate + 1.0]
+            yk += [yaw, yaw]
+            tt = yk_t[-1]
+    pk_t.append(max(horizon, pk_t[-1] + 1.0))
+    pk.append(pk[-1])
+    yk_t.append(max(horizon, yk_t[-1] + 1.0))
+    yk.append(yk[-1])
+    kt, kp = np.asarray(pk_t), np.asarray(pk)
+    # Knot times may repeat (zero-length turns): nudge to keep them increasing.
+    kt = kt + np.arange(len(kt)) * 1e-9
+    pos = np.empty((T, 3))
+    vel = np.empty((T, 3))
+    for a in range(3):
+        pos[:, a], vel[:, a] = _knot_series(t, kt, kp[:, a])
+    ykt = np.asarray(yk_t) + np.arange(len(yk_t)) * 1e-9
+    yaw_sp, yawrate = _knot_series(t, ykt, np.asarray(yk))
+
+    # Wind: mean + Gauss-Markov turbulence + one (1 - cos) gust, NED, horizontal mean.
+    w_speed = _u(rng, (0.0, wc.mean_max_ms))
+    w_dir = float(rng.uniform(-math.pi, math.pi))
+    mean = np.array([w_speed * math.cos(w_dir), w_speed * math.sin(w_dir), 0.0])
+    a = math.exp(-dt / wc.turbulence_tau_s) if wc.turbulence_tau_s > 0 else 0.0
+    drive = rng.standard_normal((T, 3)) * wc.turbulence_std_ms * math.sqrt(max(1.0 - a * a, 0.0))
+    state0 = rng.standard_normal(3) * wc.turbulence_std_ms
+    # First-order recursion turb[k] = a * turb[k-1] + drive[k], started from state0.
+    turb = lfilter([1.0], [1.0, -a], drive, axis=0, zi=(a * state0)[None, :])[0]
+    turb[:, 2] *= 0.3  # vertical turbulence weaker than horizontal
+    gust = np.zeros((T, 3))
+    has_gust = rng.random() < wc.gust_probability
+    g_peak = _u(rng, (0.0, wc.gust_max_ms))
+    g_dur = _u(rng, wc.gust_duration_s)
+    g_start = float(rng.uniform(spec.mission_start_s, max(spec.mission_start_s, t_end_s)))
+    g_dir = float(rng.uniform(-math.pi, math.pi))
+    if has_gust and g_peak > 0:
+        phase = (t - g_start) / g_dur
+        inside = (phase >= 0) & (phase <= 1)
+        mag = np.where(inside, 0.5 * g_peak * (1 - np.cos(2 * math.pi * phase)), 0.0)
+        gust[:, 0], gust[:, 1] = mag * math.cos(g_dir), mag * math.sin(g_dir)
+    wind = mean[None, :] + turb + gust
+
+    # Gyro: turn-on bias, white noise at the sample rate, random walk.
+    bias = rng.uniform(-sc.gyro_bias_max_rad_s, sc.gyro_bias_max_rad_s, 3)
+    white = rng.standard_normal((T, 3)) * sc.gyro_noise_density * math.sqrt(cfg.timing.rate_loop_hz)
+    walk = np.cumsum(rng.standard_normal((T, 3)) * sc.gyro_random_walk * math.sqrt(dt), axis=0)
+    return Tracks(pos, vel, yaw_sp, yawrate, wind, white + walk, bias)

@@ -1,0 +1,193 @@
+"""The flight simulator: runs batches of flights as arrays and returns their 50 Hz logs.
+
+Loop per rate-loop step (default 250 Hz): gyro sample (true rate + turn-on bias + noise),
+low-pass -> position/velocity -> attitude -> rate -> allocation -> motor commands -> fault ->
+``physics_hz / rate_loop_hz`` physics sub-steps. The logged rate is the filtered gyro rate (as
+PX4's vehicle_angular_velocity), the logged setpoint the attitude loop's output.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Iterable, Sequence
+
+import numpy as np
+import pandas as pd
+from tqdm import tqdm
+
+from pipeline.sim import quaternion as Q
+from pipeline.sim.airframes import Airframe
+from pipeline.sim.config import SimConfig
+from pipeline.sim.control import Px4LikeController
+from pipeline.sim.dynamics import Physics
+from pipeline.sim.scenario import FlightSpec, make_tracks
+
+RATE_COLUMNS = ("roll_rate", "pitch_rate", "yaw_rate")
+SP_COLUMNS = ("roll_rate_sp", "pitch_rate_sp", "yaw_rate_sp")
+TABLE_COLUMNS = ("t",) + RATE_COLUMNS + SP_COLUMNS + ("label",)
+
+
+@dataclass
+class FlightResult:
+    """One simulated flight, sampled at the log rate (T rows).
+
+    t_s (T,) seconds since arming; rates_rad_s and rates_sp_rad_s (T, 3) float32, FRD;
+    label (T,) int8 (0 healthy, i = motor i failed at or before t). Diagnostics (not in the
+    flight table): pos_m (T, 3) NED, vel_ms (T, 3), euler_rad (T, 3) roll/pitch/yaw,
+    rotor_w_rad_s (T, N), u (T, N) motor commands, pos_sp_m (T, 3) position setpoint,
+    on_ground (T,).
+    """
+
+    spec: FlightSpec
+    airframe: str
+    n_motors: int
+    t_s: np.ndarray
+    rates_rad_s: np.ndarray
+    rates_sp_rad_s: np.ndarray
+    label: np.ndarray
+    pos_m: np.ndarray
+    vel_ms: np.ndarray
+    euler_rad: np.ndarray
+    rotor_w_rad_s: np.ndarray
+    u: np.ndarray
+    pos_sp_m: np.ndarray
+    on_ground: np.ndarray
+    end_reason: str
+    end_s: float
+    liftoff_s: float
+    extra: dict = field(default_factory=dict)
+
+    def frame(self) -> pd.DataFrame:
+        """The flight's rows in the flight-table columns (without flight_id)."""
+        df = pd.DataFrame({"t": self.t_s.astype(np.float64)})
+        for i, c in enumerate(RATE_COLUMNS):
+            df[c] = self.rates_rad_s[:, i].astype(np.float32)
+        for i, c in enumerate(SP_COLUMNS):
+            df[c] = self.rates_sp_rad_s[:, i].astype(np.float32)
+        df["label"] = self.label.astype(np.int8)
+        return df
+
+    def manifest_row(self) -> dict:
+        s = self.spec
+        healthy = s.fault_motor == 0
+        return {
+            "flight_id": s.flight_id,
+            "source": "sim",
+            "airframe": self.airframe,
+            "n_motors": self.n_motors,
+            "fault_motor": s.fault_motor,
+            "fault_onset_s": float("nan") if healthy else round(s.onset_s, 6),
+            "fault_severity": float("nan") if healthy else s.severity,
+            "split": "",
+            "seed": s.seed,
+            "mission": s.mission,
+            "duration_s": round(float(self.t_s[-1]), 6) if len(self.t_s) else 0.0,
+            "end_reason": self.end_reason,
+            "liftoff_s": round(self.liftoff_s, 6) if np.isfinite(self.liftoff_s) else float("nan"),
+            "altitude_m": round(s.altitude_m, 6),
+            "payload_kg": round(s.payload_kg, 6),
+            **self.extra,
+        }
+
+
+def simulate_flights(specs: Sequence[FlightSpec], airframe: Airframe, cfg: SimConfig,
+                     progress: bool | None = None) -> list[FlightResult]:
+    """Simulate the flights in batches of ``cfg.batch_size``; results in the order of ``specs``.
+
+    ``progress`` None shows a tqdm bar only on a terminal.
+    """
+    out: list[FlightResult] = []
+    batches = [specs[i:i + cfg.batch_size] for i in range(0, len(specs), cfg.batch_size)]
+    for batch in batches:
+        out.extend(_simulate_batch(list(batch), airframe, cfg, progress))
+    return out
+
+
+def _simulate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
+                    progress: bool | None) -> list[FlightResult]:
+    B, N = len(specs), af.n_motors
+    tm = cfg.timing
+    dt_c = 1.0 / tm.rate_loop_hz
+    n_sub = int(round(tm.physics_hz / tm.rate_loop_hz))
+    log_every = int(round(tm.rate_loop_hz / tm.log_hz))
+    t_end = max(s.end_s for s in specs)
+    n_ctrl = int(math.ceil(t_end / dt_c)) + 1
+    tracks = [make_tracks(s, cfg, t_end) for s in specs]
+    stack = lambda name: np.stack([getattr(tr, name)[:n_ctrl] for tr in tracks], axis=1)
+    pos_sp, vel_ff = stack("pos_sp_m"), stack("vel_ff_ms")  # (T, B, 3)
+    yaw_sp, yawrate_ff = stack("yaw_sp_rad"), stack("yawrate_ff_rad_s")  # (T, B)
+    wind, noise = stack("wind_ms"), stack("gyro_noise_rad_s")
+    bias = np.stack([tr.gyro_bias_rad_s for tr in tracks])  # (B, 3)
+
+    mass = np.array([af.mass_kg + s.payload_kg for s in specs])
+    phys = Physics(af, mass, 1.0 / tm.physics_hz)
+    ctrl = Px4LikeController(af, cfg.control, dt_c, cfg.sensors.gyro_cutoff_hz)
+    st = ctrl.init_state(B)
+    body = phys.initial_state(B, N, yaw_sp[0])
+    rate_f = np.zeros((B, 3))
+
+    onset = np.array([s.onset_s for s in specs])
+    end = np.array([s.end_s for s in specs])
+    fm = np.array([s.fault_motor for s in specs])
+    fault_gain = np.ones((B, N))
+    for b, s in enumerate(specs):
+        if s.fault_motor > 0:
+            fault_gain[b, s.fault_motor - 1] = math.sqrt(s.severity)  # thrust ~ w^2
+    idle_until = cfg.mission.arm_idle_s
+
+    n_log = (n_ctrl - 1) // log_every + 1
+    L = {k: np.zeros((n_log, B, d)) for k, d in
+         (("rate", 3), ("rate_sp", 3), ("pos", 3), ("pos_sp", 3), ("vel", 3), ("euler", 3), ("w", N), ("u", N))}
+    L_ground = np.zeros((n_log, B), bool)
+    impact_t = np.full(B, np.inf)
+    liftoff_t = np.full(B, np.inf)
+
+    steps = tqdm(range(n_ctrl), desc=f"simulate {B} flights", unit="step", disable=None if progress is None else not progress,
+                 leave=False)
+    for k in steps:
+        t = k * dt_c
+        gyro = body.omega + bias + noise[k]
+        rate_f = ctrl.filter_gyro(st, gyro, rate_f)
+        on_ground = body.on_ground & ~body.airborne_once
+        q_sp, thrust = ctrl.position(st, body.pos, body.vel, pos_sp[k], vel_ff[k], yaw_sp[k], on_ground)
+        if t < idle_until:
+            thrust = np.full(B, cfg.control.thr_min)
+        rate_sp = ctrl.attitude(body.q, q_sp, yawrate_ff[k])
+        torque = ctrl.rate(st, rate_f, rate_sp, on_ground)
+        u = ctrl.allocate(torque, thrust)
+        w_ref = phys.rotor_ref(u)
+        faulted = (fm > 0) & (t >= onset)
+        w_ref = np.where(faulted[:, None], w_ref * fault_gain, w_ref)
+        if k % log_every == 0:
+            i = k // log_every
+            L["rate"][i], L["rate_sp"][i] = rate_f, rate_sp
+            L["pos"][i], L["vel"][i], L["euler"][i] = body.pos, body.vel, Q.to_euler(body.q)
+            L["w"][i], L["u"][i], L["pos_sp"][i] = body.rotor_w, u, pos_sp[k]
+            L_ground[i] = body.on_ground
+        frozen = body.impact | (t > end)
+        for _ in range(n_sub):
+            body_was_air = body.airborne_once.copy()
+            phys.step(body, w_ref, wind[k], frozen)
+            newly = body.impact & ~np.isfinite(impact_t)
+            impact_t[newly] = t
+            lifted = body.airborne_once & ~body_was_air
+            liftoff_t[lifted] = t
+
+    results = []
+    t_log = np.arange(n_log) / tm.log_hz
+    for b, s in enumerate(specs):
+        stop = min(s.end_s, impact_t[b])
+        n = int(np.searchsorted(t_log, stop + 1e-9, side="right"))
+        n = max(n, 1)
+        tt = t_log[:n]
+        label = np.where((s.fault_motor > 0) & (tt >= s.onset_s - 1e-9), s.fault_motor, 0).astype(np.int8)
+        results.append(FlightResult(
+            spec=s, airframe=af.name, n_motors=N, t_s=tt,
+            rates_rad_s=L["rate"][:n, b].astype(np.float32), rates_sp_rad_s=L["rate_sp"][:n, b].astype(np.float32),
+            label=label, pos_m=L["pos"][:n, b], vel_ms=L["vel"][:n, b], euler_rad=L["euler"][:n, b],
+            rotor_w_rad_s=L["w"][:n, b], u=L["u"][:n, b], pos_sp_m=L["pos_sp"][:n, b], on_ground=L_ground[:n, b],
+            end_reason="impact" if np.isfinite(impact_t[b]) and impact_t[b] <= s.end_s else "post_fault_elapsed",
+            end_s=float(tt[-1]), liftoff_s=float(liftoff_t[b]),
+        ))
+    return results

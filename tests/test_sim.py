@@ -1,0 +1,227 @@
+"""Simulator physics and scenario tests (REFERENCE.md sections 2-4)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pipeline.errors import ParamError
+from pipeline.sim.airframes import G, airframe_from_params, allocation_matrix
+from pipeline.sim.config import sim_config_from_params
+from pipeline.sim.dataset import simulate_dataset, write_dataset
+from pipeline.sim.scenario import draw_spec
+from pipeline.sim.simulator import simulate_flights
+
+from conftest import CALM, QUICK_SIM, merged
+
+# REFERENCE.md Table 1.2: sign of (roll, pitch, yaw) rate change right after motor i stops.
+TABLE_1_2 = {1: (+1, 0, +1), 2: (-1, 0, -1), 3: (-1, -1, +1), 4: (+1, +1, -1), 5: (+1, -1, -1), 6: (-1, +1, +1)}
+
+
+def _stop_batch(airframe: str, severity: float = 0.0, extra: dict | None = None):
+    params = merged(QUICK_SIM, CALM, extra or {})
+    cfg = sim_config_from_params(params)
+    af = airframe_from_params(airframe)
+    specs = [draw_spec(11, i, i, af.n_motors, cfg, severity=severity, mission="hover") for i in range(af.n_motors + 1)]
+    return af, simulate_flights(specs, af, cfg, progress=False)
+
+
+@pytest.fixture(scope="module")
+def hexa_stops():
+    return _stop_batch("typhoon_h480")
+
+
+@pytest.fixture(scope="module")
+def quad_stops():
+    return _stop_batch("quad_x")
+
+
+def _onset_index(r) -> int:
+    return int(np.searchsorted(r.t_s, r.spec.onset_s - 1e-9))
+
+
+def _early_delta(r, steps: int = 2) -> np.ndarray:
+    """Change of the body rates (rad/s) from the last sample before onset to `steps` samples after."""
+    i = _onset_index(r)
+    return r.rates_rad_s[i + steps].astype(float) - r.rates_rad_s[i - 1].astype(float)
+
+
+def test_geometry_is_px4_hexa_x():
+    af = airframe_from_params("typhoon_h480")
+    unit = af.rotor_xy_m / 0.243
+    np.testing.assert_allclose(unit, [[0, 1], [0, -1], [0.866, -0.5], [-0.866, 0.5], [0.866, 0.5], [-0.866, -0.5]])
+    assert af.spin.tolist() == [1, -1, 1, -1, -1, 1]  # CW, CCW, CW, CCW, CCW, CW
+    quad = airframe_from_params("quad_x")
+    np.testing.assert_allclose(quad.rotor_xy_m / 0.255, [[0.707, 0.707], [-0.707, -0.707], [0.707, -0.707], [-0.707, 0.707]])
+    assert quad.spin.tolist() == [-1, -1, 1, 1]
+    mix = allocation_matrix(af)
+    np.testing.assert_allclose(mix[:, 3], 1.0, atol=1e-9)  # collective 1 -> every motor 1
+
+
+def test_hover_speed_from_airframe_numbers():
+    af = airframe_from_params("typhoon_h480")
+    # REFERENCE.md: hover at about 714 rad/s, u about 0.41, thrust/weight about 4.4
+    assert af.hover_speed_rad_s() == pytest.approx(math.sqrt(2.665 * G / (6 * 8.54858e-6)))
+    assert af.hover_speed_rad_s() == pytest.approx(714, abs=1)
+    assert af.hover_command() == pytest.approx(0.41, abs=0.005)
+    assert af.thrust_to_weight() == pytest.approx(4.4, abs=0.05)
+
+
+def test_healthy_hover_holds_position(hexa_stops):
+    af, res = hexa_stops
+    r = res[0]
+    assert r.spec.fault_motor == 0 and r.end_reason == "post_fault_elapsed"
+    settled = r.t_s >= r.spec.mission_start_s
+    err = np.linalg.norm(r.pos_m[settled] - np.array([0, 0, -2.0]), axis=1)
+    assert err.max() < 0.15, f"hover drifted {err.max():.3f} m"
+    assert np.abs(r.rates_rad_s[settled]).mean() < 0.02
+    w = r.rotor_w_rad_s[settled]
+    assert np.abs(w.mean(axis=0) / af.hover_speed_rad_s() - 1).max() < 0.03, w.mean(axis=0)
+
+
+@pytest.mark.parametrize("motor", range(1, 7))
+def test_hexa_motor_stop_signs_match_table_1_2(hexa_stops, motor):
+    _, res = hexa_stops
+    r = res[motor]
+    assert r.spec.fault_motor == motor
+    d = _early_delta(r)
+    exp = TABLE_1_2[motor]
+    for axis, name in enumerate(("roll", "pitch", "yaw")):
+        if exp[axis] == 0:
+            assert abs(d[axis]) < 0.15 * abs(d[0]), f"M{motor} {name} should stay ~0, got {d}"
+        else:
+            assert np.sign(d[axis]) == exp[axis], f"M{motor} {name}: delta {d}"
+            assert abs(d[axis]) > 0.05
+
+
+def test_quad_motor_stop_signs_match_geometry(quad_stops):
+    af, res = quad_stops
+    for motor in range(1, af.n_motors + 1):
+        x, y = af.rotor_xy_m[motor - 1]
+        # removing thrust T at (x, y): roll torque changes by +y T, pitch by -x T, yaw by +spin kM T
+        exp = (np.sign(y), -np.sign(x), af.spin[motor - 1])
+        d = _early_delta(res[motor])
+        assert tuple(np.sign(d)) == tuple(exp), f"quad M{motor}: delta {d}, expected signs {exp}"
+
+
+def test_hexa_stop_makes_yaw_diverge(hexa_stops):
+    _, res = hexa_stops
+    for r in res[1:]:
+        i = _onset_index(r)
+        half, one = r.rates_rad_s[i + 25, 2], r.rates_rad_s[min(i + 50, len(r.t_s) - 1), 2]
+        assert abs(one) > 3.0, f"M{r.spec.fault_motor}: yaw rate 1 s after stop {one:.2f} rad/s"
+        assert abs(one) > abs(half)
+        assert np.sign(one) == TABLE_1_2[r.spec.fault_motor][2]
+
+
+def test_healthy_waypoint_flight_tracks_setpoints():
+    params = merged(QUICK_SIM, CALM, {"mission": {"weights": {"waypoints": 1.0}, "altitude_m": [3.0, 3.0],
+                                                  "onset_s": [8.0, 8.0], "post_fault_s": 0.5,
+                                                  "speed_ms": [2.0, 3.0]}})
+    cfg = sim_config_from_params(params)
+    af = airframe_from_params("typhoon_h480")
+    spec = draw_spec(3, 0, 0, 6, cfg, mission="waypoints")
+    (r,) = simulate_flights([spec], af, cfg, progress=False)
+    flying = r.t_s >= spec.mission_start_s
+    moved = np.linalg.norm(r.pos_sp_m[flying, :2], axis=1).max()
+    assert moved > 4.0, "the mission should fly at least one leg"
+    err = np.linalg.norm(r.pos_m[flying] - r.pos_sp_m[flying], axis=1)
+    # Stated tolerance: the position lags its moving setpoint by < 1.5 m, RMS < 1.0 m at 2-3 m/s.
+    assert err.max() < 1.5 and np.sqrt(np.mean(err**2)) < 1.0, (err.max(), np.sqrt(np.mean(err**2)))
+    tilt = np.degrees(np.arccos(np.cos(r.euler_rad[:, 0]) * np.cos(r.euler_rad[:, 1])))
+    assert tilt.max() < 45.5
+
+
+def test_custom_octo_layout_hovers():
+    rotors = [{"x": 0.3 * math.cos(k * math.pi / 4), "y": 0.3 * math.sin(k * math.pi / 4), "spin": 1 if k % 2 else -1}
+              for k in range(8)]
+    airframes = {"octo": {"rotors": rotors, "mass_kg": 3.0, "inertia_kgm2": [0.03, 0.03, 0.05], "k_thrust": 8.54858e-6,
+                          "k_moment": 0.06, "k_moment_alloc": 0.05, "tau_up_s": 0.0125, "tau_down_s": 0.025,
+                          "w_max_rad_s": 1500.0, "cmd_slope_rad_s": 1500.0, "cmd_offset_rad_s": 100.0,
+                          "axial_zero_speed_ms": 25.0, "rotor_drag_coef": 8.06428e-4, "body_drag_coef": 0.05}}
+    res = simulate_dataset(merged(QUICK_SIM, CALM), airframes, airframe="octo", flights=1, fault_motor=0)
+    r = res[0]
+    assert r.n_motors == 8
+    settled = r.t_s >= r.spec.mission_start_s
+    assert np.abs(r.pos_m[settled, 2] + 2.0).max() < 0.2
+
+
+def _files(d):
+    return {p.name: p.read_bytes() for p in sorted(d.iterdir())}
+
+
+def test_same_seed_identical_files_and_different_seed_differs(tmp_path, quick_sim):
+    a = write_dataset(simulate_dataset(quick_sim, flights=2), tmp_path / "a")
+    write_dataset(simulate_dataset(quick_sim, flights=2), tmp_path / "b")
+    write_dataset(simulate_dataset(quick_sim, flights=2, seed=8), tmp_path / "c")
+    assert _files(tmp_path / "a") == _files(tmp_path / "b")
+    fa, fc = _files(tmp_path / "a"), _files(tmp_path / "c")
+    assert fa["sim-7-1.csv"] != fc["sim-8-1.csv"]
+    assert list(a.columns[:8]) == ["flight_id", "source", "airframe", "n_motors", "fault_motor", "fault_onset_s",
+                                   "fault_severity", "split"]
+
+
+def test_severity_one_equals_healthy(quick_sim):
+    healthy = simulate_dataset(quick_sim, flights=1, fault_motor=0)[0]
+    full = simulate_dataset(quick_sim, flights=1, fault_motor=3, severity=1.0)[0]
+    np.testing.assert_array_equal(healthy.rates_rad_s, full.rates_rad_s)
+    np.testing.assert_array_equal(healthy.rates_sp_rad_s, full.rates_sp_rad_s)
+
+
+def test_partial_fault_is_milder_than_stop(quick_sim):
+    stop = simulate_dataset(merged(quick_sim, CALM), flights=1, fault_motor=1, severity=0.0)[0]
+    half = simulate_dataset(merged(quick_sim, CALM), flights=1, fault_motor=1, severity=0.5)[0]
+    assert 0 < _early_delta(half)[0] < _early_delta(stop)[0]
+    assert half.spec.severity == 0.5 and half.manifest_row()["fault_severity"] == 0.5
+
+
+def test_flight_csv_follows_the_contract(tmp_path, quick_sim):
+    import pandas as pd
+
+    m = write_dataset(simulate_dataset(quick_sim, flights=2), tmp_path)
+    df = pd.read_csv(tmp_path / m.loc[1, "file"])
+    assert list(df.columns) == ["t", "roll_rate", "pitch_rate", "yaw_rate", "roll_rate_sp", "pitch_rate_sp",
+                                "yaw_rate_sp", "label"]
+    np.testing.assert_allclose(np.diff(df["t"]), 0.02, atol=1e-9)
+    onset = m.loc[1, "fault_onset_s"]
+    assert (df.loc[df["t"] < onset, "label"] == 0).all() and (df.loc[df["t"] >= onset, "label"] == 1).all()
+    assert m.loc[0, "fault_motor"] == 0 and np.isnan(m.loc[0, "fault_onset_s"])
+
+
+@pytest.mark.parametrize(
+    "kwargs, airframes, name",
+    [
+        ({"airframe": "octo_foo"}, None, "airframe"),
+        ({}, {"typhoon_h480": {"mass_kg": -1.0}}, "airframes.typhoon_h480.mass_kg"),
+        ({"flights": 2, "fault_motor": 7}, None, "fault_motor"),
+        ({"flights": 2, "fault_motor": -1}, None, "fault_motor"),
+        ({"flights": 1, "severity": 1.5}, None, "severity"),
+    ],
+)
+def test_bad_parameters_name_the_parameter(quick_sim, kwargs, airframes, name):
+    with pytest.raises(ParamError) as exc:
+        simulate_dataset(quick_sim, airframes, **kwargs)
+    assert exc.value.name == name
+    assert name in str(exc.value)
+
+
+def test_onset_after_end_is_rejected(quick_sim):
+    bad = merged(quick_sim, {"mission": {"onset_s": [10.0, 20.0], "max_duration_s": 8.0}})
+    with pytest.raises(ParamError, match=r"simulate\.mission\.onset_s.*after the end"):
+        simulate_dataset(bad, flights=1)
+
+
+def test_unknown_param_key_is_rejected(quick_sim):
+    with pytest.raises(ParamError, match=r"simulate\.wind"):
+        simulate_dataset(merged(quick_sim, {"wind": {"gusty": 1}}), flights=1)
+
+
+def test_cli_simulate_and_bad_motor(tmp_path, capsys):
+    from pipeline.cli import main
+
+    rc = main(["simulate", "--out", str(tmp_path / "x"), "--flights", "2", "--fault-motor", "9"])
+    assert rc == 2
+    assert "fault_motor" in capsys.readouterr().err
+    assert not (tmp_path / "x" / "manifest.csv").exists()
