@@ -9,3 +9,157 @@ stages:
       - airframes
     outs:
       - data/raw/sim
+
+  ingest:
+    cmd: python -m pipeline.stages.ingest
+    deps:
+      - data/raw/sim
+      - data/raw/real
+      - pipeline/sources
+      - pipeline/ingest.py
+      - pipeline/stages/ingest.py
+    params:
+      - ingest
+    outs:
+      - data/interim/flights.parquet
+      - data/interim/flights_meta.parquet
+      - reports/ingest.json:
+          cache: false
+
+  validate:
+    cmd: python -m pipeline.stages.validate
+    deps:
+      - data/interim/flights.parquet
+      - data/interim/flights_meta.parquet
+      - pipeline/validation.py
+      - pipeline/stages/validate.py
+    params:
+      - validate
+    outs:
+      - data/interim/valid.parquet
+      - data/interim/valid_meta.parquet
+      - reports/validation.json:
+          cache: false
+
+  window:
+    cmd: python -m pipeline.stages.window
+    deps:
+      - data/interim/valid.parquet
+      - data/interim/valid_meta.parquet
+      - pipeline/windowing.py
+      - pipeline/stages/window.py
+    params:
+      - window
+    outs:
+      - data/processed/windows.npz
+      - data/processed/norm.json
+      - data/processed/splits.csv
+
+  weights:
+    cmd: python -m pipeline.stages.weights
+    deps:
+      - data/processed/windows.npz
+      - pipeline/augment.py
+      - pipeline/stages/weights.py
+    outs:
+      - reports/class_weights.json:
+          cache: false
+
+  augment:
+    cmd: python -m pipeline.stages.augment
+    deps:
+      - data/processed/windows.npz
+      - pipeline/augment.py
+      - pipeline/stages/augment.py
+    params:
+      - augment
+    outs:
+      - data/processed/train_aug.npz
+      - data/processed/noise_sweep.npz
+      - data/processed/noise.json
+
+  pretrain:
+    cmd: python -m pipeline.stages.pretrain
+    deps:
+      - data/processed/train_aug.npz
+      - pipeline/models/lstm.py
+      - pipeline/stages/pretrain.py
+    params:
+      - pretrain
+    outs:
+      - models/forecaster
+    metrics:
+      - reports/pretrain.json:
+          cache: false
+    plots:
+      - reports/plots/pretrain_loss.csv:
+          cache: false
+          x: epoch
+          y: [train_loss, val_loss]
+
+  fit:
+    cmd: python -m pipeline.stages.fit
+    deps:
+      - data/processed/train_aug.npz
+      - reports/class_weights.json
+      - models/forecaster
+      - pipeline/models/hybrid.py
+      - pipeline/stages/fit.py
+    params:
+      - fit
+    outs:
+      - models/detector
+    metrics:
+      - reports/fit.json:
+          cache: false
+
+  evaluate:
+    cmd: python -m pipeline.stages.evaluate
+    deps:
+      - data/processed/windows.npz
+      - data/processed/noise_sweep.npz
+      - models/forecaster
+      - models/detector
+      - pipeline/metrics.py
+      - pipeline/evaluation.py
+      - pipeline/figures.py
+      - pipeline/stages/evaluate.py
+    metrics:
+      - reports/metrics.json:
+          cache: false
+      - reports/noise.json:
+          cache: false
+    plots:
+      - reports/plots/confusion_lstm_rf.json:
+          cache: false
+          template: confusion
+          x: predicted
+          y: actual
+      - reports/plots/noise.json:
+          cache: false
+          x: level
+          y: balanced_accuracy
+    outs:
+      - reports/figures:
+          cache: false
+
+  track:
+    cmd: python -m pipeline.stages.track
+    deps:
+      - reports/metrics.json
+      - reports/noise.json
+      - reports/pretrain.json
+      - reports/validation.json
+      - models/forecaster
+      - models/detector
+      - data/processed/norm.json
+      - data/processed/splits.csv
+      - data/interim/valid.parquet
+      - pipeline/tracking.py
+      - pipeline/models/pyfunc.py
+      - pipeline/stages/track.py
+    params:
+      - params.yaml:
+    outs:
+      - reports/mlflow.json:
+          cache: false

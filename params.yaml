@@ -96,3 +96,55 @@ airframes:
     axial_zero_speed_ms: 25.0
     rotor_drag_coef: 8.06428e-4
     body_drag_coef: 0.05
+
+ingest:
+  sim_dir: data/raw/sim
+  real_dir: data/raw/real
+  ulog:
+    sample_rate_hz: 50.0
+    max_gap_s: 0.2                # a longer gap in a rate topic splits the flight
+    airborne_only: true
+    min_segment_s: 1.0
+
+validate:
+  sample_rate_hz: 50.0
+  grid_tolerance_s: 0.001
+  rate_limit_rad_s: 35.0          # a gyro's range, 2000 deg/s
+  min_duration_s: 2.0
+  max_failed_fraction: 0.5        # the stage fails when more flights than this fail
+  max_rows_reported: 20
+
+window:
+  P: 3                            # windows of P + 1 steps (thesis: P = 3)
+  test_fraction: 0.3              # 70/30 split by flight, stratified by fault motor
+  seed: 2024
+
+augment:
+  seed: 2024
+  train_level: 0.0                # noise added to training copies, fraction of the channel's std
+  train_copies: 0                 # noisy copies of the training windows (0: train on clean data, as the thesis)
+  sweep: {start: 0.0, stop: 1.8, step: 0.2}
+
+pretrain:                         # REFERENCE.md section 1
+  hidden_size: 256
+  lr: 2.0e-4
+  batch_size: 8
+  max_epochs: 30
+  patience: 4
+  val_fraction: 0.15
+  seed: 2024
+  threads: 2
+
+fit:
+  n_estimators: 20                # L = 20 trees, Gini, class weights w_c = n / n_c
+  max_depth: null
+  min_samples_leaf: 1
+  max_features: sqrt
+  criterion: gini
+  seed: 2024
+  n_jobs: 2
+
+track:
+  experiment: hexfdi
+  model_name: hexfdi-detector
+  champion_alias: champion

@@ -1,0 +1,68 @@
+"""Report figures (PNG, matplotlib's Agg backend: no display needed)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def class_names(n_classes: int) -> list[str]:
+    return ["healthy"] + [f"M{i}" for i in range(1, n_classes)]
+
+
+def confusion_figure(cm, path, title: str) -> None:
+    cm = np.asarray(cm, dtype=float)
+    rows = cm.sum(axis=1, keepdims=True)
+    norm = np.divide(cm, rows, out=np.zeros_like(cm), where=rows > 0)
+    names = class_names(len(cm))
+    fig, ax = plt.subplots(figsize=(5.2, 4.6), dpi=110)
+    im = ax.imshow(norm, vmin=0, vmax=1, cmap="Blues")
+    for i in range(len(cm)):
+        for j in range(len(cm)):
+            ax.text(j, i, f"{norm[i, j]:.2f}", ha="center", va="center", fontsize=7,
+                    color="white" if norm[i, j] > 0.5 else "black")
+    ax.set_xticks(range(len(cm)), names)
+    ax.set_yticks(range(len(cm)), names)
+    ax.set_xlabel("predicted")
+    ax.set_ylabel("actual")
+    ax.set_title(title)
+    fig.colorbar(im, ax=ax, fraction=0.046)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def noise_figure(curves: dict[str, list[dict]], path) -> None:
+    """Balanced accuracy against noise level (fraction of the signal's std), one line per model."""
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=110)
+    for name, pts in curves.items():
+        ax.plot([100 * p["level"] for p in pts], [p["balanced_accuracy"] for p in pts], marker="o", label=name)
+    ax.set_xlabel("noise level (% of the signal's std)")
+    ax.set_ylabel("balanced accuracy")
+    ax.set_ylim(0, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def loss_figure(history: list[dict], path) -> None:
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=110)
+    ax.plot([h["epoch"] for h in history], [h["train_loss"] for h in history], label="train")
+    ax.plot([h["epoch"] for h in history], [h["val_loss"] for h in history], label="validation")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("next-step MSE (normalised)")
+    ax.set_yscale("log")
+    ax.legend()
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)

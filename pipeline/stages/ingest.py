@@ -1,0 +1,44 @@
+"""DVC stage ``ingest``: data/raw/sim + data/raw/real -> data/interim/flights{,_meta}.parquet."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from pipeline.errors import HexfdiError
+from pipeline.ingest import ingest_folder, tidy_meta
+from pipeline.io import stage_timer, write_json
+from pipeline.params import block, load_params
+from pipeline.sources.table import concat
+
+TABLE = "data/interim/flights.parquet"
+META = "data/interim/flights_meta.parquet"
+REPORT = "reports/ingest.json"
+
+
+def main() -> int:
+    p = block(load_params(), "ingest")
+    with stage_timer("ingest"):
+        res = concat([ingest_folder(p.get("sim_dir", "data/raw/sim"), p),
+                      ingest_folder(p.get("real_dir", "data/raw/real"), p)])
+        for q in res.quarantine:
+            print(f"ingest: quarantined {q['file']}: {q['reason']}", file=sys.stderr)
+        if len(res.meta) == 0:
+            raise HexfdiError("ingest: no flight could be read from the raw folders")
+        meta = tidy_meta(res.meta)
+        Path(TABLE).parent.mkdir(parents=True, exist_ok=True)
+        res.table.sort_values(["flight_id", "t"], kind="stable").reset_index(drop=True).to_parquet(TABLE, index=False)
+        meta.to_parquet(META, index=False)
+        write_json(REPORT, {"flights": len(meta), "rows": len(res.table),
+                            "by_source": meta["source"].value_counts().sort_index().to_dict(),
+                            "quarantine": res.quarantine, "warnings": res.warnings})
+        print(f"ingest: {len(meta)} flights, {len(res.table)} rows, {len(res.quarantine)} quarantined", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    try:
+        sys.exit(main())
+    except HexfdiError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        sys.exit(1)

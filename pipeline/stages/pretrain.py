@@ -1,0 +1,41 @@
+"""DVC stage ``pretrain``: the state-forecasting LSTM on next-step MSE, early-stopped."""
+
+from __future__ import annotations
+
+import csv
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.io import stage_timer, write_json
+from pipeline.models.lstm import LstmForecaster
+from pipeline.params import block, load_params
+
+TRAIN, OUT = "data/processed/train_aug.npz", "models/forecaster"
+METRICS, PLOT = "reports/pretrain.json", "reports/plots/pretrain_loss.csv"
+
+
+def main() -> int:
+    p = block(load_params(), "pretrain")
+    with stage_timer("pretrain"):
+        d = np.load(TRAIN)
+        m = d["has_next"]
+        model = LstmForecaster(**p).fit(d["X"][m], d["X_next"][m], groups=d["flight"][m])
+        model.save(OUT)
+        h = model.history_
+        Path(PLOT).parent.mkdir(parents=True, exist_ok=True)
+        with open(PLOT, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=["epoch", "train_loss", "val_loss"], lineterminator="\n")
+            w.writeheader()
+            for row in h:
+                w.writerow({k: row[k] for k in ("epoch", "train_loss", "val_loss")})
+        write_json(METRICS, {"epochs": len(h), "best_val_loss": model.best_val_loss_,
+                             "final_train_loss": h[-1]["train_loss"], "n_parameters": model.n_parameters(),
+                             "train_sequences": int(m.sum())})
+        print(f"pretrain: {len(h)} epochs, best val MSE {model.best_val_loss_:.5f}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,66 @@
+"""DVC stage ``track``: log the pipeline result to MLflow and gate the champion alias."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from pipeline.io import read_json, stage_timer, write_json
+from pipeline.params import block, load_params, repo_root
+from pipeline.tracking import track_run
+from pipeline.windowing import make_windows
+
+OUT = "reports/mlflow.json"
+PIP_REQUIREMENTS = ["numpy", "pandas", "scikit-learn", "torch", "joblib", "mlflow", "hexfdi"]
+
+
+def _raw_test(L: int):
+    table = pd.read_parquet("data/interim/valid.parquet")
+    splits = pd.read_csv("data/processed/splits.csv")
+    ids = splits.loc[splits["split"] == "test", "flight_id"].astype(str).tolist()
+    w = make_windows(table, ids, L - 1)
+    keep = w.y >= 0
+    return w.X[keep], w.y[keep]
+
+
+def main() -> int:
+    params = load_params()
+    p = block(params, "track")
+    root = repo_root()
+    with stage_timer("track"):
+        import mlflow
+
+        from pipeline.models.pyfunc import DetectorPyfunc
+
+        name = p.get("model_name", "hexfdi-detector")
+
+        def log_detector():
+            return mlflow.pyfunc.log_model(
+                name="detector", python_model=DetectorPyfunc(), registered_model_name=name,
+                artifacts={"forecaster": "models/forecaster", "detector": "models/detector",
+                           "norm": "data/processed/norm.json"},
+                pip_requirements=PIP_REQUIREMENTS)
+
+        history = read_json("models/forecaster/forecaster.json")["history"]
+        noise = read_json("reports/noise.json")
+        curves = {"pretrain.train_loss": [(h["epoch"], h["train_loss"]) for h in history],
+                  "pretrain.val_loss": [(h["epoch"], h["val_loss"]) for h in history]}
+        for model, pts in noise.items():
+            curves[f"noise.{model}.balanced_accuracy"] = [(i, pt["balanced_accuracy"]) for i, pt in enumerate(pts)]
+        metrics = {"eval": read_json("reports/metrics.json"), "pretrain": read_json("reports/pretrain.json")}
+        n_classes = int(np.load("data/processed/windows.npz")["n_classes"])
+        res = track_run(root=root, params=params, metrics=metrics, curves=curves, reports_dir="reports",
+                        log_detector=log_detector, raw_test=_raw_test, n_classes=n_classes,
+                        experiment=p.get("experiment", "hexfdi"), model_name=name,
+                        alias=p.get("champion_alias", "champion"))
+        write_json(OUT, res)
+        print(f"track: run {res['run_id']}, {name} v{res['model_version']}, champion v{res['champion_version']} "
+              f"({res['reason']})", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,44 @@
+"""DVC stage ``window``: split by flight, cut windows of P+1 steps, normalise (train-fitted)."""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import pandas as pd
+
+from pipeline.io import save_npz, stage_timer, write_json
+from pipeline.params import block, load_params
+from pipeline.windowing import Normalizer, make_windows, normalize_windows, split_flights
+
+TABLE, META = "data/interim/valid.parquet", "data/interim/valid_meta.parquet"
+WINDOWS, NORM, SPLITS = "data/processed/windows.npz", "data/processed/norm.json", "data/processed/splits.csv"
+
+
+def main() -> int:
+    p = block(load_params(), "window")
+    P = int(p.get("P", 3))
+    with stage_timer("window"):
+        table, meta = pd.read_parquet(TABLE), pd.read_parquet(META)
+        splits = split_flights(meta, float(p.get("test_fraction", 0.3)), int(p.get("seed", 0)))
+        ids = {s: sorted(f for f, v in splits.items() if v == s) for s in ("train", "test", "unlabelled")}
+        raw = {s: make_windows(table, ids[s], P) for s in ids}
+        if len(raw["train"]) == 0:
+            raise SystemExit("window: no training windows (too few labelled flights?)")
+        norm = Normalizer.fit(raw["train"].X)
+        arrays = {}
+        for s, w in raw.items():
+            arrays.update(normalize_windows(w, norm).to_npz_dict(s))
+        n_motors = int(np.nanmax(pd.to_numeric(meta["n_motors"], errors="coerce"))) if len(meta) else 0
+        arrays["n_classes"] = np.array(n_motors + 1)
+        arrays["P"] = np.array(P)
+        save_npz(WINDOWS, **arrays)
+        write_json(NORM, {**norm.to_dict(), "P": P, "n_classes": n_motors + 1,
+                          "airframe": sorted(set(meta["airframe"].astype(str)))})
+        pd.DataFrame(sorted(splits.items()), columns=["flight_id", "split"]).to_csv(SPLITS, index=False)
+        print("window: " + ", ".join(f"{s} {len(ids[s])} flights / {len(raw[s])} windows" for s in ids), file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

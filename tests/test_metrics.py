@@ -1,0 +1,55 @@
+"""Metrics against hand-computed values."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline.metrics import (balanced_accuracy, classification_metrics, confusion_matrix, detection_delays,
+                              false_alarms, per_class_accuracy)
+
+
+def test_confusion_and_balanced_accuracy_by_hand():
+    y = np.array([0, 0, 0, 0, 1, 1, 2, 2])
+    p = np.array([0, 0, 0, 1, 1, 2, 2, 2])
+    cm = confusion_matrix(y, p, 3)
+    assert cm.tolist() == [[3, 1, 0], [0, 1, 1], [0, 0, 2]]
+    assert per_class_accuracy(cm) == [0.75, 0.5, 1.0]
+    assert balanced_accuracy(cm) == pytest.approx((0.75 + 0.5 + 1.0) / 3)
+    assert per_class_accuracy(confusion_matrix(y, p, 4))[3] is None  # absent class is not averaged
+    assert balanced_accuracy(confusion_matrix(y, p, 4)) == pytest.approx(0.75)
+
+
+def test_detection_delay_counts_steps_from_onset_to_first_right_window():
+    # flight a: onset at step 10, wrong motor at 10-11, right from 13 -> delay 3
+    steps = np.arange(5, 20)
+    ya = np.where(steps >= 10, 4, 0)
+    pa = np.where(steps >= 13, 4, np.where(steps >= 10, 2, 0))
+    # flight b: never detected
+    yb = np.where(steps >= 8, 1, 0)
+    pb = np.zeros_like(yb)
+    y = np.concatenate([ya, yb]); p = np.concatenate([pa, pb])
+    fl = np.array(["a"] * 15 + ["b"] * 15); st = np.concatenate([steps, steps])
+    d = {x["flight_id"]: x for x in detection_delays(y, p, fl, st)}
+    assert d["a"]["delay_steps"] == 3 and d["a"]["motor"] == 4 and d["a"]["onset_step"] == 10
+    assert d["b"]["delay_steps"] is None
+    m = classification_metrics(y, p, fl, st, 7)
+    assert m["detection_delay_steps_median"] == 3
+    assert m["detection_delay_steps_per_motor"]["4"]["median"] == 3
+    assert m["missed_flights"] == 1 and m["faulty_flights"] == 2
+
+
+def test_false_alarms_count_events_per_healthy_hour():
+    # 180000 healthy windows = 1 hour at 50 Hz; two alarm runs -> 2 alarms per hour
+    n = 180000
+    y = np.zeros(n, int)
+    p = np.zeros(n, int)
+    p[100:110] = 3  # one event of 10 windows
+    p[5000] = 1  # a second event
+    fa = false_alarms(y, p, np.array(["h"] * n), np.arange(n))
+    assert fa["false_alarm_events"] == 2
+    assert fa["false_alarms_per_hour"] == pytest.approx(2.0)
+    # pre-onset parts of faulty flights count as healthy time; post-onset predictions do not alarm
+    y2 = np.array([0, 0, 0, 5, 5]); p2 = np.array([0, 2, 0, 5, 5])
+    fa2 = false_alarms(y2, p2, np.array(["f"] * 5), np.arange(5))
+    assert fa2["false_alarm_events"] == 1 and fa2["healthy_hours"] == pytest.approx(3 / 50 / 3600)
