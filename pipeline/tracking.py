@@ -22,8 +22,29 @@ os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
 os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
 
 
+def store_root(root: str | os.PathLike) -> Path:
+    """The repository that owns the MLflow store. ``dvc exp run --temp/--queue`` runs a stage in a
+    copy under ``<repo>/.dvc/tmp/exps/...``; its runs belong to ``<repo>``, not to the copy."""
+    r = Path(root).resolve()
+    parts = r.parts
+    for i in range(len(parts) - 3):
+        if parts[i:i + 3] == (".dvc", "tmp", "exps"):
+            return Path(*parts[:i])
+    return r
+
+
 def tracking_uri(root: str | os.PathLike) -> str:
-    return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{Path(root).resolve() / 'mlflow.db'}"
+    return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{store_root(root) / 'mlflow.db'}"
+
+
+def ensure_experiment(name: str, root: str | os.PathLike) -> None:
+    """Create the experiment if needed; with the default sqlite store its artifacts go to the
+    absolute ``<repo>/mlartifacts`` (not to a path relative to a temporary working copy)."""
+    import mlflow
+
+    if mlflow.get_experiment_by_name(name) is None:
+        loc = None if os.environ.get("MLFLOW_TRACKING_URI") else (store_root(root) / "mlartifacts").as_uri()
+        mlflow.create_experiment(name, artifact_location=loc)
 
 
 def flatten(d: Mapping[str, Any], prefix: str = "", sep: str = ".") -> dict[str, Any]:
@@ -95,6 +116,7 @@ def track_run(*, root: str | os.PathLike, params: Mapping[str, Any], metrics: Ma
     uri = tracking_uri(root)
     mlflow.set_tracking_uri(uri)
     mlflow.set_registry_uri(uri)
+    ensure_experiment(experiment, root)
     mlflow.set_experiment(experiment)
     client = MlflowClient()
     tags = {"git_commit": git_commit(root), "dvc_lock_sha256": file_sha256(Path(root) / "dvc.lock"),

@@ -5,8 +5,12 @@ over the whole table, so that ~44k rows take seconds, not one run per flight. Pr
 belong to a flight (time step to the previous row of the same flight, the flight's label
 sequence, its fault onset) are first turned into per-row derived columns; GE's ``COMPLETE``
 result format then gives the indices of the failing rows, which are mapped back to
-``flight_id``. Properties of a whole flight (it has rows, one metadata row, a minimum duration)
-are checked by a second, tiny GE run on a frame with one row per flight.
+``flight_id``. "Previous row" means the previous row of the same flight in table order. A derived
+value that applies to one row only (the onset error on a flight's first faulty row) is NaN on
+the others, which GE's column-map expectations leave out. Properties of a whole flight (it has
+rows, one metadata row, a minimum duration) are checked by a second, tiny GE run on a frame with
+one row per flight. Table-level failures (columns, dtypes, rows without a flight_id) fail every
+flight.
 
 Every check is a real GE expectation run by GE on the data:
 
@@ -207,7 +211,7 @@ def _meta_lookup(meta: pd.DataFrame, column: str) -> dict[str, Any]:
     m = meta[meta["flight_id"].notna()].drop_duplicates("flight_id", keep="first")
     vals = m[column]
     if column != "file":
-        vals = pd.to_numeric(vals, errors="coerce")
+        vals = pd.to_numeric(vals, errors="coerce").astype("float64")  # nullable Int64 NA -> NaN
     return dict(zip(m["flight_id"].astype(str), vals.tolist()))
 
 
@@ -216,8 +220,9 @@ class _Check:
     name: str
     level: str           # "table" | "rows" | "flights"
     column: str | None   # the contract column it concerns
-    describe: str        # what a failure means, for the reason text
+    describe: str        # what a failure means, for the reason text ({v}: the value, flights)
     value_col: str | None = None  # the (derived) column whose value to quote
+    value_name: str = ""          # how to name that value in the reason ("dt", "label", ...)
 
 
 # ----------------------------------------------------------------------------------------- derived
@@ -254,7 +259,6 @@ def _derive(table: pd.DataFrame, meta: pd.DataFrame, cfg: ValidationConfig
 
     t = pd.to_numeric(rows["t"], errors="coerce").to_numpy(dtype=float) if "t" in cols else None
     lab = pd.to_numeric(rows["label"], errors="coerce").to_numpy(dtype=float) if "label" in cols else None
-    gkey = pd.Series(codes)
     t_min = t_max = None
 
     if t is not None and n_codes:
@@ -332,7 +336,7 @@ def _checks(rows: pd.DataFrame, cfg: ValidationConfig, table_columns: list[str])
     tol = cfg.grid_tolerance_s
     lim = cfg.rate_limit_rad_s
     present = set(table_columns)
-    derived = [c for c in rows.columns if str(c).startswith(_DERIVED_PREFIX)]
+    derived = [str(c) for c in rows.columns if str(c) not in present]  # added by _derive
     exps: list = []
     checks: list[_Check] = []
 
@@ -350,56 +354,60 @@ def _checks(rows: pd.DataFrame, cfg: ValidationConfig, table_columns: list[str])
     for c in TABLE_COLUMNS:
         if c in present:
             add(gxe.ExpectColumnValuesToNotBeNull,
-                _Check(f"not_null:{c}", "rows", c, f"null/NaN {c}", c), column=c)
+                _Check(f"not_null:{c}", "rows", c, f"null/NaN {c}", c, c), column=c)
     if _d("dt_s") in rows:
         add(gxe.ExpectColumnValuesToBeBetween,
-            _Check("t_increasing", "rows", "t", "t not strictly increasing (dt <= 0 s)", _d("dt_s")),
+            _Check("t_increasing", "rows", "t", "t not strictly increasing (dt <= 0 s)", _d("dt_s"), "dt"),
             column=_d("dt_s"), min_value=0.0, strict_min=True)
         add(gxe.ExpectColumnValuesToBeBetween,
-            _Check("t_step", "rows", "t", f"t step not {step:g} +- {tol:g} s ({cfg.sample_rate_hz:g} Hz)", _d("dt_s")),
+            _Check("t_step", "rows", "t", f"t step not {step:g} +- {tol:g} s ({cfg.sample_rate_hz:g} Hz)",
+                   _d("dt_s"), "dt"),
             column=_d("dt_s"), min_value=step - tol, max_value=step + tol)
         add(gxe.ExpectColumnValuesToBeBetween,
             _Check("t_grid", "rows", "t", f"t off the grid t0 + k/{cfg.sample_rate_hz:g} Hz by more than {tol:g} s",
-                   _d("grid_offset_s")),
+                   _d("grid_offset_s"), "offset"),
             column=_d("grid_offset_s"), min_value=-tol, max_value=tol)
     for c in SIGNALS:
         if c in present:
             add(gxe.ExpectColumnValuesToBeBetween,
-                _Check(f"range:{c}", "rows", c, f"{c} beyond +-{lim:g} rad/s", c),
+                _Check(f"range:{c}", "rows", c, f"{c} beyond +-{lim:g} rad/s", c, c),
                 column=c, min_value=-lim, max_value=lim)
     if "label" in present:
         add(gxe.ExpectColumnValuesToBeInSet,
-            _Check("label_values", "rows", "label", f"label not in {{-1, 0..{MAX_MOTORS}}}", "label"),
+            _Check("label_values", "rows", "label", f"label not in {{-1, 0..{MAX_MOTORS}}}", "label", "label"),
             column="label", value_set=list(range(-1, MAX_MOTORS + 1)))
     if _d("n_motors") in rows:
         add(gxe.ExpectColumnPairValuesAToBeGreaterThanB,
-            _Check("label_n_motors", "rows", "label", "label above the flight's n_motors", "label"),
+            _Check("label_n_motors", "rows", "label", "label above the flight's n_motors", "label", "label"),
             column_A=_d("n_motors"), column_B="label", or_equal=True, ignore_row_if="either_value_is_missing")
         add(gxe.ExpectColumnValuesToBeInSet,
             _Check("label_unknown_mix", "rows", "label", "label -1 (unknown) in a flight that has known labels",
-                   "label"),
+                   "label", "label"),
             column=_d("unknown_in_labelled"), value_set=[False])
         add(gxe.ExpectColumnValuesToBeInSet,
             _Check("label_sequence", "rows", "label",
-                   "label changes after a fault (must stay 0 until onset, then one motor for good)", "label"),
+                   "label changes after a fault (must stay 0 until onset, then one motor for good)",
+                   "label", "label"),
             column=_d("label_sequence_ok"), value_set=[True])
         add(gxe.ExpectColumnValuesToBeInSet,
-            _Check("label_fault_motor", "rows", "label", "label names a motor other than meta fault_motor", "label"),
+            _Check("label_fault_motor", "rows", "label", "label names a motor other than meta fault_motor",
+                   "label", "label"),
             column=_d("fault_motor_ok"), value_set=[True])
     if _d("onset_error_s") in rows:
         add(gxe.ExpectColumnValuesToBeBetween,
             _Check("fault_onset", "rows", "label",
-                   f"first faulty row not within one step ({step:g} s) of meta fault_onset_s; error (s)",
-                   _d("onset_error_s")),
+                   f"first faulty row not within one step ({step:g} s) of meta fault_onset_s",
+                   _d("onset_error_s"), "t_first_faulty - onset"),
             column=_d("onset_error_s"), min_value=-(step + tol), max_value=step + tol)
+    if "flight_id" in present:  # without the column no row belongs to a flight (table_columns says so)
+        add(gxe.ExpectColumnValuesToBeBetween,
+            _Check("flight_rows", "flights", None, "flight has no rows in the table", _d("n_rows")),
+            batch="flights", column=_d("n_rows"), min_value=1)
     add(gxe.ExpectColumnValuesToBeBetween,
-        _Check("flight_rows", "flights", None, "flight has no rows in the table", _d("n_rows")),
-        batch="flights", column=_d("n_rows"), min_value=1)
-    add(gxe.ExpectColumnValuesToBeBetween,
-        _Check("flight_meta", "flights", None, "flight needs exactly one metadata row; found", _d("n_meta_rows")),
+        _Check("flight_meta", "flights", None, "flight has {v} metadata rows (needs exactly 1)", _d("n_meta_rows")),
         batch="flights", column=_d("n_meta_rows"), min_value=1, max_value=1)
     add(gxe.ExpectColumnValuesToBeBetween,
-        _Check("flight_duration", "flights", "t", f"flight shorter than {cfg.min_duration_s:g} s; duration (s)",
+        _Check("flight_duration", "flights", "t", "duration (t_max - t_min) {v} s < %g s" % cfg.min_duration_s,
                _d("duration_s")),
         batch="flights", column=_d("duration_s"), min_value=cfg.min_duration_s)
     return exps, checks
@@ -511,7 +519,7 @@ def validate_flights(table: pd.DataFrame, meta: pd.DataFrame, cfg: ValidationCon
         if check.level == "flights":
             vals = flights[check.value_col].to_numpy()
             for i in np.sort(idx):
-                per_flight[flight_ids[i]].append(failure(check, f"{check.describe} {_fmt(vals[i])}"))
+                per_flight[flight_ids[i]].append(failure(check, check.describe.format(v=_fmt(vals[i]))))
             continue
         idx = np.sort(idx)
         vals = rows[check.value_col].to_numpy() if check.value_col in rows.columns else None
@@ -526,9 +534,9 @@ def validate_flights(table: pd.DataFrame, meta: pd.DataFrame, cfg: ValidationCon
         for group in np.split(idx, bounds) if len(idx) else []:
             fid = code_ids[codes[group[0]]]
             ex = group[:3]
-            eg = ", ".join((f"{_fmt(vals[p])} at t={_fmt(t[p])} s" if t is not None else _fmt(vals[p]))
-                           if vals is not None else f"row {p}" for p in ex)
-            reason = f"{len(group)} rows: {check.describe} (e.g. {eg})"
+            eg = ", ".join((f"{check.value_name}={_fmt(vals[p])}" if vals is not None else f"row {p}")
+                           + (f" at t={_fmt(t[p])} s" if t is not None else "") for p in ex)
+            reason = f"{len(group)} row{'s' if len(group) != 1 else ''}: {check.describe} (e.g. {eg})"
             per_flight[fid].append(failure(check, reason, group))
 
     files = _meta_lookup(meta, "file")

@@ -77,8 +77,10 @@ class LstmForecaster:
 
     # ------------------------------------------------------------------ training
     def fit(self, X: np.ndarray, X_next: np.ndarray, groups: np.ndarray | None = None,
-            progress: bool | None = None) -> "LstmForecaster":
-        """Train on windows X (n, L, 6) with next steps X_next (n, 6); ``groups`` (n,) flight ids."""
+            progress: bool | None = None, on_epoch=None) -> "LstmForecaster":
+        """Train on windows X (n, L, 6) with next steps X_next (n, 6); ``groups`` (n,) flight ids.
+
+        ``on_epoch(record)`` is called after each epoch with its history record."""
         X = np.asarray(X, dtype=np.float32)
         X_next = np.asarray(X_next, dtype=np.float32)
         if X.ndim != 3 or X_next.shape != (X.shape[0], X.shape[2]):
@@ -121,6 +123,8 @@ class LstmForecaster:
             self.history_.append({"epoch": epoch + 1, "train_loss": train_loss, "val_loss": val_loss,
                                   "seconds": time.perf_counter() - t0})
             bar.set_postfix(train=f"{train_loss:.4f}", val=f"{val_loss:.4f}")
+            if on_epoch is not None:
+                on_epoch(self.history_[-1])
             if val_loss < best - self.min_delta:
                 best, bad = val_loss, 0
                 best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import sys
-import time
 
 import numpy as np
 
 from pipeline.augment import sample_weights
+from pipeline.cost import measure
 from pipeline.io import read_json, stage_timer, write_json
 from pipeline.models.hybrid import LstmForestDetector
 from pipeline.models.lstm import LstmForecaster
@@ -22,11 +22,11 @@ def main() -> int:
     with stage_timer("fit"):
         d = np.load(TRAIN)
         w = sample_weights(d["y"], read_json(WEIGHTS)["weights"])
-        t0 = time.perf_counter()
-        det = LstmForestDetector(LstmForecaster.load(FORECASTER), **p).fit(d["X"], d["y"], sample_weight=w)
+        det = LstmForestDetector(LstmForecaster.load(FORECASTER), **p)
+        _, cost = measure(lambda: det.fit(d["X"], d["y"], sample_weight=w))
         det.save(OUT)
-        write_json(REPORT, {"fit_seconds": time.perf_counter() - t0, "train_windows": int(len(d["y"])),
-                            "classes": det.classes_.tolist()})
+        write_json(REPORT, {"fit_seconds": cost.seconds, "fit_peak_rss_increase_mb": cost.peak_rss_increase_mb,
+                            "train_windows": int(len(d["y"])), "classes": det.classes_.tolist()})
     return 0
 
 

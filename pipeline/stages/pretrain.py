@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.cost import measure
 from pipeline.io import stage_timer, write_json
 from pipeline.models.lstm import LstmForecaster
 from pipeline.params import block, load_params
@@ -21,7 +22,10 @@ def main() -> int:
     with stage_timer("pretrain"):
         d = np.load(TRAIN)
         m = d["has_next"]
-        model = LstmForecaster(**p).fit(d["X"][m], d["X_next"][m], groups=d["flight"][m])
+        log = lambda r: print(f"pretrain: epoch {r['epoch']} train MSE {r['train_loss']:.5f} "
+                              f"val MSE {r['val_loss']:.5f} ({r['seconds']:.1f} s)", file=sys.stderr)
+        model = LstmForecaster(**p)
+        _, cost = measure(lambda: model.fit(d["X"][m], d["X_next"][m], groups=d["flight"][m], on_epoch=log))
         model.save(OUT)
         h = model.history_
         Path(PLOT).parent.mkdir(parents=True, exist_ok=True)
@@ -32,7 +36,8 @@ def main() -> int:
                 w.writerow({k: row[k] for k in ("epoch", "train_loss", "val_loss")})
         write_json(METRICS, {"epochs": len(h), "best_val_loss": model.best_val_loss_,
                              "final_train_loss": h[-1]["train_loss"], "n_parameters": model.n_parameters(),
-                             "train_sequences": int(m.sum())})
+                             "train_sequences": int(m.sum()), "seconds": cost.seconds,
+                             "peak_rss_increase_mb": cost.peak_rss_increase_mb})
         print(f"pretrain: {len(h)} epochs, best val MSE {model.best_val_loss_:.5f}", file=sys.stderr)
     return 0
 
