@@ -49,6 +49,13 @@ Per segment, a faulty flight whose onset comes after the segment's last step is 
 segment (fault_motor 0, onset NaN); a segment that starts after the onset is labelled with the
 motor on every row.
 
+Metadata per segment: META_COLUMNS plus label_source (labels.csv / log / none), px4_version
+(decoded ``ver_sw_release``, e.g. ``v1.16.1-rc``, else the ``ver_sw`` hash), sys_autostart,
+mav_type, rates_topic, t_start_s / t_end_s (first and last grid time), duration_s (t_end_s -
+t_start_s) and log_duration_s (log start to the last sample of the topics this reader loads,
+:data:`TOPICS`; within a few ms of ``ulog_info``'s figure). airframe is ``px4_<SYS_AUTOSTART>``;
+n_motors is CA_ROTOR_COUNT, else 4 / 6 / 8 from MAV_TYPE 2 / 13 / 14, else NaN.
+
 Files that cannot be used raise :class:`~pipeline.errors.InputFileError` from :func:`read_ulog`
 and become quarantine entries in :func:`read_ulog_paths`. Damage that pyulog recovers from
 (``file_corruption``, a file that ends inside a message) is reported as a warning when data
@@ -272,7 +279,8 @@ def injection_from_commands(cmd: Mapping[str, np.ndarray] | None, start_us: int)
                 else:
                     current = Injection(current.motor, current.onset_s, current.severity, restored_s=when)
         else:
-            notes.append(f"failure injection type {ftype} on motor {inst} at t={when:.3f} s is not a motor stop: ignored")
+            notes.append(f"failure injection type {ftype} on motor {inst} at t={when:.3f} s is not a motor stop: "
+                         "ignored")
     return current, notes
 
 
@@ -411,7 +419,8 @@ def _px4_version(info: Mapping) -> str:
     if isinstance(rel, (int, np.integer)) and int(rel) > 0:
         rel = int(rel)
         kind = rel & 0xFF
-        suffix = "" if kind == 255 else "-rc" if kind >= 192 else "-beta" if kind >= 128 else "-alpha" if kind >= 64 else "-dev"
+        suffix = ("" if kind == 255 else "-rc" if kind >= 192 else "-beta" if kind >= 128
+                  else "-alpha" if kind >= 64 else "-dev")
         return f"v{(rel >> 24) & 0xFF}.{(rel >> 16) & 0xFF}.{(rel >> 8) & 0xFF}{suffix}"
     sw = info.get("ver_sw")
     return str(sw) if sw else ""
@@ -434,9 +443,19 @@ def read_ulog(path: str | os.PathLike, cfg: UlogConfig | None = None,
     Warnings are ``{"file", "warning"}`` dicts. Raises :class:`InputFileError` (path, reason) when
     the file cannot be used.
     """
-    cfg = cfg or UlogConfig()
     p = Path(path)
     ulog, damage = _load(p)
+    return flights_from_ulog(ulog, p, cfg, label_row, damage)
+
+
+def flights_from_ulog(ulog, path: str | os.PathLike, cfg: UlogConfig | None = None, label_row: Mapping | None = None,
+                      damage: Iterable[str] = ()) -> tuple[pd.DataFrame, pd.DataFrame, list[dict]]:
+    """The work of :func:`read_ulog` on an already parsed ``pyulog.ULog`` (loaded with at least
+    :data:`TOPICS`): tests can edit its datasets in memory first. ``path`` names the flights (its
+    stem) and the errors; ``damage`` lists parse problems to report."""
+    cfg = cfg or UlogConfig()
+    p = Path(path)
+    damage = list(damage)
     notes: list[str] = list(damage)
 
     def fail(reason: str):
@@ -548,7 +567,8 @@ def read_ulog(path: str | os.PathLike, cfg: UlogConfig | None = None,
             fail(f"labels.csv names motor {fm}: more than the label column can hold")
         if fm > 0 and not np.isfinite(n_motors):
             notes.append(f"motor count unknown (no CA_ROTOR_COUNT, MAV_TYPE {mav_type}): motor {fm} not checked")
-        onset, severity, source = _num(label_row.get("fault_onset_s")), _num(label_row.get("fault_severity")), "labels.csv"
+        onset, severity = _num(label_row.get("fault_onset_s")), _num(label_row.get("fault_severity"))
+        source = "labels.csv"
         if fm > 0 and not np.isfinite(onset):
             notes.append(f"labels.csv gives motor {fm} without fault_onset_s: labels unknown")
         if inj is not None and inj.motor != fm:
@@ -565,7 +585,8 @@ def read_ulog(path: str | os.PathLike, cfg: UlogConfig | None = None,
         fault_motor = onset = severity = float("nan")
         source = "none"
     elif inj is not None:
-        fault_motor, onset, severity, source, restored = float(inj.motor), inj.onset_s, inj.severity, "log", inj.restored_s
+        fault_motor, onset, severity, restored = float(inj.motor), inj.onset_s, inj.severity, inj.restored_s
+        source = "log"
         if inj.motor > 127:
             fail(f"failure injection names motor {inj.motor}")
         if restored is not None:
@@ -574,6 +595,11 @@ def read_ulog(path: str | os.PathLike, cfg: UlogConfig | None = None,
     else:
         fault_motor = onset = severity = float("nan")
         source = "none"
+
+    last_t = k[kept_runs[-1][-1]] / rate
+    if np.isfinite(fault_motor) and fault_motor > 0 and np.isfinite(onset) and onset > last_t:
+        notes.append(f"fault onset t={onset:.3f} s ({source}) is after the last kept step t={last_t:.2f} s: "
+                     "every segment is labelled healthy")
 
     # rows and metadata per segment
     stem = p.stem
@@ -600,7 +626,7 @@ def read_ulog(path: str | os.PathLike, cfg: UlogConfig | None = None,
             "sys_autostart": float(autostart) if autostart is not None else float("nan"),
             "mav_type": float(mav_type) if mav_type is not None else float("nan"),
             "rates_topic": rates_topic, "t_start_s": float(t[0]), "t_end_s": float(t[-1]),
-            "duration_s": float(t[-1] - t[0]), "log_duration_s": log_duration,
+            "duration_s": (k[r[-1]] - k[r[0]]) / rate, "log_duration_s": log_duration,
         })
     table = as_table(pd.concat(tables, ignore_index=True))
     meta = pd.DataFrame(metas, columns=META_COLUMNS + META_EXTRA)
@@ -611,13 +637,16 @@ def read_ulog(path: str | os.PathLike, cfg: UlogConfig | None = None,
 # many logs
 
 
+ULOG_SUFFIXES = (".ulg", ".ulog")
+
+
 def _is_ulog_name(p: Path) -> bool:
-    return p.suffix.lower() == ".ulg"
+    return p.suffix.lower() in ULOG_SUFFIXES
 
 
 def read_ulog_paths(paths: Iterable[str | os.PathLike], cfg: UlogConfig | None = None,
                     labels: pd.DataFrame | None = None, progress: bool | None = None) -> IngestResult:
-    """Read log files and folders (a folder: every ``*.ulg`` in it, not recursive).
+    """Read log files and folders (a folder: every ``*.ulg`` / ``*.ulog`` in it, not recursive).
 
     labels: a labels.csv frame (:func:`read_labels`) matched on the file name; when None, each
     log's folder's own labels.csv is used when there is one. Never raises for bad input: files
@@ -656,12 +685,12 @@ def read_ulog_paths(paths: Iterable[str | os.PathLike], cfg: UlogConfig | None =
         if p.is_dir():
             found = sorted(q for q in p.iterdir() if q.is_file() and _is_ulog_name(q))
             if not found:
-                warnings.append({"file": str(p), "warning": "no .ulg files in this folder"})
+                warnings.append({"file": str(p), "warning": "no .ulg log files in this folder"})
             if given is None:
                 rows = labels_beside(p)
-                names = {q.name for q in found}
+                names = {q.name for q in found} | {q.stem for q in found}
                 for name in rows:
-                    if _is_ulog_name(Path(name)) and name not in names and Path(name).stem not in {q.stem for q in found}:
+                    if _is_ulog_name(Path(name)) and name not in names:
                         warnings.append({"file": str(p / LABELS), "warning": f"row for {name} matches no log here"})
         elif p.exists():
             found = [p]
