@@ -14,14 +14,53 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     from pipeline.sim.dataset import simulate_dataset, write_dataset
 
     params = load_params(args.params)
-    if args.format != "csv":
-        raise HexfdiError(f"--format {args.format}: only csv is implemented so far")
-    results = simulate_dataset(block(params, "simulate"), block(params, "airframes"), flights=args.flights,
+    sim = block(params, "simulate")
+    args.format = args.format or sim.get("format", "csv")
+    if args.format not in ("csv", "ulog"):
+        raise HexfdiError(f"simulate.format must be csv or ulog, got {args.format!r}")
+    results = simulate_dataset(sim, block(params, "airframes"), flights=args.flights,
                                seed=args.seed, airframe=args.airframe, fault_motor=args.fault_motor,
                                severity=args.severity)
-    manifest = write_dataset(results, args.out, overwrite=args.force)
+    if args.format == "ulog":
+        from pipeline.sim.ulog_writer import write_dataset_ulog
+
+        manifest = write_dataset_ulog(results, args.out, overwrite=args.force)
+    else:
+        manifest = write_dataset(results, args.out, overwrite=args.force)
     counts = manifest["fault_motor"].value_counts().sort_index().to_dict()
     print(f"wrote {len(manifest)} flights to {args.out} (flights per fault motor, 0 = healthy: {counts})")
+    return 0
+
+
+def _cmd_ingest(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from pipeline.ingest import ingest_paths, tidy_meta
+    from pipeline.params import block, load_params
+    from pipeline.sources.csv_flights import read_labels
+
+    params = block(load_params(args.params), "ingest")
+    labels = None
+    if args.labels:
+        try:
+            labels = read_labels(args.labels)
+        except ValueError as exc:
+            raise HexfdiError(str(exc))
+    res = ingest_paths(args.paths, params, labels)
+    for q in res.quarantine:
+        print(f"quarantined {q['file']}: {q['reason']}", file=sys.stderr)
+    for w in res.warnings:
+        print(f"warning {w.get('file', '')}: {w.get('warning', w)}", file=sys.stderr)
+    if len(res.meta) == 0:
+        print("hexfdi ingest: no file could be ingested", file=sys.stderr)
+        return 1
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    res.table.sort_values(["flight_id", "t"], kind="stable").reset_index(drop=True).to_parquet(out, index=False)
+    meta_path = out.with_name(out.stem + "_meta.parquet")
+    tidy_meta(res.meta).to_parquet(meta_path, index=False)
+    print(f"ingested {len(res.meta)} flights ({len(res.table)} rows) -> {out}, metadata -> {meta_path}; "
+          f"{len(res.quarantine)} quarantined")
     return 0
 
 
@@ -37,10 +76,19 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--fault-motor", type=int, dest="fault_motor",
                    help="0 for healthy flights, I (1..N) for flights where motor I fails; needs --flights")
     s.add_argument("--severity", type=float, help="remaining thrust fraction of the failed motor (0 = stop)")
-    s.add_argument("--format", choices=["csv", "ulog"], default="csv")
+    s.add_argument("--format", choices=["csv", "ulog"], default=None,
+                   help="csv (default: simulate.format of params.yaml) or ulog (PX4 log with the fault as a "
+                        "failure-injection command, plus labels.csv)")
     s.add_argument("--params", help="params.yaml to read (default: the project's, or built-in defaults)")
     s.add_argument("--force", action="store_true", help="overwrite existing files in --out")
     s.set_defaults(func=_cmd_simulate)
+
+    i = sub.add_parser("ingest", help="read PX4 ULog / flight CSV files and folders into the flight table")
+    i.add_argument("--out", required=True, help="output Parquet file (metadata goes to <stem>_meta.parquet)")
+    i.add_argument("--labels", help="labels.csv (file,fault_motor,fault_onset_s[,fault_severity]) for all inputs")
+    i.add_argument("--params", help="params.yaml to read (ingest block; default: the project's)")
+    i.add_argument("paths", nargs="+", help=".ulg / .csv files or folders")
+    i.set_defaults(func=_cmd_ingest)
     return p
 
 

@@ -509,3 +509,23 @@ def test_onset_after_the_flight_is_reported():
     table, meta, warns = read_ulog(EVENTS, UlogConfig(), {"file": EVENTS.name, "fault_motor": 1, "fault_onset_s": 30.0})
     assert (table["label"] == 0).all() and (meta["fault_motor"] == 0).all()
     assert any("after the last kept step" in w["warning"] for w in warns)
+
+
+def test_cli_ingest_reports_quarantine_and_exit_codes(tmp_path, capsys):
+    """`hexfdi ingest`: one line per quarantined file; non-zero only when nothing was ingested."""
+    import pandas as pd
+
+    from pipeline.cli import main
+
+    good = DATA / "pyulog_sample_px4_events.ulg"
+    junk = tmp_path / "junk.ulg"
+    junk.write_text("not a log\n")
+    out = tmp_path / "out" / "flights.parquet"
+    assert main(["ingest", "--out", str(out), str(good), str(junk)]) == 0
+    err = capsys.readouterr().err
+    assert f"quarantined {junk}" in err
+    table = pd.read_parquet(out)
+    assert table["flight_id"].unique().tolist() == ["pyulog_sample_px4_events"]
+    assert (tmp_path / "out" / "flights_meta.parquet").exists()
+    assert main(["ingest", "--out", str(tmp_path / "none.parquet"), str(junk)]) == 1
+    assert not (tmp_path / "none.parquet").exists()

@@ -62,18 +62,26 @@ def write_dataset(results: list[FlightResult], out_dir: str | os.PathLike, overw
     Refuses to overwrite an existing manifest or flight file unless ``overwrite``.
     """
     out = Path(out_dir)
+    names = [f"{r.spec.flight_id}.csv" for r in results]
+    refuse_overwrite(out, [MANIFEST] + names, overwrite)
+    rows = []
+    for r, fname in zip(results, names):
+        r.frame().to_csv(out / fname, index=False, float_format=FLOAT_FORMAT, lineterminator="\n")
+        rows.append({**r.manifest_row(), "file": fname})
+    return write_manifest(rows, out)
+
+
+def refuse_overwrite(out: Path, names: list[str], overwrite: bool) -> None:
+    """Create ``out``; unless ``overwrite``, refuse when any of ``names`` already exists there."""
     out.mkdir(parents=True, exist_ok=True)
-    targets = [out / MANIFEST] + [out / f"{r.spec.flight_id}.csv" for r in results]
     if not overwrite:
-        clash = [str(p) for p in targets if p.exists()]
+        clash = [str(out / n) for n in names if (out / n).exists()]
         if clash:
             raise ParamError("out", f"{clash[0]} already exists ({len(clash)} files would be overwritten); "
                                     "choose another folder or pass --force")
-    rows = []
-    for r in results:
-        fname = f"{r.spec.flight_id}.csv"
-        r.frame().to_csv(out / fname, index=False, float_format=FLOAT_FORMAT, lineterminator="\n")
-        rows.append({**r.manifest_row(), "file": fname})
+
+
+def write_manifest(rows: list[dict], out: Path) -> pd.DataFrame:
     manifest = pd.DataFrame(rows)
     manifest.to_csv(out / MANIFEST, index=False, float_format=FLOAT_FORMAT, lineterminator="\n")
     return manifest

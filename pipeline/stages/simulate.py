@@ -14,8 +14,14 @@ OUT = "data/raw/sim"
 def main() -> int:
     params = load_params()
     t0 = time.perf_counter()
-    results = simulate_dataset(block(params, "simulate"), block(params, "airframes"))
-    manifest = write_dataset(results, OUT, overwrite=True)
+    sim = block(params, "simulate")
+    results = simulate_dataset(sim, block(params, "airframes"))
+    if sim.get("format", "csv") == "ulog":  # PX4 logs with the fault as a failure-injection command
+        from pipeline.sim.ulog_writer import write_dataset_ulog
+
+        manifest = write_dataset_ulog(results, OUT, overwrite=True)
+    else:
+        manifest = write_dataset(results, OUT, overwrite=True)
     dt = time.perf_counter() - t0
     print(f"simulate: {len(manifest)} flights ({manifest['fault_motor'].value_counts().sort_index().to_dict()}) "
           f"-> {OUT} in {dt:.1f} s", file=sys.stderr)
