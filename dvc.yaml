@@ -95,7 +95,7 @@ stages:
       - reports/plots/pretrain_loss.csv:
           cache: false
           x: epoch
-          y: [train_loss, val_loss]
+          y: val_loss
 
   fit:
     cmd: python -m pipeline.stages.fit
@@ -113,11 +113,37 @@ stages:
       - reports/fit.json:
           cache: false
 
+  baselines:
+    cmd: python -m pipeline.stages.baselines
+    deps:
+      - data/processed/train_aug.npz
+      - data/processed/windows.npz
+      - data/processed/noise_sweep.npz
+      - data/processed/norm.json
+      - reports/class_weights.json
+      - models/forecaster
+      - pipeline/models/baselines.py
+      - pipeline/cost.py
+      - pipeline/stages/baselines.py
+    params:
+      - baselines
+      - fit.seed
+      - simulate.airframe
+      - airframes
+    outs:
+      - models/baselines
+      - data/processed/baseline_predictions.npz
+      - reports/baselines.json:
+          cache: false
+
   evaluate:
     cmd: python -m pipeline.stages.evaluate
     deps:
       - data/processed/windows.npz
       - data/processed/noise_sweep.npz
+      - data/processed/baseline_predictions.npz
+      - data/interim/valid.parquet
+      - reports/baselines.json
       - models/forecaster
       - models/detector
       - pipeline/metrics.py
@@ -143,6 +169,16 @@ stages:
       - reports/figures:
           cache: false
 
+  report:
+    cmd: python -m pipeline.stages.report
+    deps:
+      - reports/metrics.json
+      - pipeline/report_tables.py
+      - pipeline/stages/report.py
+    outs:
+      - reports/tables.md:
+          cache: false
+
   track:
     cmd: python -m pipeline.stages.track
     deps:
@@ -150,6 +186,7 @@ stages:
       - reports/noise.json
       - reports/pretrain.json
       - reports/validation.json
+      - reports/tables.md
       - models/forecaster
       - models/detector
       - data/processed/norm.json

@@ -6,6 +6,7 @@ simulate:
   flights_per_motor: 12           # faulty flights per motor (the thesis: 10 missions per motor)
   healthy_flights: 12
   severity: null                  # null: drawn from `faults`; a number forces it (remaining thrust fraction)
+  format: csv                     # csv, or ulog: PX4 logs with the fault as a failure-injection command
   batch_size: 128                 # flights integrated together as arrays
   timing:
     physics_hz: 500.0
@@ -104,7 +105,7 @@ ingest:
     sample_rate_hz: 50.0
     max_gap_s: 0.2                # a longer gap in a rate topic splits the flight
     airborne_only: true
-    min_segment_s: 1.0
+    min_segment_s: 2.0             # shorter airborne segments are dropped (reported); validate.min_duration_s agrees
 
 validate:
   sample_rate_hz: 50.0
@@ -129,8 +130,8 @@ pretrain:                         # REFERENCE.md section 1
   hidden_size: 256
   lr: 2.0e-4
   batch_size: 8
-  max_epochs: 30
-  patience: 4
+  max_epochs: 8                  # 25-45 s per epoch at batch 8 on this 2-core machine; the val loss flattens by then
+  patience: 2
   val_fraction: 0.15
   seed: 2024
   threads: 2
@@ -143,6 +144,38 @@ fit:
   criterion: gini
   seed: 2024
   n_jobs: 2
+
+# The thesis's baselines (REFERENCE.md section 1) plus a physics baseline, trained on the same
+# windows, splits and class weights. Drop an entry to skip a model; settings are its constructor's.
+baselines:
+  - name: logistic_regression
+    C: 1.0
+    max_iter: 1000
+  - name: svm
+    C: 1.0
+    kernel: rbf
+    max_train_samples: 5000       # RBF SVC on a stratified subsample (stated in the report)
+  - name: random_forest           # on the raw flattened window
+    n_estimators: 20
+    n_jobs: 2
+  - name: rotation_forest         # two stages: fault or not, then which motor (aeon)
+    n_estimators: 20
+    max_features: sqrt            # all 24 features per split takes ~4 min on 30k windows
+    n_jobs: 2
+  - name: mlp                     # 256-128-128-64, batch norm + ReLU after each linear layer
+    epochs: 20
+    batch_size: 256
+    lr: 1.0e-3
+    threads: 2
+  - name: lstm_classifier         # the frozen forecaster, a linear + softmax head on h_{P+1}
+    epochs: 30
+    batch_size: 256
+    lr: 5.0e-3
+    threads: 2
+  - name: rate_residual           # physics: rate tracking error vs per-motor torque signatures
+    threshold_quantile: 0.999
+    threshold_scale: 1.5
+    score_on: latest
 
 track:
   experiment: hexfdi

@@ -66,3 +66,27 @@ def loss_figure(history: list[dict], path) -> None:
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
     plt.close(fig)
+
+
+def flights_figure(flights: list[dict], path) -> None:
+    """Like the thesis's Fig. 3.2: body rates of one test flight per motor, fault onset and the
+    detector's first right detection marked. Each item: t (s), rates (T, 3) rad/s, motor,
+    onset_s, detect_s (None when missed), flight_id."""
+    n = max(len(flights), 1)
+    fig, axes = plt.subplots(n, 1, figsize=(7, 1.9 * n), dpi=100, sharex=False, squeeze=False)
+    for ax, f in zip(axes[:, 0], flights):
+        for k, name in enumerate(("roll", "pitch", "yaw")):
+            ax.plot(f["t"], f["rates"][:, k], lw=0.9, label=f"{name} rate")
+        ax.axvline(f["onset_s"], color="k", ls="--", lw=1, label="fault onset")
+        if f.get("detect_s") is not None:
+            ax.axvline(f["detect_s"], color="r", lw=1.2, label="detected")
+        ax.set_xlim(max(f["onset_s"] - 1.5, f["t"][0]), min(f["onset_s"] + 1.5, f["t"][-1]))
+        ax.set_ylabel("rad/s")
+        delay = "missed" if f.get("detect_s") is None else f"{f['delay_steps']} steps"
+        ax.set_title(f"motor {f['motor']} ({f['flight_id']}): {delay}", fontsize=9)
+    axes[0, 0].legend(fontsize=7, ncol=5, loc="upper left")
+    axes[-1, 0].set_xlabel("t (s)")
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)

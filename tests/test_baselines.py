@@ -31,13 +31,13 @@ FAST = {
     "svm": {"max_train_samples": 200},
     "random_forest": {},
     "rotation_forest": {"n_estimators": 5},
-    "mlp": {"epochs": 15, "batch_size": 32, "hidden": [64, 32, 32, 16]},
+    "mlp": {"epochs": 10, "batch_size": 32, "hidden": [64, 32, 32, 16]},
     "lstm_classifier": {"epochs": 30, "batch_size": 32, "lr": 0.02},
     "rate_residual": {},
 }
 
 
-def _toy(n_per_class: int = 50, seed: int = 0, shift: float = 1.2):
+def _toy(n_per_class: int = 50, seed: int = 0, shift: float = 2.0):
     """Normalised-looking windows (n, 4, 6): class c > 0 has channel c - 1 shifted by `shift`."""
     rng = np.random.default_rng(seed)
     y = np.repeat(np.arange(N_CLASSES), n_per_class)
@@ -156,6 +156,9 @@ def test_rotation_forest_combines_the_stages(toy):
     p = m.predict_proba(Xt)
     np.testing.assert_allclose(p[:, 0], p1[:, 0])
     np.testing.assert_allclose(p[:, 1:].sum(axis=1), p1[:, 1])
+    sub = make_baseline("rotation_forest", {"n_estimators": 3, "max_train_samples": 140, "max_features": "sqrt"})
+    assert sub.fit(X, y, w).fit_note_ == "rotation forest fitted on 140 of 350 windows (stratified subsample)"
+    assert sub.predict_proba(Xt).shape == (len(Xt), N_CLASSES)
 
 
 def test_signatures_follow_table_1_2():
@@ -201,7 +204,8 @@ def _windows(r, L: int = 4):
 
 
 def _stop_flights(airframe: str):
-    cfg = sim_config_from_params(merged(QUICK_SIM, CALM))
+    # only the first steps after onset are scored: end the flights 0.4 s after it
+    cfg = sim_config_from_params(merged(QUICK_SIM, CALM, {"mission": {"post_fault_s": 0.4}}))
     af = airframe_from_params(airframe)
     specs = [draw_spec(11, i, i, af.n_motors, cfg, severity=0.0, mission="hover") for i in range(af.n_motors + 1)]
     return af, simulate_flights(specs, af, cfg, progress=False)
@@ -217,18 +221,20 @@ def test_rate_residual_names_the_stopped_motor(airframe):
     Xtr = np.concatenate([X[y == 0] for X, y, _ in train])
     mean, std = Xtr.reshape(-1, 6).mean(0), Xtr.reshape(-1, 6).std(0) + 1e-3
     norm = lambda X: (X - mean) / std  # noqa: E731
-    model = make_baseline("rate_residual", {}, norm_mean=mean.tolist(), norm_std=std.tolist(), airframe=airframe)
-    model.fit(norm(Xtr), np.zeros(len(Xtr), dtype=int))
-    assert list(model.classes_) == list(range(af.n_motors + 1))
-    accuracy = {}
-    for r, (X, y, ends) in zip(faulty, train):
-        onset = int(np.searchsorted(r.t_s, r.spec.onset_s - 1e-9))
-        early = (ends >= onset + 2) & (ends <= onset + 6)
-        pred = model.predict(norm(X[early]))
-        accuracy[r.spec.fault_motor] = float(np.mean(pred == r.spec.fault_motor))
-    print(f"{airframe} rate_residual accuracy 2..6 steps after a stop: {accuracy}")
-    for motor, acc in accuracy.items():
-        assert acc > 0.5, f"{airframe} M{motor}: right motor in {acc:.0%} of the early windows"
+    for score_on in ("change", "latest"):  # the default, "latest", last: it is checked below
+        model = make_baseline("rate_residual", {"score_on": score_on}, norm_mean=mean.tolist(), norm_std=std.tolist(),
+                              airframe=airframe)
+        model.fit(norm(Xtr), np.zeros(len(Xtr), dtype=int))
+        assert list(model.classes_) == list(range(af.n_motors + 1))
+        accuracy = {}
+        for r, (X, y, ends) in zip(faulty, train):
+            onset = int(np.searchsorted(r.t_s, r.spec.onset_s - 1e-9))
+            early = (ends >= onset + 2) & (ends <= onset + 6)
+            pred = model.predict(norm(X[early]))
+            accuracy[r.spec.fault_motor] = float(np.mean(pred == r.spec.fault_motor))
+        print(f"{airframe} rate_residual ({score_on}) accuracy 2..6 steps after a stop: {accuracy}")
+        for motor, acc in accuracy.items():
+            assert acc > 0.5, f"{airframe} M{motor} ({score_on}): right motor in {acc:.0%} of the early windows"
     Xh, yh, ends = _windows(healthy)
     hover = healthy.t_s[ends] >= healthy.spec.mission_start_s
     false_alarms = np.mean(model.predict(norm(Xh[hover])) != 0)

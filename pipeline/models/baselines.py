@@ -322,20 +322,30 @@ class RotationForestBaseline(_Baseline):
     w_c = n / n_c does; per-window weights within a class are averaged. Without sample_weight
     the stages are unweighted.
 
-    n_estimators: rotation trees per stage (aeon's default is 200; 20 here, as the forest, to
-    keep the cost comparable). min_group / max_group: features per PCA group;
-    remove_proportion: share of cases dropped before each group's PCA.
+    n_estimators: rotation trees per stage (aeon's default is 200; 20 here, as the forest).
+    min_group / max_group: features per PCA group; remove_proportion: share of cases dropped
+    before each group's PCA. max_features: features tried per split by each tree (None = all,
+    the classic rotation forest; "sqrt" is about 5x faster). max_train_samples: None fits on all
+    windows, a number fits on a seeded stratified subsample of that size (``fit_note_`` says
+    which).
+
+    Cost: the trees dominate (an entropy tree over all 24 features of 30k windows takes seconds),
+    so the defaults take minutes on 30k windows on one core; see max_features /
+    max_train_samples / n_jobs.
     n_parameters(): tree nodes + PCA rotation coefficients of both stages.
     """
 
     name = "rotation_forest"
 
     def __init__(self, n_estimators: int = 20, min_group: int = 3, max_group: int = 3,
-                 remove_proportion: float = 0.5, seed: int = 0, n_jobs: int = 1):
+                 remove_proportion: float = 0.5, max_features: str | float | int | None = None,
+                 max_train_samples: int | None = None, seed: int = 0, n_jobs: int = 1):
         self.n_estimators = n_estimators
         self.min_group = min_group
         self.max_group = max_group
         self.remove_proportion = remove_proportion
+        self.max_features = max_features
+        self.max_train_samples = max_train_samples
         self.seed = seed
         self.n_jobs = n_jobs
 
@@ -348,11 +358,17 @@ class RotationForestBaseline(_Baseline):
             raise ParamError(f"{p}.max_group", f"must be >= min_group ({self.min_group}), got {self.max_group}")
         if not (isinstance(self.remove_proportion, (int, float)) and 0 < self.remove_proportion <= 1):
             raise ParamError(f"{p}.remove_proportion", f"must be in (0, 1], got {self.remove_proportion!r}")
+        _positive(p, "max_train_samples", self.max_train_samples, integer=True, allow_none=True)
+        mf = self.max_features
+        if not (mf is None or mf in ("sqrt", "log2") or (isinstance(mf, (int, float)) and not isinstance(mf, bool)
+                                                          and mf > 0)):
+            raise ParamError(f"{p}.max_features", f"must be null, 'sqrt', 'log2' or a number > 0, got {mf!r}")
 
     def _stage(self, labels: np.ndarray, sample_weight: np.ndarray | None, seed: int):
         from aeon.classification.sklearn import RotationForestClassifier  # aeon's import takes ~3 s
 
-        tree = DecisionTreeClassifier(criterion="entropy", class_weight=_mean_weight_per_label(labels, sample_weight))
+        tree = DecisionTreeClassifier(criterion="entropy", max_features=self.max_features,
+                                      class_weight=_mean_weight_per_label(labels, sample_weight))
         return RotationForestClassifier(n_estimators=int(self.n_estimators), min_group=int(self.min_group),
                                         max_group=int(self.max_group), remove_proportion=float(self.remove_proportion),
                                         base_estimator=tree, n_jobs=int(self.n_jobs), random_state=seed)
@@ -364,6 +380,14 @@ class RotationForestBaseline(_Baseline):
         self.classes_ = np.unique(y)
         if self.classes_[0] != 0 or len(self.classes_) < 2:
             raise ValueError(f"rotation_forest needs healthy (0) and faulty windows, got classes {self.classes_.tolist()}")
+        n = len(F)
+        if self.max_train_samples is not None and n > int(self.max_train_samples):
+            idx = stratified_subsample(y, int(self.max_train_samples), int(self.seed))
+            F, y = F[idx], y[idx]
+            sample_weight = None if sample_weight is None else sample_weight[idx]
+            self.fit_note_ = f"rotation forest fitted on {len(idx)} of {n} windows (stratified subsample)"
+        else:
+            self.fit_note_ = f"rotation forest fitted on all {n} windows"
         fault = (y != 0).astype(np.int64)
         self.detector_ = self._stage(fault, sample_weight, int(self.seed)).fit(F, fault)
         faulty = np.flatnonzero(fault)
@@ -436,13 +460,11 @@ def _train_torch(net: nn.Module, F: np.ndarray, yi: np.ndarray, sample_weight: n
     return history
 
 
-def _torch_proba(net: nn.Module, F: np.ndarray, chunk: int = 8192) -> np.ndarray:
-    out = []
+def _torch_proba(net: nn.Module, F: np.ndarray, n_classes: int, chunk: int = 8192) -> np.ndarray:
+    out = [np.zeros((0, n_classes))]
     with torch.no_grad():
         for i in range(0, len(F), chunk):
             out.append(torch.softmax(net(torch.from_numpy(F[i:i + chunk])), dim=1).double().numpy())
-    if not out:
-        return np.zeros((0, 0))
     return np.concatenate(out)
 
 
@@ -517,7 +539,7 @@ class MlpBaseline(_Baseline):
         return self
 
     def predict_proba(self, X):
-        return _torch_proba(self.net_, flatten_windows(X))
+        return _torch_proba(self.net_, flatten_windows(X), len(self.classes_))
 
     def n_parameters(self):
         net = getattr(self, "net_", None)
@@ -581,7 +603,7 @@ class LstmClassifierBaseline(_Baseline):
         return self
 
     def predict_proba(self, X):
-        return _torch_proba(self.head_, self.features(X))
+        return _torch_proba(self.head_, self.features(X), len(self.classes_))
 
     def n_head_parameters(self):
         head = getattr(self, "head_", None)

@@ -61,6 +61,10 @@ class LstmForestDetector:
     def predict(self, X: np.ndarray) -> np.ndarray:
         return self.classes_[np.argmax(self.predict_proba(X), axis=1)]
 
+    def n_parameters(self) -> int:
+        """LSTM weights (its projection head included) plus forest tree nodes."""
+        return self.forecaster.n_parameters() + int(sum(t.tree_.node_count for t in self.forest_.estimators_))
+
     def save(self, path: str | os.PathLike) -> None:
         """Forest to ``<path>/forest.joblib``; the forecaster is saved separately (pretrain stage)."""
         p = Path(path)

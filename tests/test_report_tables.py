@@ -1,0 +1,43 @@
+"""reports/tables.md is built from metrics.json: edit the metrics, the table follows."""
+
+from __future__ import annotations
+
+import copy
+
+from pipeline.metrics import classification_metrics
+from pipeline.report_tables import build_tables
+
+import numpy as np
+
+
+def _metrics():
+    steps = np.arange(40)
+    y = np.concatenate([np.zeros(40), np.where(steps >= 10, 1, 0), np.where(steps >= 10, 2, 0)]).astype(int)
+    p = y.copy()
+    p[55:60] = 2
+    fl = np.repeat(["h", "a", "b"], 40)
+    st = np.tile(steps, 3)
+    good = classification_metrics(y, p, fl, st, 3)
+    good.update(status="ok", fit_seconds=1.5, fit_peak_rss_increase_mb=12.0, predict_ms_per_1000_windows=3.2,
+                n_parameters=100, note="")
+    return {"lstm_rf": good, "svm": {**copy.deepcopy(good), "note": "RBF SVC fitted on 5000 of 30000 windows"},
+            "mlp": {"status": "failed", "error": "RuntimeError: out of memory"}}
+
+
+def test_tables_follow_metrics():
+    m = _metrics()
+    md = build_tables(m)
+    ba = m["lstm_rf"]["balanced_accuracy"]
+    assert f"| lstm_rf | {ba:.3f} |" in md
+    assert "thesis" in md and "0.968" in md  # the thesis's Table 3.1 value beside ours
+    m["lstm_rf"]["balanced_accuracy"] = 0.1234
+    md2 = build_tables(m)
+    assert "| lstm_rf | 0.123 |" in md2 and md2 != md
+
+
+def test_failed_model_is_reported_and_others_still_shown():
+    md = build_tables(_metrics())
+    assert "## Models that failed" in md and "| mlp | RuntimeError: out of memory |" in md
+    assert "| svm |" in md and "RBF SVC fitted on 5000" in md
+    # the delay table gives median [q25-q75] (detected/flights)
+    assert "(1/1)" in md
