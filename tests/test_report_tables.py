@@ -41,3 +41,23 @@ def test_failed_model_is_reported_and_others_still_shown():
     assert "| svm |" in md and "RBF SVC fitted on 5000" in md
     # the delay table gives median [q25-q75] (detected/flights)
     assert "(1/1)" in md
+
+
+def test_a_baseline_that_fails_is_reported_and_the_others_run(monkeypatch):
+    from pipeline.models import baselines as B
+    from pipeline.stages.baselines import run_baselines
+
+    class Broken(B.LogisticRegressionBaseline):
+        def fit(self, X, y, sample_weight=None):
+            raise RuntimeError("solver exploded")
+
+    monkeypatch.setitem(B.BASELINES, "broken", Broken)
+    rng = np.random.default_rng(0)
+    y = np.repeat([0, 1], 50)
+    X = rng.standard_normal((100, 4, 6)).astype(np.float32)
+    X[y == 1, :, 0] += 3
+    preds, report = run_baselines([("broken", {}), ("logistic_regression", {})], X, y, None, X, [X, X + 0.1])
+    assert report["broken"]["status"] == "failed" and "solver exploded" in report["broken"]["error"]
+    assert report["logistic_regression"]["status"] == "ok"
+    assert set(preds) == {"logistic_regression__test", "logistic_regression__noise_0", "logistic_regression__noise_1"}
+    assert (preds["logistic_regression__test"] == y).mean() > 0.9

@@ -43,6 +43,38 @@ def entries(params: dict) -> list[tuple[str, dict]]:
     return out
 
 
+def run_baselines(items, X, y, w, X_test, noisy_tests, *, models_dir=None, **context):
+    """Fit each (name, settings), predict the test windows and every noisy copy.
+
+    Returns (predictions {"<name>__test", "<name>__noise_<i>": (n,) int8}, report {name: status,
+    cost or error}). A model that fails anywhere is reported as failed; the others go on.
+    """
+    preds: dict[str, np.ndarray] = {}
+    report: dict[str, dict] = {}
+    for name, settings in items:
+        try:
+            model = make_baseline(name, settings, **context)
+            _, cost = measure(lambda: model.fit(X, y, sample_weight=w))
+            t0 = time.perf_counter()
+            mine = {f"{name}__test": np.asarray(model.predict(X_test)).astype(np.int8)}
+            predict_s = time.perf_counter() - t0
+            for i, Xn in enumerate(noisy_tests):
+                mine[f"{name}__noise_{i}"] = np.asarray(model.predict(Xn)).astype(np.int8)
+            if models_dir:
+                joblib.dump(model, f"{models_dir}/{name}.joblib")
+            preds.update(mine)
+            report[name] = {"status": "ok", "fit_seconds": cost.seconds,
+                            "fit_peak_rss_increase_mb": cost.peak_rss_increase_mb,
+                            "predict_seconds": predict_s, "n_parameters": model.n_parameters(),
+                            "note": getattr(model, "fit_note_", "") or ""}
+            print(f"baselines: {name} fitted in {cost.seconds:.1f} s", file=sys.stderr)
+        except Exception as exc:  # a failing model is reported, the others still run
+            report[name] = {"status": "failed", "error": f"{type(exc).__name__}: {exc}",
+                            "traceback": traceback.format_exc(limit=3)}
+            print(f"baselines: {name} FAILED: {type(exc).__name__}: {exc}", file=sys.stderr)
+    return preds, report
+
+
 def main() -> int:
     params = load_params()
     seed = int(block(params, "fit").get("seed", 0))
@@ -54,29 +86,10 @@ def main() -> int:
         forecaster = LstmForecaster.load(FORECASTER)
         levels = s["levels"].tolist()
         Path(MODELS).mkdir(parents=True, exist_ok=True)
-        preds: dict[str, np.ndarray] = {}
-        report: dict[str, dict] = {}
-        for name, settings in entries(params):
-            try:
-                model = make_baseline(name, settings, forecaster=forecaster, norm_mean=norm["mean"],
-                                      norm_std=norm["std"], airframe=airframe, airframes=block(params, "airframes"),
-                                      seed=seed)
-                _, cost = measure(lambda: model.fit(tr["X"], tr["y"], sample_weight=w))
-                t0 = time.perf_counter()
-                preds[f"{name}__test"] = np.asarray(model.predict(d["test_X"])).astype(np.int8)
-                predict_s = time.perf_counter() - t0
-                for i in range(len(levels)):
-                    preds[f"{name}__noise_{i}"] = np.asarray(model.predict(s[f"X_{i}"])).astype(np.int8)
-                joblib.dump(model, f"{MODELS}/{name}.joblib")
-                report[name] = {"status": "ok", "fit_seconds": cost.seconds,
-                                "fit_peak_rss_increase_mb": cost.peak_rss_increase_mb,
-                                "predict_seconds": predict_s, "n_parameters": model.n_parameters(),
-                                "note": getattr(model, "fit_note_", "") or ""}
-                print(f"baselines: {name} fitted in {cost.seconds:.1f} s", file=sys.stderr)
-            except Exception as exc:  # a failing model is reported, the others still run
-                report[name] = {"status": "failed", "error": f"{type(exc).__name__}: {exc}",
-                                "traceback": traceback.format_exc(limit=3)}
-                print(f"baselines: {name} FAILED: {type(exc).__name__}: {exc}", file=sys.stderr)
+        preds, report = run_baselines(
+            entries(params), tr["X"], tr["y"], w, d["test_X"], [s[f"X_{i}"] for i in range(len(levels))],
+            models_dir=MODELS, forecaster=forecaster, norm_mean=norm["mean"], norm_std=norm["std"],
+            airframe=airframe, airframes=block(params, "airframes"), seed=seed)
         save_npz(PREDICTIONS, **preds)
         write_json(REPORT, report)
     return 0
