@@ -150,6 +150,8 @@ stages:
       - pipeline/evaluation.py
       - pipeline/figures.py
       - pipeline/stages/evaluate.py
+    params:
+      - alarm
     metrics:
       - reports/metrics.json:
           cache: false
@@ -167,6 +169,50 @@ stages:
           y: balanced_accuracy
     outs:
       - reports/figures:
+          cache: false
+
+  export:
+    cmd: python -m pipeline.stages.export
+    deps:
+      - models/forecaster
+      - models/detector
+      - data/processed/windows.npz
+      - data/processed/norm.json
+      - pipeline/export.py
+      - pipeline/runtime.py
+      - pipeline/stages/export.py
+    params:
+      - alarm
+      - export
+      - simulate.airframe
+    outs:
+      - models/detector.npz
+      - models/profile_windows.npz
+    metrics:
+      - reports/export.json:
+          cache: false
+
+  profile:
+    cmd: python -m pipeline.stages.profile
+    deps:
+      - models/detector.npz
+      - models/profile_windows.npz
+      - models/forecaster
+      - models/detector
+      - models/baselines
+      - data/processed/norm.json
+      - pipeline/runtime.py
+      - pipeline/profiling.py
+      - pipeline/stages/profile.py
+    params:
+      - profile
+    metrics:
+      - reports/latency.json:
+          cache: false
+    outs:
+      - reports/latency.md:
+          cache: false
+      - reports/latency_by_class.png:
           cache: false
 
   report:
@@ -187,6 +233,8 @@ stages:
       - reports/pretrain.json
       - reports/validation.json
       - reports/tables.md
+      - reports/latency.json
+      - models/detector.npz
       - models/forecaster
       - models/detector
       - data/processed/norm.json

@@ -177,6 +177,23 @@ baselines:
     threshold_scale: 1.5
     score_on: latest
 
+# The streaming alarm: k consecutive windows naming the same motor latch an alarm (runtime and
+# evaluation use the same rule; metrics.json reports it beside the raw per-window verdict).
+alarm:
+  rule: consecutive
+  k: 3
+  min_probability: 0.0
+
+export:
+  parity_windows: 5000            # test windows the exported file is checked on against torch + sklearn
+  profile_windows: 1000           # labelled raw test windows kept for `hexfdi profile`
+  compress: true
+  seed: 2024
+
+profile:
+  windows: 1000                   # per-window latency over this many test windows, one thread
+  baselines: true                 # also time every baseline per window
+
 track:
   experiment: hexfdi
   model_name: hexfdi-detector

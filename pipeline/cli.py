@@ -64,6 +64,77 @@ def _cmd_ingest(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_score(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from pipeline.params import block, load_params
+    from pipeline.runtime import DetectorFileError
+    from pipeline.scoring import score_paths, to_csv, to_json
+    from pipeline.sources.csv_flights import read_labels
+
+    labels = None
+    if args.labels:
+        try:
+            labels = read_labels(args.labels)
+        except ValueError as exc:
+            raise HexfdiError(str(exc))
+    try:
+        report = score_paths(args.model, args.paths, labels, block(load_params(args.params), "ingest"))
+    except (DetectorFileError, FileNotFoundError) as exc:
+        raise HexfdiError(f"--model: {exc}")
+    text = to_csv(report) if args.format == "csv" else to_json(report)
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(text)
+    else:
+        sys.stdout.write(text)
+    s = report["summary"]
+    for r in report["flights"]:
+        if r["status"] != "scored":
+            print(f"not scored {r['file']} {r['flight_id']}: {r['error']}", file=sys.stderr)
+    print(f"scored {s['scored']} of {s['flights']} flights in {report['seconds']:.2f} s: {s['correct']} correct, "
+          f"{s['wrong_motor']} wrong motor, {s['missed']} missed, {s['false_alarms']} false alarms, "
+          f"median delay {s['median_delay_steps']} steps", file=sys.stderr)
+    return 0 if s["scored"] else 1
+
+
+def _cmd_profile(args: argparse.Namespace) -> int:
+    """numpy only: runs on a Raspberry Pi with the detector file (and optionally its sample windows)."""
+    from pathlib import Path
+
+    from pipeline.profiling import single_thread
+
+    single_thread()
+    import json
+
+    import numpy as np
+
+    from pipeline.profiling import latency_table, profile
+    from pipeline.runtime import Detector, DetectorFileError, sliding_windows
+
+    try:
+        det = Detector.load(args.model)
+    except (OSError, DetectorFileError) as exc:
+        raise HexfdiError(f"--model: {exc}")
+    sample = Path(args.sample) if args.sample else Path(args.model).with_name("profile_windows.npz")
+    if sample.exists():
+        s = np.load(sample, allow_pickle=False)
+        windows, labels = s["windows"][: args.windows], s["labels"][: args.windows]
+        source = str(sample)
+    else:  # no recorded windows: Gaussian samples with the training statistics
+        rng = np.random.default_rng(0)
+        sig = rng.standard_normal((args.windows + det.P, det.n_inputs)) * det._std + det._mean
+        windows, labels, source = np.ascontiguousarray(sliding_windows(sig, det.P)), None, "synthetic"
+    report = profile(det, np.asarray(windows, dtype=np.float32), labels)
+    report["window_source"] = source
+    text = json.dumps(report, indent=2, sort_keys=True, default=float) + "\n"
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(text)
+    print(latency_table(report))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hexfdi", description="Motor fault detection and isolation for multirotors.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -89,6 +160,22 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--params", help="params.yaml to read (ingest block; default: the project's)")
     i.add_argument("paths", nargs="+", help=".ulg / .csv files or folders")
     i.set_defaults(func=_cmd_ingest)
+
+    c = sub.add_parser("score", help="run the exported detector over flight logs and report a verdict per flight")
+    c.add_argument("--model", required=True, help="detector.npz from the export stage")
+    c.add_argument("--labels", help="labels.csv (file,fault_motor,fault_onset_s[,fault_severity])")
+    c.add_argument("--format", choices=["json", "csv"], default="json")
+    c.add_argument("--out", help="write the report here (default: standard output)")
+    c.add_argument("--params", help="params.yaml to read (ingest block; default: the project's)")
+    c.add_argument("paths", nargs="+", help=".ulg / .csv files or folders")
+    c.set_defaults(func=_cmd_score)
+
+    f = sub.add_parser("profile", help="per-window latency of the exported detector (numpy only)")
+    f.add_argument("--model", required=True, help="detector.npz")
+    f.add_argument("--windows", type=int, default=1000, help="number of windows to time (default 1000)")
+    f.add_argument("--sample", help="labelled windows (default: profile_windows.npz beside the model; else synthetic)")
+    f.add_argument("--out", help="write the latency JSON here")
+    f.set_defaults(func=_cmd_profile)
     return p
 
 

@@ -6,18 +6,28 @@ import time
 
 import numpy as np
 
-from pipeline.metrics import balanced_accuracy, classification_metrics, confusion_matrix
+from pipeline.metrics import alarm_rule_metrics, balanced_accuracy, classification_metrics, confusion_matrix
 from pipeline.windowing import Windows
 
 
-def evaluate(model, test: Windows, n_classes: int) -> tuple[dict, np.ndarray]:
-    """Metrics of ``model`` on the labelled test windows, and its predictions (n,)."""
+def evaluate(model, test: Windows, n_classes: int, alarm: dict | None = None) -> tuple[dict, np.ndarray]:
+    """Metrics of ``model`` on the labelled test windows, and its predictions (n,).
+
+    With ``alarm`` ({"k", "min_probability"}), also the latched alarm rule's delay and false
+    alarms (key ``alarm_rule``), beside the raw per-window verdict's."""
     t0 = time.perf_counter()
-    pred = np.asarray(model.predict(test.X)).astype(int)
+    proba = np.asarray(model.predict_proba(test.X))
     seconds = time.perf_counter() - t0
+    k = np.argmax(proba, axis=1)
+    pred = np.asarray(model.classes_)[k].astype(int)
     m = classification_metrics(test.y, pred, test.flight, test.step, n_classes)
     m["predict_seconds"] = seconds
     m["predict_ms_per_1000_windows"] = 1000.0 * seconds / max(len(test), 1) * 1000.0
+    if alarm is not None:
+        keep = test.y >= 0
+        m["alarm_rule"] = alarm_rule_metrics(test.y[keep], pred[keep], proba[np.arange(len(k)), k][keep],
+                                             test.flight[keep], test.step[keep], int(alarm.get("k", 3)),
+                                             float(alarm.get("min_probability", 0.0)))
     return m, pred
 
 

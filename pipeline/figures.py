@@ -90,3 +90,25 @@ def flights_figure(flights: list[dict], path) -> None:
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
     plt.close(fig)
+
+
+def latency_figure(by_class_ms, path) -> None:
+    """Mean latency per window by (actual, predicted) class, like the thesis's Fig. 3.6."""
+    m = np.array([[np.nan if v is None else v for v in row] for row in by_class_ms], dtype=float)
+    names = class_names(len(m))
+    fig, ax = plt.subplots(figsize=(5.2, 4.6), dpi=110)
+    im = ax.imshow(m * 1e3, cmap="viridis")
+    for i in range(len(m)):
+        for j in range(len(m)):
+            if np.isfinite(m[i, j]):
+                ax.text(j, i, f"{m[i, j] * 1e3:.0f}", ha="center", va="center", fontsize=7, color="w")
+    ax.set_xticks(range(len(m)), names)
+    ax.set_yticks(range(len(m)), names)
+    ax.set_xlabel("predicted")
+    ax.set_ylabel("actual")
+    ax.set_title("runtime: mean latency per window (us)")
+    fig.colorbar(im, ax=ax, fraction=0.046)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)

@@ -123,3 +123,72 @@ def classification_metrics(y_true: np.ndarray, y_pred: np.ndarray, flight: np.nd
         "healthy_hours": fa["healthy_hours"],
         "n_windows": int(len(y_true)),
     }
+
+
+def latch_alarm(pred: np.ndarray, proba: np.ndarray, step: np.ndarray, k: int, min_probability: float = 0.0):
+    """The streaming alarm rule on one flight's windows in time order: the first window that ends
+    a run of ``k`` consecutive windows (consecutive steps) naming the same motor, each with
+    probability >= ``min_probability``. Returns (index, motor) or (None, 0). Same semantics as
+    :class:`pipeline.runtime.Detector`'s latched alarm."""
+    run, run_motor, prev_step = 0, 0, None
+    for i, (c, p, s) in enumerate(zip(pred.tolist(), proba.tolist(), step.tolist())):
+        if prev_step is not None and s != prev_step + 1:
+            run, run_motor = 0, 0  # a gap in the windows restarts the stream
+        prev_step = s
+        if c > 0 and p >= min_probability:
+            run = run + 1 if c == run_motor else 1
+            run_motor = c
+        else:
+            run, run_motor = 0, 0
+        if run >= k:
+            return i, int(c)
+    return None, 0
+
+
+def alarm_rule_metrics(y_true, pred, proba, flight, step, k: int, min_probability: float = 0.0,
+                       rate_hz: float = SAMPLE_RATE_HZ) -> dict:
+    """Detection delay and false alarms of the latched alarm rule, per flight.
+
+    A flight's alarm is right when it latches at or after the first faulty window and names the
+    flight's motor; an alarm before onset (or on a healthy flight) is a false alarm; false alarms
+    per flight hour count at most one per flight (the alarm latches) over the healthy time."""
+    y_true, pred, proba, flight, step = map(np.asarray, (y_true, pred, proba, flight, step))
+    delays, false_alarms, wrong, missed, n_faulty, healthy_windows = [], 0, 0, 0, 0, 0
+    per_flight = []
+    for fid in np.unique(flight):
+        m = flight == fid
+        order = np.argsort(step[m])
+        yt, yp, pp, st = y_true[m][order], pred[m][order], proba[m][order], step[m][order]
+        faulty = np.flatnonzero(yt > 0)
+        onset_i = int(faulty[0]) if len(faulty) else None
+        healthy_windows += int(np.sum(yt == 0))
+        i, motor = latch_alarm(yp, pp, st, k, min_probability)
+        rec = {"flight_id": str(fid), "alarm_step": None if i is None else int(st[i]), "alarm_motor": motor}
+        if onset_i is not None:
+            n_faulty += 1
+        if i is not None and (onset_i is None or i < onset_i):
+            false_alarms += 1
+            rec["outcome"] = "false_alarm"
+        elif onset_i is None:
+            rec["outcome"] = "true_negative"
+        elif i is None:
+            missed += 1
+            rec["outcome"] = "missed"
+        elif motor != int(yt[onset_i]):
+            wrong += 1
+            rec["outcome"] = "wrong_motor"
+        else:
+            delays.append(int(st[i] - st[onset_i]))
+            rec["outcome"] = "correct"
+            rec["delay_steps"] = delays[-1]
+        per_flight.append(rec)
+    hours = healthy_windows / rate_hz / 3600.0
+    med = float(np.median(delays)) if delays else None
+    return {"rule": "consecutive", "k": int(k), "min_probability": float(min_probability),
+            "detection_delay_steps_median": med,
+            "detection_delay_ms_median": None if med is None else 1000.0 * med / rate_hz,
+            "detection_delay_steps_q25": float(np.percentile(delays, 25)) if delays else None,
+            "detection_delay_steps_q75": float(np.percentile(delays, 75)) if delays else None,
+            "false_alarm_flights": false_alarms, "false_alarms_per_hour": false_alarms / hours if hours > 0 else None,
+            "healthy_hours": hours, "faulty_flights": n_faulty, "correct_flights": len(delays),
+            "wrong_motor_flights": wrong, "missed_flights": missed, "flights": per_flight}

@@ -74,3 +74,74 @@ def machine() -> dict:
     except OSError:
         pass
     return info
+
+
+def stream_latency(det, windows: np.ndarray) -> np.ndarray:
+    """Seconds per :meth:`Detector.update` call when the windows' samples are streamed: each
+    window's last sample is fed after its first P samples warmed the stream up (n,)."""
+    out = np.empty(len(windows))
+    clock = time.perf_counter_ns
+    for i, w in enumerate(windows):
+        det.reset()
+        for s in w[:-1]:
+            det.update(s)
+        t0 = clock()
+        det.update(w[-1])
+        out[i] = (clock() - t0) * 1e-9
+    det.reset()
+    return out
+
+
+def profile(det, windows: np.ndarray, labels: np.ndarray | None, others: dict | None = None) -> dict:
+    """The latency report: the numpy runtime (batch-of-one predict and streaming update), and any
+    ``others`` ({name: predict_one(window[None])}, e.g. the torch + sklearn reference path and the
+    baselines), each over the same raw windows (n, P + 1, 6), single thread."""
+    single_thread()
+    report = {"machine": machine(), "windows": int(len(windows)), "models": {}}
+    t_rt = time_per_window(det.predict_proba, windows)
+    report["models"]["runtime"] = latency_stats(t_rt)
+    report["models"]["runtime_streaming"] = latency_stats(stream_latency(det, windows))
+    for name, fn in (others or {}).items():
+        try:
+            report["models"][name] = latency_stats(time_per_window(fn, windows))
+        except Exception as exc:  # a model that cannot run here is reported, the rest go on
+            report["models"][name] = {"error": f"{type(exc).__name__}: {exc}"}
+    if labels is not None:
+        pred = det.predict(windows)
+        report["by_class_ms"] = {"runtime": latency_by_class(t_rt, np.asarray(labels), pred, det.n_classes)}
+    ref = report["models"].get("reference", {})
+    if "p50_ms" in ref:
+        rt = report["models"]["runtime_streaming"]["p50_ms"]
+        report["speedup_p50_reference_over_runtime_streaming"] = ref["p50_ms"] / rt
+        report["speedup_p50_reference_over_runtime"] = ref["p50_ms"] / report["models"]["runtime"]["p50_ms"]
+    s = det.summary()
+    report["cost"] = {"n_parameters": s.get("n_parameters"), "file_bytes": s.get("file_bytes"),
+                      "flops_per_window": det.flops_per_window(), "hidden_size": s.get("hidden_size"),
+                      "n_trees": s.get("n_trees"), "n_tree_nodes": s.get("n_tree_nodes")}
+    return report
+
+
+def latency_table(report: dict) -> str:
+    rows = ["| path | mean (ms) | p50 (ms) | p99 (ms) | min (ms) | max (ms) | std (ms) | s per 1000 windows |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for name, s in report["models"].items():
+        if "error" in s:
+            rows.append(f"| {name} | {s['error']} | | | | | | |")
+            continue
+        rows.append(f"| {name} | {s['mean_ms']:.4f} | {s['p50_ms']:.4f} | {s['p99_ms']:.4f} | {s['min_ms']:.4f} | "
+                    f"{s['max_ms']:.4f} | {s['std_ms']:.4f} | {s['s_per_1000_windows']:.4f} |")
+    m = report["machine"]
+    c = report["cost"]
+    head = [f"# Per-window latency ({report['windows']} windows, one thread)", "",
+            f"Machine: {m.get('cpu', m.get('processor', ''))} ({m['machine']}, {m['cpu_count']} CPUs), "
+            f"Python {m['python']}, numpy {m['numpy']}.", "",
+            "`runtime` is the numpy-only detector called on one window; `runtime_streaming` is its "
+            "`update(sample)` on a live stream (what runs on the vehicle); `reference` is torch + "
+            "scikit-learn per window, as the thesis measured (Tables 3.9, 3.10).", ""]
+    tail = ["", f"Model: {c['n_parameters']} parameters, {c['file_bytes']} bytes (detector.npz), "
+                f"{c['flops_per_window']} floating-point operations per window."]
+    if "speedup_p50_reference_over_runtime_streaming" in report:
+        tail.append(f"Speed-up of the runtime over the reference path (p50): "
+                    f"{report['speedup_p50_reference_over_runtime_streaming']:.1f}x streaming, "
+                    f"{report['speedup_p50_reference_over_runtime']:.1f}x batch-of-one.")
+    return "\n".join(head + rows + tail) + "\n"

@@ -53,3 +53,43 @@ def test_false_alarms_count_events_per_healthy_hour():
     y2 = np.array([0, 0, 0, 5, 5]); p2 = np.array([0, 2, 0, 5, 5])
     fa2 = false_alarms(y2, p2, np.array(["f"] * 5), np.arange(5))
     assert fa2["false_alarm_events"] == 1 and fa2["healthy_hours"] == pytest.approx(3 / 50 / 3600)
+
+
+def test_alarm_rule_latches_after_k_consecutive_same_motor():
+    from pipeline.metrics import alarm_rule_metrics, latch_alarm
+
+    st = np.arange(10)
+    pred = np.array([0, 2, 2, 3, 3, 3, 3, 0, 0, 0])
+    p = np.ones(10)
+    assert latch_alarm(pred, p, st, 3) == (5, 3)
+    assert latch_alarm(pred, p, st, 5) == (None, 0)
+    assert latch_alarm(pred, np.full(10, 0.4), st, 3, min_probability=0.5) == (None, 0)
+    # a gap in steps restarts the run
+    assert latch_alarm(np.array([3, 3, 3]), np.ones(3), np.array([0, 1, 5]), 3) == (None, 0)
+    # flight f: onset at step 4 (motor 3), alarm latches at step 5 -> delay 1; flight h: healthy with
+    # an early 3-run -> one false alarm
+    y = np.concatenate([np.where(st >= 4, 3, 0), np.zeros(10, int)])
+    pr = np.concatenate([pred, np.array([0, 1, 1, 1, 0, 0, 0, 0, 0, 0])])
+    m = alarm_rule_metrics(y, pr, np.ones(20), np.repeat(["f", "h"], 10), np.tile(st, 2), k=3)
+    assert m["detection_delay_steps_median"] == 1 and m["detection_delay_ms_median"] == 20.0
+    assert m["false_alarm_flights"] == 1 and m["correct_flights"] == 1
+    assert m["healthy_hours"] == pytest.approx(14 / 50 / 3600)
+
+
+def test_alarm_rule_matches_the_runtime_stream():
+    """The evaluation's latch and the numpy runtime's streaming latch agree on random sequences."""
+    from pipeline.metrics import latch_alarm
+    from pipeline.runtime import _Alarm
+
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        n = 30
+        pred = rng.choice([0, 0, 1, 2], n)
+        prob = rng.uniform(0.3, 1.0, n)
+        a = _Alarm(3, 0.5)
+        stream = [a.verdict(i, int(c), float(q)) for i, (c, q) in enumerate(zip(pred, prob))]
+        i, motor = latch_alarm(pred, prob, np.arange(n), 3, 0.5)
+        latched = [v for v in stream if v.alarm]
+        assert (i is None) == (not latched)
+        if latched:
+            assert latched[0].alarm_step == i and latched[0].alarm_motor == motor

@@ -1,0 +1,46 @@
+"""DVC stage ``export``: models/detector.npz, the numpy-only detector, checked against the reference."""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+
+from pipeline.export import export_detector
+from pipeline.io import read_json, save_npz, stage_timer, write_json
+from pipeline.models.hybrid import LstmForestDetector
+from pipeline.models.lstm import LstmForecaster
+from pipeline.params import block, load_params
+from pipeline.windowing import Normalizer
+
+WINDOWS, NORM = "data/processed/windows.npz", "data/processed/norm.json"
+OUT, SAMPLE, REPORT = "models/detector.npz", "models/profile_windows.npz", "reports/export.json"
+
+
+def main() -> int:
+    params = load_params()
+    p = block(params, "export")
+    with stage_timer("export"):
+        norm_info = read_json(NORM)
+        norm = Normalizer.from_dict(norm_info)
+        d = np.load(WINDOWS)
+        det = LstmForestDetector.load("models/detector", LstmForecaster.load("models/forecaster"))
+        airframe = block(params, "simulate").get("airframe", "typhoon_h480")
+        n = int(p.get("parity_windows", 5000))
+        summary = export_detector(det, norm, int(norm_info["P"]), str(airframe), int(norm_info["n_classes"]) - 1, OUT,
+                                  alarm=block(params, "alarm") or None, check_windows=d["test_X"][:n],
+                                  compress=bool(p.get("compress", True)))
+        # Labelled raw test windows for `hexfdi profile` (the latency by class heatmap).
+        m = int(p.get("profile_windows", 1000))
+        rng = np.random.default_rng(int(p.get("seed", 0)))
+        idx = np.sort(rng.choice(len(d["test_y"]), size=min(m, len(d["test_y"])), replace=False))
+        save_npz(SAMPLE, windows=norm.inverse(d["test_X"][idx]), labels=d["test_y"][idx])
+        write_json(REPORT, summary)
+        print(f"export: {OUT} {summary['bytes']} bytes, {summary['n_parameters']} parameters, parity on "
+              f"{summary.get('parity_windows')} windows: max |dp| {summary.get('parity_max_abs_proba_diff')}, "
+              f"class agreement {summary.get('parity_class_agreement')}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,70 @@
+"""DVC stage ``profile``: per-window latency of the runtime, the reference path and every baseline."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from pipeline.profiling import single_thread
+
+single_thread()  # before numpy/torch spin up their thread pools
+
+import joblib  # noqa: E402
+import numpy as np  # noqa: E402
+
+from pipeline.io import read_json, stage_timer, write_json  # noqa: E402
+from pipeline.params import block, load_params  # noqa: E402
+from pipeline.profiling import latency_table, profile  # noqa: E402
+from pipeline.runtime import Detector  # noqa: E402
+from pipeline.windowing import Normalizer  # noqa: E402
+
+MODEL, SAMPLE, NORM = "models/detector.npz", "models/profile_windows.npz", "data/processed/norm.json"
+OUT, TABLE, FIGURE = "reports/latency.json", "reports/latency.md", "reports/latency_by_class.png"
+
+
+def one_thread(model):
+    """Per-window timing is single-threaded (as the thesis measured): joblib's n_jobs > 1 would
+    pay a thread pool per window."""
+    for obj in [model, *vars(model).values()]:
+        if hasattr(obj, "n_jobs"):
+            try:
+                obj.n_jobs = 1
+            except AttributeError:
+                pass
+    return model
+
+
+def main() -> int:
+    p = block(load_params(), "profile")
+    with stage_timer("profile"):
+        import torch
+
+        torch.set_num_threads(1)
+        from pipeline.models.hybrid import LstmForestDetector
+        from pipeline.models.lstm import LstmForecaster
+
+        det = Detector.load(MODEL)
+        s = np.load(SAMPLE)
+        n = int(p.get("windows", 1000))
+        windows, labels = s["windows"][:n], s["labels"][:n]
+        norm = Normalizer.from_dict(read_json(NORM))
+        ref = one_thread(LstmForestDetector.load("models/detector", LstmForecaster.load("models/forecaster")))
+        one_thread(ref.forest_)
+        others = {"reference": lambda w: ref.predict_proba(norm.transform(w))}
+        for path in sorted(Path("models/baselines").glob("*.joblib")) if p.get("baselines", True) else []:
+            model = one_thread(joblib.load(path))
+            others[path.stem] = (lambda m: (lambda w: m.predict_proba(norm.transform(w))))(model)
+        report = profile(det, windows, labels, others)
+        write_json(OUT, report)
+        Path(TABLE).write_text(latency_table(report))
+        from pipeline.figures import latency_figure
+
+        latency_figure(report["by_class_ms"]["runtime"], FIGURE)
+        rt, rf = report["models"]["runtime_streaming"], report["models"]["reference"]
+        print(f"profile: runtime streaming p50 {rt['p50_ms'] * 1e3:.1f} us, reference p50 {rf['p50_ms'] * 1e3:.1f} us "
+              f"({report['speedup_p50_reference_over_runtime_streaming']:.1f}x)", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,346 @@
+"""The numpy-only runtime (pipeline/runtime.py) and the exporter (pipeline/export.py).
+
+A small real detector (LSTM hidden 16, 2 epochs; 10 class-weighted trees; 7 classes) is trained
+on synthetic windows, exported, and the runtime must reproduce its predict_proba; a hand-built
+file with a one-split-per-class tree drives the alarm rule step by step.
+"""
+
+from __future__ import annotations
+
+import ast
+import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline import runtime
+from pipeline.export import export_detector, write_npz
+from pipeline.models.hybrid import LstmForestDetector
+from pipeline.models.lstm import LstmForecaster
+from pipeline.runtime import Detector, DetectorFileError, sliding_windows
+from pipeline.windowing import Normalizer
+
+RUNTIME_PY = Path(runtime.__file__).resolve()
+P = 3
+# Table 1.2 signs (roll, pitch, yaw) of the rate change when motor i stops; row 0 healthy
+SIGNS = np.array([[0, 0, 0], [1, 0, 1], [-1, 0, -1], [-1, -1, 1], [1, 1, -1], [1, -1, -1], [-1, 1, 1]], float)
+
+
+def synthetic_windows(n: int, seed: int):
+    """Raw windows (n, P+1, 6) in rad/s, the step after each, labels 0..6 (40 % healthy)."""
+    rng = np.random.default_rng(seed)
+    y = rng.choice(7, size=n, p=[0.4] + [0.1] * 6)
+    L = P + 2
+    sp = rng.normal(0, 0.3, (n, 1, 3)) + rng.normal(0, 0.05, (n, L, 3)).cumsum(axis=1)
+    ramp = np.arange(L)[None, :, None] * 0.08 * rng.uniform(0.3, 1.5, (n, 1, 1))
+    rate = sp + rng.normal(0, 0.1, (n, L, 3)) + SIGNS[y][:, None, :] * ramp
+    seq = np.concatenate([rate, sp], axis=2).astype(np.float32)
+    return seq[:, :-1], seq[:, -1], y
+
+
+def synthetic_flight(n: int, motor: int, onset: int, seed: int) -> np.ndarray:
+    """A continuous (n, 6) sequence: rates track random-walk setpoints, then drift after onset."""
+    rng = np.random.default_rng(seed)
+    sp = rng.normal(0, 0.05, (n, 3)).cumsum(axis=0)
+    drift = np.clip(np.arange(n) - onset, 0, None)[:, None] * 0.08 * SIGNS[motor]
+    rate = sp + rng.normal(0, 0.1, (n, 3)) + drift
+    return np.concatenate([rate, sp], axis=1).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    X, X_next, y = synthetic_windows(6000, seed=0)
+    Xt, _, yt = synthetic_windows(2000, seed=1)
+    norm = Normalizer.fit(X)
+    fc = LstmForecaster(hidden_size=16, max_epochs=2, batch_size=64, patience=5, seed=0, threads=1)
+    fc.fit(norm.transform(X), norm.transform(X_next), progress=False)
+    counts = np.bincount(y, minlength=7)
+    weight = (len(y) / counts)[y]  # w_c = n / n_c (Eq. 2.13)
+    det = LstmForestDetector(fc, n_estimators=10, seed=0, n_jobs=1).fit(norm.transform(X), y, sample_weight=weight)
+    path = tmp_path_factory.mktemp("export") / "detector.npz"
+    summary = export_detector(det, norm, P, "typhoon_h480", 6, path, alarm={"k": 3},
+                              check_windows=norm.transform(Xt[:200]))
+    return {"det": det, "norm": norm, "path": path, "summary": summary, "Xt": Xt, "yt": yt,
+            "rt": Detector.load(path)}
+
+
+# ------------------------------------------------------------------------------ hand-built file
+def toy_arrays(H: int = 2, leaf_motor2=(0, 0, 0.8, 0.2, 0, 0, 0), alarm_k: int = 3, min_p: float = 0.0) -> dict:
+    """A valid detector whose one tree looks only at X_T[roll_rate] (normaliser mean 0, std 1):
+    <= 0.5 healthy; (0.5, 1.5] motor 2 (with probability leaf_motor2[2]); > 1.5 motor 3."""
+    rng = np.random.default_rng(0)
+    C = 7
+    f = H  # the first X_T feature, roll_rate
+    return {
+        "format": np.array(runtime.FORMAT), "format_version": np.array(runtime.FORMAT_VERSION),
+        "airframe": np.array("typhoon_h480"), "n_motors": np.array(6), "P": np.array(P),
+        "channels": np.array(["roll_rate", "pitch_rate", "yaw_rate", "roll_rate_sp", "pitch_rate_sp", "yaw_rate_sp"]),
+        "class_labels": np.arange(C), "class_names": np.array(["healthy"] + [f"motor_{i}" for i in range(1, C)]),
+        "norm_mean": np.zeros(6), "norm_std": np.ones(6),
+        "lstm_weight_ih": rng.normal(size=(4 * H, 6)).astype(np.float32),
+        "lstm_weight_hh": rng.normal(size=(4 * H, H)).astype(np.float32),
+        "lstm_bias_ih": np.zeros(4 * H, np.float32), "lstm_bias_hh": np.zeros(4 * H, np.float32),
+        "forest_node_offsets": np.array([0, 5]),
+        "forest_children_left": np.array([1, -1, 3, -1, -1], np.int32),
+        "forest_children_right": np.array([2, -1, 4, -1, -1], np.int32),
+        "forest_feature": np.array([f, -2, f, -2, -2], np.int32),
+        "forest_threshold": np.array([0.5, -2, 1.5, -2, -2]),
+        "forest_leaf_offsets": np.array([0, 3]),
+        "forest_leaf_value": np.array([np.eye(C)[0], leaf_motor2, np.eye(C)[3]], float),
+        "forest_mean_depth": np.array([1.5]),
+        "alarm_rule": np.array("consecutive"), "alarm_k": np.array(alarm_k),
+        "alarm_min_probability": np.array(min_p),
+    }
+
+
+def sample(roll: float) -> list[float]:
+    return [roll, 0.0, 0.0, 0.0, 0.0, 0.0]
+
+
+HEALTHY, M2, M3 = sample(0.0), sample(1.0), sample(2.0)
+
+
+# ------------------------------------------------------------------------------------- parity
+def test_batch_parity_with_torch_and_sklearn(trained):
+    det, norm, rt, Xt = trained["det"], trained["norm"], trained["rt"], trained["Xt"]
+    ref = det.predict_proba(norm.transform(Xt))
+    got = rt.predict_proba(Xt)  # raw rad/s: the runtime normalises itself
+    assert got.shape == ref.shape == (2000, 7)
+    diff = np.abs(got - ref).max(axis=1)
+    agree = np.mean(got.argmax(1) == ref.argmax(1))
+    print(f"parity: max abs proba diff {diff.max():.3g}, class agreement {agree:.4%}")
+    assert agree >= 0.999
+    assert np.mean(diff <= 1e-5) >= 0.999
+    np.testing.assert_array_equal(rt.predict(Xt)[diff <= 1e-5], det.predict(norm.transform(Xt))[diff <= 1e-5])
+    np.testing.assert_array_equal(rt.predict_proba(norm.transform(Xt), normalized=True), got)
+    # the LSTM feature itself, float32 numpy vs float32 torch
+    h_ref = det.features(norm.transform(Xt))
+    np.testing.assert_allclose(rt.features(Xt), h_ref, atol=1e-5, rtol=0)
+    # the exporter's own check on 200 windows
+    assert trained["summary"]["parity_class_agreement"] >= 0.995
+
+
+def test_streaming_matches_batch_on_sliding_windows(trained):
+    rt = trained["rt"]
+    seq = np.concatenate([synthetic_flight(250, motor=4, onset=120, seed=3),
+                          synthetic_flight(150, motor=0, onset=0, seed=4)])
+    batch = rt.predict_proba(sliding_windows(seq, P))
+    rt.reset()
+    verdicts = [rt.update(s) for s in seq]
+    assert [v.warming_up for v in verdicts[:P + 1]] == [True] * P + [False]
+    assert all(v.cls == -1 for v in verdicts[:P])
+    cls = np.array([v.cls for v in verdicts[P:]])
+    prob = np.array([v.probability for v in verdicts[P:]])
+    ref_cls = rt.classes_[batch.argmax(1)]
+    assert np.mean(cls == ref_cls) >= 0.999
+    np.testing.assert_allclose(prob[cls == ref_cls], batch.max(1)[cls == ref_cls], atol=1e-6)
+    np.testing.assert_allclose(rt.last_proba, batch[-1], atol=1e-6)
+    # scan() = a fresh stream of update() calls
+    assert [(v.step, v.cls, v.alarm, v.alarm_motor, v.alarm_step) for v in rt.scan(seq)] == \
+        [(v.step, v.cls, v.alarm, v.alarm_motor, v.alarm_step) for v in verdicts]
+    # a stream after reset() repeats itself; lists and float64 samples work too
+    rt.reset()
+    again = [rt.update(s.astype(np.float64).tolist()) for s in seq[:50]]
+    assert [v.cls for v in again] == [v.cls for v in verdicts[:50]]
+
+
+# --------------------------------------------------------------------------------------- alarm
+def test_alarm_latches_after_k_consecutive_same_motor_windows():
+    rt = Detector(toy_arrays(alarm_k=3), source="toy")
+    warm = [rt.update(HEALTHY) for _ in range(P)]
+    assert all(v.warming_up and not v.alarm for v in warm)
+    seq = [M2, M2, HEALTHY, M2, M2, M2, M3, HEALTHY]
+    v = [rt.update(s) for s in seq]
+    assert [x.cls for x in v] == [2, 2, 0, 2, 2, 2, 3, 0]
+    assert [x.run for x in v] == [1, 2, 0, 1, 2, 3, 1, 0]
+    assert [x.alarm for x in v] == [False] * 5 + [True] * 3
+    latched = v[5]
+    assert (latched.alarm_motor, latched.alarm_step, latched.steps_since_alarm, latched.step) == (2, P + 5, 0, P + 5)
+    assert latched.probability == pytest.approx(0.8)
+    assert (v[6].alarm_motor, v[6].motor, v[6].steps_since_alarm) == (2, 3, 1)  # stays latched on motor 2
+    rt.reset()
+    after = [rt.update(s) for s in [M2] * (P + 2)]
+    assert not any(x.alarm for x in after) and after[-1].run == 2
+
+
+def test_alarm_run_restarts_when_the_motor_changes_and_respects_min_probability():
+    rt = Detector(toy_arrays(alarm_k=3), source="toy")
+    v = [rt.update(s) for s in [HEALTHY] * P + [M2, M2, M3, M3, M3]][P:]
+    assert [x.alarm for x in v] == [False] * 4 + [True] and v[-1].alarm_motor == 3
+    strict = Detector(toy_arrays(alarm_k=3, min_p=0.9), source="toy")
+    v = [strict.update(s) for s in [M2] * 12]
+    assert not any(x.alarm for x in v) and all(x.run == 0 for x in v)
+    v = [strict.update(s) for s in [M3] * 3]
+    assert v[-1].alarm and v[-1].alarm_motor == 3
+
+
+def test_alarm_override_at_load(tmp_path):
+    path = tmp_path / "toy.npz"
+    write_npz(path, toy_arrays(alarm_k=3))
+    rt = Detector.load(path, alarm={"k": 1})
+    assert rt.alarm_config == {"rule": "consecutive", "k": 1, "min_probability": 0.0}
+    v = [rt.update(s) for s in [HEALTHY] * P + [M2]]
+    assert v[-1].alarm and v[-1].alarm_step == P
+    with pytest.raises(ValueError, match="alarm"):
+        Detector.load(path, alarm={"k": 0})
+    with pytest.raises(ValueError, match="unknown"):
+        Detector.load(path, alarm={"window": 3})
+
+
+# --------------------------------------------------------------------------------- bad inputs
+def test_bad_files_raise_value_error_naming_the_file(tmp_path, trained):
+    good = trained["path"].read_bytes()
+    cases = {}
+    wrong = toy_arrays()
+    wrong["format_version"] = np.array(runtime.FORMAT_VERSION + 1)
+    cases["version.npz"] = (wrong, "format_version 2 is not supported")
+    missing = toy_arrays()
+    del missing["forest_threshold"]
+    cases["missing.npz"] = (missing, "missing entry 'forest_threshold'")
+    shapes = toy_arrays()
+    shapes["lstm_weight_hh"] = np.zeros((8, 3), np.float32)
+    cases["shapes.npz"] = (shapes, "LSTM weights have shapes")
+    cycle = toy_arrays()
+    cycle["forest_children_left"] = np.array([1, -1, 0, -1, -1], np.int32)
+    cases["cycle.npz"] = (cycle, "children indices")
+    foreign = toy_arrays()
+    foreign["format"] = np.array("something-else")
+    cases["foreign.npz"] = (foreign, "format is")
+    for name, (arrays, message) in cases.items():
+        write_npz(tmp_path / name, arrays)
+        with pytest.raises(DetectorFileError, match=message) as e:
+            Detector.load(tmp_path / name)
+        assert str(tmp_path / name) in str(e.value) and isinstance(e.value, ValueError)
+    (tmp_path / "truncated.npz").write_bytes(good[: len(good) // 2])
+    (tmp_path / "garbage.npz").write_bytes(b"this is not a detector" * 10)
+    np.savez(tmp_path / "pickled.npz", meta=np.array([{"a": 1}], dtype=object))
+    for name, message in [("truncated.npz", "truncated or corrupt"), ("garbage.npz", "not"),
+                          ("pickled.npz", "object")]:
+        with pytest.raises(ValueError, match=message) as e:
+            Detector.load(tmp_path / name)
+        assert str(tmp_path / name) in str(e.value)
+    with pytest.raises(FileNotFoundError, match="nowhere.npz"):
+        Detector.load(tmp_path / "nowhere.npz")
+
+
+def test_bad_windows_and_samples(trained):
+    rt = trained["rt"]
+    with pytest.raises(ValueError, match=r"\(n, 4, 6\)"):
+        rt.predict_proba(np.zeros((3, 5, 6)))
+    bad = trained["Xt"][:4].copy()
+    bad[1, 2, 3] = np.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        rt.predict_proba(bad)
+    seq = synthetic_flight(20, 0, 0, seed=5)
+    rt.reset()
+    for s in seq[:10]:
+        rt.update(s)
+    with pytest.raises(ValueError, match="6 values"):
+        rt.update([0.0] * 5)
+    with pytest.raises(ValueError, match="non-finite"):
+        rt.update([0.0, np.inf, 0, 0, 0, 0])
+    tail = [rt.update(s).cls for s in seq[10:]]  # the rejected samples left no trace
+    assert tail == [v.cls for v in rt.scan(seq)[10:]]
+
+
+# ----------------------------------------------------------------------------- export and sizes
+def test_export_layout_summary_and_determinism(trained, tmp_path):
+    path, summary, det, rt = trained["path"], trained["summary"], trained["det"], trained["rt"]
+    with np.load(path, allow_pickle=False) as data:
+        arrays = {k: data[k] for k in data.files}
+    assert all(a.dtype.kind in "iufU" for a in arrays.values())
+    assert set(runtime._REQUIRED) <= set(arrays)
+    assert arrays["lstm_weight_ih"].shape == (64, 6) and arrays["lstm_weight_hh"].shape == (64, 16)
+    assert str(arrays["airframe"]) == "typhoon_h480" and int(arrays["n_motors"]) == 6 and int(arrays["P"]) == P
+    assert arrays["class_names"].tolist() == ["healthy"] + [f"motor_{i}" for i in range(1, 7)]
+    assert int(arrays["alarm_k"]) == 3 and str(arrays["alarm_rule"]) == "consecutive"
+    n_nodes = sum(e.tree_.node_count for e in det.forest_.estimators_)
+    assert summary["n_tree_nodes"] == rt.n_tree_nodes == n_nodes
+    assert rt.tree_max_depth.tolist() == [e.tree_.max_depth for e in det.forest_.estimators_]
+    assert summary["bytes"] == path.stat().st_size == rt.file_bytes
+    assert summary["n_parameters"] == rt.n_parameters
+    n_lstm = sum(p.numel() for p in det.forecaster.net_.lstm.parameters())
+    assert rt.n_lstm_parameters == 4 * 16 * 6 + 4 * 16 * 16 + 8 * 16 == n_lstm
+    assert rt.nbytes == sum(a.nbytes for a in arrays.values())
+    assert rt.flops_per_window() == 2 * ((P + 1) * 64 * 6 + P * 64 * 16) + int(rt.tree_max_depth.sum())
+    assert rt.flops_per_window("mean") < rt.flops_per_window("max")
+    # the same model gives the same bytes
+    again = export_detector(det, trained["norm"], P, "typhoon_h480", 6, tmp_path / "again.npz", alarm={"k": 3})
+    assert (tmp_path / "again.npz").read_bytes() == path.read_bytes() and again["bytes"] == summary["bytes"]
+
+
+# ------------------------------------------------------------------------- numpy only, on a Pi
+def test_runtime_imports_only_numpy_and_the_standard_library():
+    tree = ast.parse(RUNTIME_PY.read_text())
+    names = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            assert node.level == 0, "runtime.py must not import from its package"
+            names.add(node.module.split(".")[0])
+    assert names - {"numpy"} <= set(sys.stdlib_module_names), names
+
+
+BLOCKER = """
+import importlib.abc, importlib.util, sys
+BLOCKED = {"torch", "sklearn", "scipy", "pandas", "joblib", "pyarrow", "pipeline", "mlflow"}
+class Block(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in BLOCKED:
+            raise ImportError("blocked on the Pi: " + name)
+        return None
+sys.meta_path.insert(0, Block())
+for m in [m for m in sys.modules if m.split(".")[0] in BLOCKED]:
+    del sys.modules[m]
+"""
+
+
+def test_runtime_runs_where_torch_and_sklearn_cannot_be_imported(trained, tmp_path):
+    Xt = trained["Xt"][:300]
+    np.save(tmp_path / "windows.npy", Xt)
+    script = BLOCKER + textwrap.dedent(f"""
+        import json
+        try:
+            import torch
+        except ImportError:
+            pass
+        else:
+            raise SystemExit("the blocker did not work")
+        before = set(sys.modules)
+        spec = importlib.util.spec_from_file_location("hexfdi_runtime", {str(RUNTIME_PY)!r})
+        rt = importlib.util.module_from_spec(spec)
+        sys.modules["hexfdi_runtime"] = rt
+        spec.loader.exec_module(rt)
+        import numpy as np
+        det = rt.Detector.load({str(trained["path"])!r})
+        proba = det.predict_proba(np.load({str(tmp_path / "windows.npy")!r}))
+        np.save({str(tmp_path / "proba.npy")!r}, proba)
+        v = [det.update(s) for s in np.load({str(tmp_path / "windows.npy")!r})[0]]
+        new = {{m.split(".")[0] for m in set(sys.modules) - before}}
+        print(json.dumps({{"cls": v[-1].cls, "third_party": sorted(new - set(sys.stdlib_module_names))}}))
+    """)
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    info = json.loads(out.stdout.strip().splitlines()[-1])
+    assert set(info["third_party"]) <= {"numpy", "hexfdi_runtime"}, info
+    np.testing.assert_array_equal(np.load(tmp_path / "proba.npy"), trained["rt"].predict_proba(Xt))
+    assert info["cls"] == int(trained["rt"].predict(Xt[:1])[0])
+    # the file's own entry point: summary and latency table, numpy only
+    cli = BLOCKER + f"import runpy; sys.argv = ['runtime.py', {str(trained['path'])!r}]\n" \
+                    f"runpy.run_path({str(RUNTIME_PY)!r}, run_name='__main__')"
+    out = subprocess.run([sys.executable, "-c", cli], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert "streaming update" in out.stdout and "windows/s" in out.stdout
+
+
+def test_profile_latency_reports_streaming_and_batch(trained):
+    r = runtime.profile_latency(trained["rt"], n_windows=200, batch_size=256, repeats=1)
+    s = r["streaming_us"]
+    assert s["n"] == 200 and 0 < s["p50"] <= s["p99"] <= s["max"]
+    assert r["batch"]["windows_per_s"] > 0
+    assert r["flops_per_window"] == trained["rt"].flops_per_window()

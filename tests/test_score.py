@@ -1,0 +1,95 @@
+"""`hexfdi score` and `hexfdi profile` on an exported detector (a small real one trained here)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from conftest import CALM, QUICK_SIM, merged
+from pipeline.cli import main
+from pipeline.export import export_detector
+from pipeline.models.hybrid import LstmForestDetector
+from pipeline.models.lstm import LstmForecaster
+from pipeline.sim.dataset import simulate_dataset, write_dataset
+from pipeline.sources.csv_flights import read_csv_folder
+from pipeline.windowing import Normalizer, make_windows, normalize_windows
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    """Simulated flights (healthy + each motor, twice), a detector trained on the first set, exported."""
+    root = tmp_path_factory.mktemp("score")
+    params = merged(QUICK_SIM, CALM)
+    train = write_dataset(simulate_dataset(params, flights=14, seed=1), root / "train")
+    write_dataset(simulate_dataset(params, flights=7, seed=2), root / "test")
+    table = read_csv_folder(root / "train").table
+    w = make_windows(table, train["flight_id"], 3)
+    norm = Normalizer.fit(w.X)
+    wn = normalize_windows(w, norm)
+    f = LstmForecaster(hidden_size=16, max_epochs=2, batch_size=64).fit(wn.X, wn.X_next, w.flight, progress=False)
+    det = LstmForestDetector(f, n_estimators=10, seed=0).fit(wn.X, wn.y)
+    export_detector(det, norm, 3, "typhoon_h480", 6, root / "detector.npz", alarm={"k": 3})
+    return root
+
+
+def test_score_reports_verdicts_and_summary(setup, capsys):
+    out = setup / "report.json"
+    assert main(["score", "--model", str(setup / "detector.npz"), "--out", str(out), str(setup / "test")]) == 0
+    rep = json.loads(out.read_text())
+    flights = {r["flight_id"]: r for r in rep["flights"]}
+    assert len(flights) == 7 and all(r["status"] == "scored" for r in flights.values())
+    assert flights["sim-2-0"]["true_motor"] == 0
+    for i in range(1, 7):
+        r = flights[f"sim-2-{i}"]
+        assert r["true_motor"] == i and r["onset_s"] > 0
+        if r["outcome"] == "correct":
+            assert r["alarm_motor"] == i and r["delay_steps"] >= 0 and r["alarm_t_s"] >= r["onset_s"]
+    s = rep["summary"]
+    assert s["flights"] == 7 and s["correct"] >= 4  # a tiny detector, still most stops are named
+    assert s["correct"] + s["wrong_motor"] + s["missed"] + s["false_alarms"] + s["true_negatives"] == 7
+    assert "scored 7 of 7 flights" in capsys.readouterr().err
+
+
+def test_score_csv_format_bad_file_and_wrong_airframe(setup, tmp_path):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,roll_rate\n0,1\n")
+    quad = write_dataset(simulate_dataset(merged(QUICK_SIM, CALM), flights=1, airframe="quad_x"), tmp_path / "quad")
+    out = tmp_path / "r.csv"
+    rc = main(["score", "--model", str(setup / "detector.npz"), "--format", "csv", "--out", str(out), str(bad),
+               str(tmp_path / "quad"), str(setup / "test" / "sim-2-3.csv")])
+    assert rc == 0
+    df = pd.read_csv(out)
+    by = {Path(f).name: r for f, r in zip(df["file"], df.to_dict("records"))}
+    assert by["bad.csv"]["status"] == "error" and "missing columns" in by["bad.csv"]["error"]
+    assert by["sim-7-0.csv"]["status"] == "refused" and "4" in by["sim-7-0.csv"]["error"]
+    assert by["sim-2-3.csv"]["status"] == "scored"
+    # nothing scorable -> non-zero exit
+    assert main(["score", "--model", str(setup / "detector.npz"), "--out", str(tmp_path / "x.json"), str(bad)]) == 1
+
+
+def test_profile_cli_runs_with_numpy_only(setup, tmp_path):
+    """`hexfdi profile` in a subprocess where torch, sklearn, scipy and pandas cannot be imported."""
+    blocker = (
+        "import sys\n"
+        "class B:\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name.split('.')[0] in ('torch', 'sklearn', 'scipy', 'pandas', 'joblib', 'mlflow', 'yaml'):\n"
+        "            raise ImportError('blocked ' + name)\n"
+        "sys.meta_path.insert(0, B())\n"
+        "from pipeline.cli import main\n"
+        f"sys.exit(main(['profile', '--model', {str(setup / 'detector.npz')!r}, '--windows', '50', "
+        f"'--out', {str(tmp_path / 'lat.json')!r}]))\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", blocker], capture_output=True, text=True,
+                          cwd=Path(__file__).resolve().parents[1])
+    assert proc.returncode == 0, proc.stderr
+    rep = json.loads((tmp_path / "lat.json").read_text())
+    assert rep["windows"] == 50 and rep["window_source"] == "synthetic"
+    assert rep["models"]["runtime_streaming"]["p50_ms"] > 0
+    assert "runtime_streaming" in proc.stdout
