@@ -1,14 +1,33 @@
-"""`make bench`: simulator speed (simulated seconds per wall second, default dataset time)."""
+"""`make bench`: the speed and size numbers the issues set targets for, measured in one run.
+
+- simulator: simulated seconds per wall second, the default dataset's wall time (target < 60 s);
+- runtime: per-window streaming latency of the exported detector, single thread (target p50
+  <= 50 us, >= 10x faster than the torch + sklearn reference path timed in the same run);
+- scoring a one-hour flight log in batch (target < 1 s); detector.npz size (target < 5 MB).
+
+The detector is the pipeline's (models/detector.npz, after `make run`) and, for comparison,
+smaller LSTMs trained briefly here on the same windows (timing depends on the architecture, not
+on how well it was trained). Numbers are printed, not asserted.
+"""
 
 from __future__ import annotations
 
-import platform
-import time
+import os
 
-import numpy as np
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from pipeline.params import block, load_params
-from pipeline.sim.dataset import simulate_dataset
+import platform  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from pipeline.params import block, load_params  # noqa: E402
+from pipeline.profiling import latency_stats, machine, stream_latency, time_per_window  # noqa: E402
+from pipeline.sim.dataset import simulate_dataset  # noqa: E402
 
 
 def bench_simulator() -> dict:
@@ -21,20 +40,110 @@ def bench_simulator() -> dict:
     one = time.perf_counter()
     single = simulate_dataset(sim, airframes, flights=1, progress=False)
     wall1 = time.perf_counter() - one
-    return {
-        "default_dataset_flights": len(results),
-        "default_dataset_wall_s": round(wall, 2),
-        "default_dataset_simulated_s": round(flown, 1),
-        "batched_sim_s_per_wall_s": round(flown / wall, 1),
-        "single_flight_sim_s_per_wall_s": round(float(single[0].t_s[-1]) / wall1, 1),
-    }
+    return {"default_dataset_flights": len(results), "default_dataset_wall_s": round(wall, 2),
+            "default_dataset_simulated_s": round(flown, 1), "batched_sim_s_per_wall_s": round(flown / wall, 1),
+            "single_flight_sim_s_per_wall_s": round(float(single[0].t_s[-1]) / wall1, 1)}
+
+
+def _hour_log(det, path: Path) -> None:
+    """A one-hour CSV flight log (50 Hz) of Gaussian samples with the training statistics."""
+    import pandas as pd
+
+    n = 3600 * 50
+    rng = np.random.default_rng(0)
+    sig = rng.standard_normal((n, 6)) * det._std + det._mean
+    cols = ["roll_rate", "pitch_rate", "yaw_rate", "roll_rate_sp", "pitch_rate_sp", "yaw_rate_sp"]
+    pd.DataFrame({"t": np.arange(n) / 50.0, **{c: sig[:, i] for i, c in enumerate(cols)}}).to_csv(path, index=False)
+
+
+def bench_detector(npz: Path, windows: np.ndarray, reference=None, label: str = "") -> dict:
+    from pipeline.runtime import Detector
+    from pipeline.scoring import score_paths
+
+    det = Detector.load(npz)
+    out = {"detector": label or str(npz), "hidden_size": det.hidden_size, "trees": det.n_trees,
+           "tree_nodes": det.n_tree_nodes, "file_mb": round(npz.stat().st_size / 2**20, 3),
+           "flops_per_window": det.flops_per_window()}
+    st = latency_stats(stream_latency(det, windows))
+    out["runtime_streaming_p50_us"] = round(st["p50_ms"] * 1e3, 1)
+    out["runtime_streaming_p99_us"] = round(st["p99_ms"] * 1e3, 1)
+    b1 = latency_stats(time_per_window(det.predict_proba, windows))
+    out["runtime_batch_of_one_p50_us"] = round(b1["p50_ms"] * 1e3, 1)
+    if reference is not None:
+        ref = latency_stats(time_per_window(reference, windows))
+        out["reference_p50_us"] = round(ref["p50_ms"] * 1e3, 1)
+        out["speedup_p50_streaming"] = round(ref["p50_ms"] / st["p50_ms"], 1)
+    with tempfile.TemporaryDirectory() as tmp:
+        log = Path(tmp) / "hour.csv"
+        _hour_log(det, log)
+        t0 = time.perf_counter()
+        rep = score_paths(npz, [log])
+        out["score_one_hour_log_s"] = round(time.perf_counter() - t0, 2)
+        out["score_one_hour_windows"] = rep["flights"][0]["windows"]
+    return out
+
+
+def small_detectors(hidden_sizes=(64, 32), n_train: int = 20000) -> list[tuple[int, Path, object]]:
+    """Quickly trained detectors of other LSTM sizes on the pipeline's windows (for timing)."""
+    import torch
+
+    from pipeline.export import export_detector
+    from pipeline.io import read_json
+    from pipeline.models.hybrid import LstmForestDetector
+    from pipeline.models.lstm import LstmForecaster
+    from pipeline.windowing import Normalizer
+
+    torch.set_num_threads(1)
+    d = np.load("data/processed/train_aug.npz")
+    info = read_json("data/processed/norm.json")
+    norm = Normalizer.from_dict(info)
+    rng = np.random.default_rng(0)
+    idx = rng.choice(len(d["y"]), size=min(n_train, len(d["y"])), replace=False)
+    X, Xn, y = d["X"][idx], d["X_next"][idx], d["y"][idx]
+    out = []
+    tmp = Path(tempfile.mkdtemp(prefix="hexfdi-bench-"))
+    for H in hidden_sizes:
+        f = LstmForecaster(hidden_size=H, max_epochs=1, batch_size=256, lr=2e-3).fit(X, Xn, progress=False)
+        det = LstmForestDetector(f, n_estimators=20, seed=0).fit(X, y)
+        path = tmp / f"detector_h{H}.npz"
+        export_detector(det, norm, int(info["P"]), "bench", int(info["n_classes"]) - 1, path)
+        out.append((H, path, det))
+    return out
 
 
 def main() -> None:
-    print(f"machine: {platform.machine()} {platform.processor() or ''} python {platform.python_version()} "
-          f"numpy {np.__version__}")
+    m = machine()
+    print(f"machine: {m.get('cpu', m['processor'])} ({m['machine']}, {m['cpu_count']} CPUs), python {m['python']}, "
+          f"numpy {m['numpy']}")
     for k, v in bench_simulator().items():
         print(f"simulator.{k}: {v}")
+    npz = Path("models/detector.npz")
+    if not npz.exists():
+        print("detector: models/detector.npz not found; run `make run` first for the detector benchmarks")
+        return
+    import torch
+
+    from pipeline.io import read_json
+    from pipeline.models.hybrid import LstmForestDetector
+    from pipeline.models.lstm import LstmForecaster
+    from pipeline.windowing import Normalizer
+
+    torch.set_num_threads(1)
+    s = np.load("models/profile_windows.npz")
+    windows = s["windows"][:1000]
+    norm = Normalizer.from_dict(read_json("data/processed/norm.json"))
+    ref = LstmForestDetector.load("models/detector", LstmForecaster.load("models/forecaster"))
+    ref.forest_.n_jobs = 1
+    rows = [bench_detector(npz, windows, lambda w: ref.predict_proba(norm.transform(w)), "pipeline (H=256)")]
+    for H, path, det in small_detectors():
+        det.forest_.n_jobs = 1
+        rows.append(bench_detector(path, windows, lambda w, det=det: det.predict_proba(norm.transform(w)),
+                                   f"bench-trained H={H}"))
+    for r in rows:
+        name = r.pop("detector")
+        for k, v in r.items():
+            print(f"detector[{name}].{k}: {v}")
+    sys.stdout.flush()
 
 
 if __name__ == "__main__":
