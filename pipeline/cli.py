@@ -9,6 +9,25 @@ from typing import Sequence
 from pipeline.errors import HexfdiError
 
 
+def _labels(path: str | None):
+    """labels.csv as a frame (None without a path); a bad file is a clear error naming it."""
+    if not path:
+        return None
+    from pipeline.sources.csv_flights import read_labels
+
+    try:
+        return read_labels(path)
+    except ValueError as exc:
+        raise HexfdiError(str(exc))
+
+
+def _flight_inputs(p: argparse.ArgumentParser) -> None:
+    """The arguments ingest and score share."""
+    p.add_argument("--labels", help="labels.csv (file,fault_motor,fault_onset_s[,fault_severity]) for all inputs")
+    p.add_argument("--params", help="params.yaml to read (ingest block; default: the project's)")
+    p.add_argument("paths", nargs="+", help=".ulg / .csv files or folders")
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from pipeline.params import block, load_params
     from pipeline.sim.dataset import simulate_dataset, write_dataset
@@ -37,16 +56,9 @@ def _cmd_ingest(args: argparse.Namespace) -> int:
 
     from pipeline.ingest import ingest_paths, tidy_meta
     from pipeline.params import block, load_params
-    from pipeline.sources.csv_flights import read_labels
 
     params = block(load_params(args.params), "ingest")
-    labels = None
-    if args.labels:
-        try:
-            labels = read_labels(args.labels)
-        except ValueError as exc:
-            raise HexfdiError(str(exc))
-    res = ingest_paths(args.paths, params, labels)
+    res = ingest_paths(args.paths, params, _labels(args.labels))
     for q in res.quarantine:
         print(f"quarantined {q['file']}: {q['reason']}", file=sys.stderr)
     for w in res.warnings:
@@ -70,16 +82,9 @@ def _cmd_score(args: argparse.Namespace) -> int:
     from pipeline.params import block, load_params
     from pipeline.runtime import DetectorFileError
     from pipeline.scoring import score_paths, to_csv, to_json
-    from pipeline.sources.csv_flights import read_labels
 
-    labels = None
-    if args.labels:
-        try:
-            labels = read_labels(args.labels)
-        except ValueError as exc:
-            raise HexfdiError(str(exc))
     try:
-        report = score_paths(args.model, args.paths, labels, block(load_params(args.params), "ingest"))
+        report = score_paths(args.model, args.paths, _labels(args.labels), block(load_params(args.params), "ingest"))
     except (DetectorFileError, FileNotFoundError) as exc:
         raise HexfdiError(f"--model: {exc}")
     text = to_csv(report) if args.format == "csv" else to_json(report)
@@ -156,18 +161,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     i = sub.add_parser("ingest", help="read PX4 ULog / flight CSV files and folders into the flight table")
     i.add_argument("--out", required=True, help="output Parquet file (metadata goes to <stem>_meta.parquet)")
-    i.add_argument("--labels", help="labels.csv (file,fault_motor,fault_onset_s[,fault_severity]) for all inputs")
-    i.add_argument("--params", help="params.yaml to read (ingest block; default: the project's)")
-    i.add_argument("paths", nargs="+", help=".ulg / .csv files or folders")
+    _flight_inputs(i)
     i.set_defaults(func=_cmd_ingest)
 
     c = sub.add_parser("score", help="run the exported detector over flight logs and report a verdict per flight")
     c.add_argument("--model", required=True, help="detector.npz from the export stage")
-    c.add_argument("--labels", help="labels.csv (file,fault_motor,fault_onset_s[,fault_severity])")
     c.add_argument("--format", choices=["json", "csv"], default="json")
     c.add_argument("--out", help="write the report here (default: standard output)")
-    c.add_argument("--params", help="params.yaml to read (ingest block; default: the project's)")
-    c.add_argument("paths", nargs="+", help=".ulg / .csv files or folders")
+    _flight_inputs(c)
     c.set_defaults(func=_cmd_score)
 
     f = sub.add_parser("profile", help="per-window latency of the exported detector (numpy only)")

@@ -54,3 +54,16 @@ def stage_timer(name: str):
     t0 = time.perf_counter()
     yield
     print(f"[{name}] wall time {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+
+
+def run_stage(main) -> None:
+    """Run a stage's ``main()`` and exit: bad input (HexfdiError) ends with its clear message and
+    exit code 1 instead of a traceback."""
+    from pipeline.errors import HexfdiError
+
+    try:
+        code = main()
+    except HexfdiError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        code = 1
+    sys.exit(code or 0)

@@ -10,7 +10,7 @@ import sys
 import numpy as np
 
 from pipeline.augment import add_noise, channel_sigma, noise_levels
-from pipeline.io import save_npz, stage_timer, write_json
+from pipeline.io import run_stage, save_npz, stage_timer, write_json
 from pipeline.params import block, load_params
 
 WINDOWS = "data/processed/windows.npz"
@@ -42,4 +42,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run_stage(main)

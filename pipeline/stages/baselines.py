@@ -17,7 +17,7 @@ import numpy as np
 from pipeline.augment import sample_weights
 from pipeline.cost import measure
 from pipeline.errors import ParamError
-from pipeline.io import read_json, save_npz, stage_timer, write_json
+from pipeline.io import run_stage, read_json, save_npz, stage_timer, write_json
 from pipeline.models.baselines import make_baseline
 from pipeline.models.lstm import LstmForecaster
 from pipeline.params import block, load_params
@@ -96,4 +96,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run_stage(main)

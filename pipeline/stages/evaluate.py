@@ -11,7 +11,7 @@ import pandas as pd
 
 from pipeline.evaluation import evaluate, noise_sweep
 from pipeline.figures import confusion_figure, flights_figure, noise_figure
-from pipeline.io import read_json, stage_timer, write_json
+from pipeline.io import run_stage, read_json, stage_timer, write_json
 from pipeline.metrics import balanced_accuracy, classification_metrics, confusion_matrix, detection_delays
 from pipeline.models.hybrid import LstmForestDetector
 from pipeline.models.lstm import LstmForecaster
@@ -107,4 +107,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run_stage(main)

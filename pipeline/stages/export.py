@@ -7,7 +7,7 @@ import sys
 import numpy as np
 
 from pipeline.export import export_detector
-from pipeline.io import read_json, save_npz, stage_timer, write_json
+from pipeline.io import run_stage, read_json, save_npz, stage_timer, write_json
 from pipeline.models.hybrid import LstmForestDetector
 from pipeline.models.lstm import LstmForecaster
 from pipeline.params import block, load_params
@@ -43,4 +43,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run_stage(main)

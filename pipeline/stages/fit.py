@@ -8,7 +8,7 @@ import numpy as np
 
 from pipeline.augment import sample_weights
 from pipeline.cost import measure
-from pipeline.io import read_json, stage_timer, write_json
+from pipeline.io import run_stage, read_json, stage_timer, write_json
 from pipeline.models.hybrid import LstmForestDetector
 from pipeline.models.lstm import LstmForecaster
 from pipeline.params import block, load_params
@@ -31,4 +31,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run_stage(main)

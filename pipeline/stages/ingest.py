@@ -7,7 +7,7 @@ from pathlib import Path
 
 from pipeline.errors import HexfdiError
 from pipeline.ingest import ingest_folder, tidy_meta
-from pipeline.io import stage_timer, write_json
+from pipeline.io import run_stage, stage_timer, write_json
 from pipeline.params import block, load_params
 from pipeline.sources.table import concat
 
@@ -37,8 +37,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    try:
-        sys.exit(main())
-    except HexfdiError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        sys.exit(1)
+    run_stage(main)

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.cost import measure
-from pipeline.io import stage_timer, write_json
+from pipeline.io import run_stage, stage_timer, write_json
 from pipeline.models.lstm import LstmForecaster
 from pipeline.params import block, load_params
 
@@ -43,4 +43,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run_stage(main)

@@ -12,7 +12,7 @@ single_thread()  # before numpy/torch spin up their thread pools
 import joblib  # noqa: E402
 import numpy as np  # noqa: E402
 
-from pipeline.io import read_json, stage_timer, write_json  # noqa: E402
+from pipeline.io import run_stage, read_json, stage_timer, write_json  # noqa: E402
 from pipeline.params import block, load_params  # noqa: E402
 from pipeline.profiling import latency_table, profile  # noqa: E402
 from pipeline.runtime import Detector  # noqa: E402
@@ -67,4 +67,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run_stage(main)

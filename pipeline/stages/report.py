@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from pipeline.io import read_json, stage_timer
+from pipeline.io import run_stage, read_json, stage_timer
 from pipeline.report_tables import build_tables
 
 METRICS, OUT = "reports/metrics.json", "reports/tables.md"
@@ -18,4 +18,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run_stage(main)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 import time
 
+from pipeline.io import run_stage
 from pipeline.params import block, load_params
 from pipeline.sim.dataset import simulate_dataset, write_dataset
 
@@ -29,4 +30,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run_stage(main)

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from pipeline.io import read_json, stage_timer, write_json
+from pipeline.io import run_stage, read_json, stage_timer, write_json
 from pipeline.params import block, load_params, repo_root
 from pipeline.tracking import track_run
 from pipeline.windowing import make_windows
@@ -63,4 +63,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run_stage(main)

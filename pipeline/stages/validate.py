@@ -11,8 +11,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from pipeline.errors import HexfdiError
-from pipeline.io import stage_timer, write_json
+from pipeline.io import run_stage, stage_timer, write_json
 from pipeline.params import block, load_params
 
 TABLE, META = "data/interim/flights.parquet", "data/interim/flights_meta.parquet"
@@ -41,8 +40,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    try:
-        sys.exit(main())
-    except HexfdiError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        sys.exit(1)
+    run_stage(main)

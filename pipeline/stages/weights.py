@@ -7,7 +7,7 @@ import sys
 import numpy as np
 
 from pipeline.augment import class_weights
-from pipeline.io import stage_timer, write_json
+from pipeline.io import run_stage, stage_timer, write_json
 
 WINDOWS, OUT = "data/processed/windows.npz", "reports/class_weights.json"
 
@@ -25,4 +25,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run_stage(main)

@@ -7,7 +7,8 @@ import sys
 import numpy as np
 import pandas as pd
 
-from pipeline.io import save_npz, stage_timer, write_json
+from pipeline.errors import HexfdiError
+from pipeline.io import run_stage, save_npz, stage_timer, write_json
 from pipeline.params import block, load_params
 from pipeline.windowing import Normalizer, make_windows, normalize_windows, split_flights
 
@@ -24,7 +25,7 @@ def main() -> int:
         ids = {s: sorted(f for f, v in splits.items() if v == s) for s in ("train", "test", "unlabelled")}
         raw = {s: make_windows(table, ids[s], P) for s in ids}
         if len(raw["train"]) == 0:
-            raise SystemExit("window: no training windows (too few labelled flights?)")
+            raise HexfdiError("window: no training windows (too few labelled flights with P + 1 steps?)")
         norm = Normalizer.fit(raw["train"].X)
         arrays = {}
         for s, w in raw.items():
@@ -41,4 +42,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run_stage(main)
