@@ -47,3 +47,30 @@ def block(params: dict[str, Any], name: str) -> dict[str, Any]:
     if not isinstance(b, dict):
         raise ParamError(name, f"must be a mapping, got {type(b).__name__}")
     return dict(b)
+
+
+def build(cls, settings: dict[str, Any], name: str, **fixed: Any):
+    """``cls(**settings, **fixed)`` with the block's keys checked against the constructor: an
+    unknown key is a :class:`ParamError` naming ``<name>.<key>`` and the known keys, not a
+    TypeError from deep inside."""
+    import inspect
+
+    sig = inspect.signature(cls.__init__)
+    known = [k for k in sig.parameters if k not in ("self", *fixed)]
+    unknown = sorted(set(settings) - set(known))
+    if unknown:
+        raise ParamError(f"{name}.{unknown[0]}", f"unknown setting (known: {known})")
+    try:
+        return cls(**settings, **fixed)
+    except (TypeError, ValueError) as exc:
+        if isinstance(exc, ParamError):
+            raise
+        raise ParamError(name, str(exc)) from exc
+
+
+def check_keys(settings: dict[str, Any], known: list[str], name: str) -> dict[str, Any]:
+    """The block itself, after checking that it holds only ``known`` keys."""
+    unknown = sorted(set(settings) - set(known))
+    if unknown:
+        raise ParamError(f"{name}.{unknown[0]}", f"unknown setting (known: {sorted(known)})")
+    return settings

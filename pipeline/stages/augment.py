@@ -11,14 +11,14 @@ import numpy as np
 
 from pipeline.augment import add_noise, channel_sigma, noise_levels
 from pipeline.io import run_stage, save_npz, stage_timer, write_json
-from pipeline.params import block, load_params
+from pipeline.params import block, check_keys, load_params
 
 WINDOWS = "data/processed/windows.npz"
 TRAIN, SWEEP, INFO = "data/processed/train_aug.npz", "data/processed/noise_sweep.npz", "data/processed/noise.json"
 
 
 def main() -> int:
-    p = block(load_params(), "augment")
+    p = check_keys(block(load_params(), "augment"), ["seed", "train_level", "train_copies", "sweep"], "augment")
     level, copies = float(p.get("train_level", 0.0)), int(p.get("train_copies", 0))
     sweep = p.get("sweep") or {}
     levels = noise_levels(float(sweep.get("start", 0.0)), float(sweep.get("stop", 1.8)), float(sweep.get("step", 0.2)))

@@ -10,7 +10,7 @@ from pipeline.export import export_detector
 from pipeline.io import run_stage, read_json, save_npz, stage_timer, write_json
 from pipeline.models.hybrid import LstmForestDetector
 from pipeline.models.lstm import LstmForecaster
-from pipeline.params import block, load_params
+from pipeline.params import block, check_keys, load_params
 from pipeline.windowing import Normalizer
 
 WINDOWS, NORM = "data/processed/windows.npz", "data/processed/norm.json"
@@ -19,7 +19,7 @@ OUT, SAMPLE, REPORT = "models/detector.npz", "models/profile_windows.npz", "repo
 
 def main() -> int:
     params = load_params()
-    p = block(params, "export")
+    p = check_keys(block(params, "export"), ["parity_windows", "profile_windows", "compress", "seed"], "export")
     with stage_timer("export"):
         norm_info = read_json(NORM)
         norm = Normalizer.from_dict(norm_info)

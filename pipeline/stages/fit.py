@@ -11,7 +11,7 @@ from pipeline.cost import measure
 from pipeline.io import run_stage, read_json, stage_timer, write_json
 from pipeline.models.hybrid import LstmForestDetector
 from pipeline.models.lstm import LstmForecaster
-from pipeline.params import block, load_params
+from pipeline.params import block, build, load_params
 
 TRAIN, WEIGHTS, FORECASTER = "data/processed/train_aug.npz", "reports/class_weights.json", "models/forecaster"
 OUT, REPORT = "models/detector", "reports/fit.json"
@@ -22,7 +22,7 @@ def main() -> int:
     with stage_timer("fit"):
         d = np.load(TRAIN)
         w = sample_weights(d["y"], read_json(WEIGHTS)["weights"])
-        det = LstmForestDetector(LstmForecaster.load(FORECASTER), **p)
+        det = build(LstmForestDetector, p, "fit", forecaster=LstmForecaster.load(FORECASTER))
         _, cost = measure(lambda: det.fit(d["X"], d["y"], sample_weight=w))
         det.save(OUT)
         write_json(REPORT, {"fit_seconds": cost.seconds, "fit_peak_rss_increase_mb": cost.peak_rss_increase_mb,

@@ -8,7 +8,7 @@ from pathlib import Path
 from pipeline.errors import HexfdiError
 from pipeline.ingest import ingest_folder, tidy_meta
 from pipeline.io import run_stage, stage_timer, write_json
-from pipeline.params import block, load_params
+from pipeline.params import block, check_keys, load_params
 from pipeline.sources.table import concat
 
 TABLE = "data/interim/flights.parquet"
@@ -17,7 +17,7 @@ REPORT = "reports/ingest.json"
 
 
 def main() -> int:
-    p = block(load_params(), "ingest")
+    p = check_keys(block(load_params(), "ingest"), ["sim_dir", "real_dir", "ulog"], "ingest")
     with stage_timer("ingest"):
         res = concat([ingest_folder(p.get("sim_dir", "data/raw/sim"), p),
                       ingest_folder(p.get("real_dir", "data/raw/real"), p)])

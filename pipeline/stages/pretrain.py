@@ -11,7 +11,7 @@ import numpy as np
 from pipeline.cost import measure
 from pipeline.io import run_stage, stage_timer, write_json
 from pipeline.models.lstm import LstmForecaster
-from pipeline.params import block, load_params
+from pipeline.params import block, build, load_params
 
 TRAIN, OUT = "data/processed/train_aug.npz", "models/forecaster"
 METRICS, PLOT = "reports/pretrain.json", "reports/plots/pretrain_loss.csv"
@@ -24,7 +24,7 @@ def main() -> int:
         m = d["has_next"]
         log = lambda r: print(f"pretrain: epoch {r['epoch']} train MSE {r['train_loss']:.5f} "
                               f"val MSE {r['val_loss']:.5f} ({r['seconds']:.1f} s)", file=sys.stderr)
-        model = LstmForecaster(**p)
+        model = build(LstmForecaster, p, "pretrain")
         _, cost = measure(lambda: model.fit(d["X"][m], d["X_next"][m], groups=d["flight"][m], on_epoch=log))
         model.save(OUT)
         h = model.history_

@@ -13,7 +13,7 @@ import joblib  # noqa: E402
 import numpy as np  # noqa: E402
 
 from pipeline.io import run_stage, read_json, stage_timer, write_json  # noqa: E402
-from pipeline.params import block, load_params  # noqa: E402
+from pipeline.params import block, check_keys, load_params  # noqa: E402
 from pipeline.profiling import latency_table, profile  # noqa: E402
 from pipeline.runtime import Detector  # noqa: E402
 from pipeline.windowing import Normalizer  # noqa: E402
@@ -35,7 +35,7 @@ def one_thread(model):
 
 
 def main() -> int:
-    p = block(load_params(), "profile")
+    p = check_keys(block(load_params(), "profile"), ["windows", "baselines"], "profile")
     with stage_timer("profile"):
         import torch
 

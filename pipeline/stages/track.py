@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.io import run_stage, read_json, stage_timer, write_json
-from pipeline.params import block, load_params, repo_root
+from pipeline.params import block, check_keys, load_params, repo_root
 from pipeline.tracking import track_run
 from pipeline.windowing import make_windows
 
@@ -28,7 +28,7 @@ def _raw_test(L: int):
 
 def main() -> int:
     params = load_params()
-    p = block(params, "track")
+    p = check_keys(block(params, "track"), ["experiment", "model_name", "champion_alias"], "track")
     root = repo_root()
     with stage_timer("track"):
         import mlflow

@@ -9,7 +9,7 @@ import pandas as pd
 
 from pipeline.errors import HexfdiError
 from pipeline.io import run_stage, save_npz, stage_timer, write_json
-from pipeline.params import block, load_params
+from pipeline.params import block, check_keys, load_params
 from pipeline.windowing import Normalizer, make_windows, normalize_windows, split_flights
 
 TABLE, META = "data/interim/valid.parquet", "data/interim/valid_meta.parquet"
@@ -17,7 +17,7 @@ WINDOWS, NORM, SPLITS = "data/processed/windows.npz", "data/processed/norm.json"
 
 
 def main() -> int:
-    p = block(load_params(), "window")
+    p = check_keys(block(load_params(), "window"), ["P", "test_fraction", "seed"], "window")
     P = int(p.get("P", 3))
     with stage_timer("window"):
         table, meta = pd.read_parquet(TABLE), pd.read_parquet(META)
