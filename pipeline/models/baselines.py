@@ -42,13 +42,13 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 import torch
 from sklearn.base import BaseEstimator, ClassifierMixin, clone
-from sklearn.ensemble import RandomForestClassifier
 from sklearn.linear_model import LogisticRegression
 from sklearn.svm import SVC
 from sklearn.tree import DecisionTreeClassifier
 from torch import nn
 
 from pipeline.errors import ParamError
+from pipeline.models.hybrid import make_forest, tree_nodes
 
 N_CHANNELS = 6
 
@@ -99,10 +99,6 @@ def _positive(prefix: str, name: str, value: Any, integer: bool = False, allow_n
         raise ParamError(f"{prefix}.{name}", f"must be {kind} > 0, got {value!r}")
 
 
-def _tree_nodes(trees) -> int:
-    return int(sum(t.tree_.node_count for t in trees))
-
-
 class _Baseline(ClassifierMixin, BaseEstimator):
     """Shared behaviour: predict = classes_[argmax predict_proba]; parameter checks."""
 
@@ -116,6 +112,18 @@ class _Baseline(ClassifierMixin, BaseEstimator):
 
     def predict(self, X: np.ndarray) -> np.ndarray:
         return self.classes_[np.argmax(self.predict_proba(X), axis=1)]
+
+    def _fit_flat(self, model, X, y, sample_weight):
+        """Fit an sklearn ``model`` on the flattened windows; it becomes ``model_``."""
+        F = flatten_windows(X)
+        y, sample_weight = _check_y(F, y, sample_weight)
+        model.fit(F, y, sample_weight=sample_weight)
+        self.model_ = model
+        self.classes_ = model.classes_
+        return self
+
+    def _proba_flat(self, X):
+        return self.model_.predict_proba(flatten_windows(X))
 
     def n_parameters(self) -> int | None:  # pragma: no cover - overridden
         return None
@@ -142,15 +150,11 @@ class LogisticRegressionBaseline(_Baseline):
 
     def fit(self, X, y, sample_weight=None):
         self.check_params()
-        F = flatten_windows(X)
-        y, sample_weight = _check_y(F, y, sample_weight)
-        self.model_ = LogisticRegression(C=float(self.C), max_iter=int(self.max_iter), random_state=int(self.seed))
-        self.model_.fit(F, y, sample_weight=sample_weight)
-        self.classes_ = self.model_.classes_
-        return self
+        model = LogisticRegression(C=float(self.C), max_iter=int(self.max_iter), random_state=int(self.seed))
+        return self._fit_flat(model, X, y, sample_weight)
 
     def predict_proba(self, X):
-        return self.model_.predict_proba(flatten_windows(X))
+        return self._proba_flat(X)
 
     def n_parameters(self):
         m = getattr(self, "model_", None)
@@ -282,21 +286,16 @@ class RandomForestBaseline(_Baseline):
 
     def fit(self, X, y, sample_weight=None):
         self.check_params()
-        F = flatten_windows(X)
-        y, sample_weight = _check_y(F, y, sample_weight)
-        self.model_ = RandomForestClassifier(
-            n_estimators=int(self.n_estimators), max_depth=self.max_depth, min_samples_leaf=int(self.min_samples_leaf),
-            max_features=self.max_features, criterion=self.criterion, random_state=int(self.seed), n_jobs=self.n_jobs)
-        self.model_.fit(F, y, sample_weight=sample_weight)
-        self.classes_ = self.model_.classes_
-        return self
+        model = make_forest(self.n_estimators, self.max_depth, self.min_samples_leaf, self.max_features,
+                            self.criterion, self.seed, self.n_jobs)
+        return self._fit_flat(model, X, y, sample_weight)
 
     def predict_proba(self, X):
-        return self.model_.predict_proba(flatten_windows(X))
+        return self._proba_flat(X)
 
     def n_parameters(self):
         m = getattr(self, "model_", None)
-        return None if m is None else _tree_nodes(m.estimators_)
+        return None if m is None else tree_nodes(m.estimators_)
 
 
 # --------------------------------------------------------------------------- rotation forest
@@ -419,7 +418,7 @@ class RotationForestBaseline(_Baseline):
         for stage in (self.detector_, self.isolator_):
             if stage is None:
                 continue
-            total += _tree_nodes(stage.estimators_)
+            total += tree_nodes(stage.estimators_)
             total += int(sum(p.components_.size for pcas in stage._pcas for p in pcas))
         return total
 

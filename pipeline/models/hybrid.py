@@ -17,6 +17,21 @@ from sklearn.ensemble import RandomForestClassifier
 from pipeline.models.lstm import LstmForecaster
 
 
+def make_forest(n_estimators: int = 20, max_depth: int | None = None, min_samples_leaf: int = 1,
+                max_features: str | float | int = "sqrt", criterion: str = "gini", seed: int = 0,
+                n_jobs: int = 1) -> RandomForestClassifier:
+    """The random forest both the detector and the raw-window baseline use (settings as params.yaml)."""
+    return RandomForestClassifier(
+        n_estimators=int(n_estimators), max_depth=None if max_depth is None else int(max_depth),
+        min_samples_leaf=int(min_samples_leaf), max_features=max_features, criterion=criterion,
+        random_state=int(seed), n_jobs=n_jobs)
+
+
+def tree_nodes(trees) -> int:
+    """Total node count of fitted sklearn trees."""
+    return int(sum(t.tree_.node_count for t in trees))
+
+
 def hybrid_features(forecaster: LstmForecaster, X: np.ndarray) -> np.ndarray:
     """[h_{P+1} | X_T]: (n, hidden_size + 6) float32."""
     X = np.asarray(X, dtype=np.float32)
@@ -48,9 +63,8 @@ class LstmForestDetector:
         return hybrid_features(self.forecaster, X)
 
     def fit(self, X: np.ndarray, y: np.ndarray, sample_weight: np.ndarray | None = None) -> "LstmForestDetector":
-        self.forest_ = RandomForestClassifier(
-            n_estimators=self.n_estimators, max_depth=self.max_depth, min_samples_leaf=self.min_samples_leaf,
-            max_features=self.max_features, criterion=self.criterion, random_state=self.seed, n_jobs=self.n_jobs)
+        self.forest_ = make_forest(self.n_estimators, self.max_depth, self.min_samples_leaf, self.max_features,
+                                   self.criterion, self.seed, self.n_jobs)
         self.forest_.fit(self.features(X), np.asarray(y), sample_weight=sample_weight)
         self.classes_ = self.forest_.classes_
         return self
@@ -63,7 +77,7 @@ class LstmForestDetector:
 
     def n_parameters(self) -> int:
         """LSTM weights (its projection head included) plus forest tree nodes."""
-        return self.forecaster.n_parameters() + int(sum(t.tree_.node_count for t in self.forest_.estimators_))
+        return self.forecaster.n_parameters() + tree_nodes(self.forest_.estimators_)
 
     def save(self, path: str | os.PathLike) -> None:
         """Forest to ``<path>/forest.joblib``; the forecaster is saved separately (pretrain stage)."""
