@@ -66,7 +66,7 @@ ALARM_RULES = ("consecutive",)
 DEFAULT_ALARM = {"rule": "consecutive", "k": 3, "min_probability": 0.0}
 
 __all__ = ["ALARM_RULES", "DEFAULT_ALARM", "Detector", "DetectorFileError", "FORMAT", "FORMAT_VERSION",
-           "Verdict", "profile_latency", "sliding_windows"]
+           "Scan", "Verdict", "alarm_runs", "profile_latency", "sliding_windows"]
 
 
 class DetectorFileError(ValueError):
@@ -152,6 +152,129 @@ def sliding_windows(signals: np.ndarray, P: int) -> np.ndarray:
     if len(signals) < P + 1:
         return np.zeros((0, P + 1, signals.shape[1]), dtype=signals.dtype)
     return np.lib.stride_tricks.sliding_window_view(signals, P + 1, axis=0).transpose(0, 2, 1)
+
+
+def alarm_runs(cls: np.ndarray, prob: np.ndarray, k: int, min_probability: float) -> tuple[np.ndarray, int]:
+    """The alarm rule over a sequence of window verdicts, vectorised.
+
+    cls (n,): each window's class (0 healthy, i motor i); prob (n,): its probability. Returns the
+    run (n,) -- windows in a row, ending at each one, naming the same motor with probability >=
+    ``min_probability`` (0 where the window names no motor) -- and the index of the first window
+    whose run reaches ``k`` (the alarm latches there), or -1."""
+    cls = np.asarray(cls, np.int64)
+    n = len(cls)
+    motor = np.where((cls > 0) & (np.asarray(prob) >= min_probability), cls, 0)
+    idx = np.arange(n)
+    start = np.ones(n, bool)
+    start[1:] = motor[1:] != motor[:-1]
+    run = idx - np.maximum.accumulate(np.where(start, idx, 0)) + 1
+    run[motor == 0] = 0
+    hit = np.flatnonzero(run >= k)
+    return run, int(hit[0]) if hit.size else -1
+
+
+@dataclass
+class Scan:
+    """The verdicts on a recorded sequence of ``n_samples`` samples, as arrays.
+
+    Window j ends at sample (step) P + j: cls (n - P,), probability (n - P,), run (n - P,) as in
+    :class:`Verdict`; alarm_step: the step the alarm latched at (-1 without alarm), alarm_motor:
+    the motor it named (0 without alarm)."""
+
+    P: int
+    n_samples: int
+    cls: np.ndarray
+    probability: np.ndarray
+    run: np.ndarray
+    alarm_step: int
+    alarm_motor: int
+
+    @property
+    def alarm(self) -> bool:
+        return self.alarm_step >= 0
+
+    def verdicts(self) -> list[Verdict]:
+        """One :class:`Verdict` per sample, as :meth:`Detector.update` returns them."""
+        a_step, a_motor = self.alarm_step, self.alarm_motor
+        out = []
+        for s in range(min(self.P, self.n_samples)):
+            on = 0 <= a_step <= s
+            out.append(Verdict(s, True, -1, 0.0, 0, 0, on, a_motor if on else 0, a_step if on else -1,
+                               s - a_step if on else -1))
+        for j, (c, p, r) in enumerate(zip(self.cls.tolist(), self.probability.tolist(), self.run.tolist())):
+            s = self.P + j
+            on = 0 <= a_step <= s
+            out.append(Verdict(s, False, c, p, c if c > 0 else 0, r, on, a_motor if on else 0, a_step if on else -1,
+                               s - a_step if on else -1))
+        return out
+
+
+_MAX_SOURCE_DEPTH = 90     # CPython's tokenizer allows 100 indentation levels
+
+
+def _compile_forest(feat: list, thr: list, left: list, right: list, offsets: list, leaf_row: list,
+                    leaf_value: list, n_classes: int, max_depth: int):
+    """A Python function ``forest(f) -> [C floats]``: the sum over trees of the leaf's class values
+    for one feature list f (H + d floats).
+
+    Each tree becomes nested ``if f[i] <= threshold:`` blocks in generated source: plain Python
+    comparisons on a list run the forest several times faster than walking node arrays. Only
+    integers and floats (``repr`` round-trips exactly) are written into the source, never text
+    from the file. Trees deeper than the tokenizer's indentation limit are walked as nested tuples
+    instead. Either way the sum runs tree by tree in tree order over the non-zero values, which
+    gives exactly the floats of the batch path (``x + 0.0 == x``)."""
+    if max_depth >= _MAX_SOURCE_DEPTH:
+        return _tuple_forest(feat, thr, left, right, offsets, leaf_row, leaf_value, n_classes)
+    acc = [f"a{c}" for c in range(n_classes)]
+    lines = ["def forest(f):", "    " + " = ".join(acc) + " = 0.0"]
+    for t in range(len(offsets) - 1):
+        o = offsets[t]
+        todo = [("node", 0, 1)]                                # pre-order: if, left subtree, else, right
+        while todo:
+            kind, j, ind = todo.pop()
+            pad = "    " * ind
+            if kind == "else":
+                lines.append(pad + "else:")
+                continue
+            n = o + j
+            if left[n] == -1:
+                adds = [f"a{c} += {v!r}" for c, v in enumerate(leaf_value[leaf_row[n]]) if v != 0.0]
+                lines.append(pad + ("; ".join(adds) if adds else "pass"))
+            else:
+                lines.append(f"{pad}if f[{feat[n]}] <= {thr[n]!r}:")
+                todo += [("node", right[n], ind + 1), ("else", 0, ind), ("node", left[n], ind + 1)]
+    lines.append("    return [" + ", ".join(acc) + "]")
+    namespace: dict = {}
+    exec(compile("\n".join(lines), "<hexfdi forest>", "exec"), {"__builtins__": {}}, namespace)
+    return namespace["forest"]
+
+
+def _tuple_forest(feat: list, thr: list, left: list, right: list, offsets: list, leaf_row: list,
+                  leaf_value: list, n_classes: int):
+    """The same function as :func:`_compile_forest` by walking nested tuples: an internal node is
+    (feature, threshold, left, right), a leaf (-1, 0.0, ((class column, value), ...), None)."""
+    roots = []
+    for t in range(len(offsets) - 1):
+        o = offsets[t]
+        nodes: list = [None] * (offsets[t + 1] - o)
+        for j in range(len(nodes) - 1, -1, -1):                # children follow their parents
+            n = o + j
+            if left[n] == -1:
+                nodes[j] = (-1, 0.0, tuple((k, v) for k, v in enumerate(leaf_value[leaf_row[n]]) if v != 0.0), None)
+            else:
+                nodes[j] = (feat[n], thr[n], nodes[left[n]], nodes[right[n]])
+        roots.append(nodes[0])
+
+    def forest(f):
+        acc = [0.0] * n_classes
+        for node in roots:
+            fi, th, le, ri = node
+            while fi >= 0:
+                fi, th, le, ri = le if f[fi] <= th else ri
+            for c, v in le:
+                acc[c] += v
+        return acc
+    return forest
 
 
 # ---------------------------------------------------------------------------------------- loading
@@ -353,7 +476,9 @@ class Detector:
         self._WhhT = np.ascontiguousarray(whh.T)       # (H, 4H)
         self._bias = np.ascontiguousarray(bias)        # (4H,)
 
-        # ---- forest, global node arrays for batches (vectorised over windows and trees)
+        # ---- forest for batches: each tree renumbered breadth-first so that the children of a node
+        # are adjacent (right = left + 1), a leaf points to itself with threshold +inf; one level of
+        # the walk is then child = left[node] + (x > threshold[node]) for every window at once.
         no = a["forest_node_offsets"].astype(np.int64)
         lo = a["forest_leaf_offsets"].astype(np.int64)
         self.n_trees = T = len(no) - 1
@@ -364,20 +489,32 @@ class Detector:
         feat = a["forest_feature"].astype(np.int64)
         thr = a["forest_threshold"].astype(np.float64)
         is_leaf = left == -1
-        tree_of = np.repeat(np.arange(T), np.diff(no))
-        g_left = np.where(is_leaf, np.arange(self.n_tree_nodes), left + no[tree_of])
-        g_right = np.where(is_leaf, np.arange(self.n_tree_nodes), right + no[tree_of])
-        self._roots = no[:-1].copy()
-        self._g_left, self._g_right = g_left.astype(np.intp), g_right.astype(np.intp)
-        self._g_feat = np.where(is_leaf, 0, feat).astype(np.intp)
-        self._g_thr32 = _round_down_f32(np.where(is_leaf, 0.0, thr))
-        self._g_leaf = is_leaf
         leaf_row = np.cumsum(is_leaf) - 1                          # node -> its row in forest_leaf_value
-        self._g_leaf_row = np.where(is_leaf, leaf_row, -1).astype(np.intp)
+        thr32 = _round_down_f32(np.where(is_leaf, 0.0, thr))
         self._leaf_value = np.ascontiguousarray(a["forest_leaf_value"], dtype=np.float64)
-        self._roots_leaf = is_leaf[self._roots]
+        # early settling needs every leaf to add at most 1 to a class (scikit-learn's are fractions)
+        self._votes_bounded = bool(np.all(self._leaf_value <= 1.0 + 1e-12))
+        self._trees = []
+        max_depth, mean_depth = [], []
+        for t in range(T):
+            o = int(no[t])
+            order = [0]                                             # breadth-first, tree-local old ids
+            for old in order:                                       # (the list grows while it is read)
+                if left[o + old] != -1:
+                    order += [int(left[o + old]), int(right[o + old])]
+            order = np.asarray(order, np.int64)
+            new_id = np.empty(len(order), np.int64)
+            new_id[order] = np.arange(len(order))
+            g = o + order                                           # global old id of each new node
+            leaf = is_leaf[g]
+            child = np.where(leaf, np.arange(len(order)), new_id[np.where(leaf, 0, left[g])])
+            self._trees.append((child.astype(np.intp), np.where(leaf, 0, feat[g]).astype(np.intp),
+                                np.where(leaf, np.float32(np.inf), thr32[g]).astype(np.float32),
+                                np.where(leaf, leaf_row[g], -1).astype(np.intp)))
         depth = np.zeros(self.n_tree_nodes, np.int64)
-        level, frontier = 0, self._roots[~self._roots_leaf]
+        g_left = np.where(is_leaf, 0, left + np.repeat(no[:-1], np.diff(no)))
+        g_right = np.where(is_leaf, 0, right + np.repeat(no[:-1], np.diff(no)))
+        level, frontier = 0, no[:-1][~is_leaf[no[:-1]]]
         while frontier.size:                                         # one level of all trees at a time
             level += 1
             children = np.concatenate([g_left[frontier], g_right[frontier]])
@@ -387,22 +524,13 @@ class Detector:
         self.tree_mean_depth = (a["forest_mean_depth"].astype(np.float64) if "forest_mean_depth" in a
                                 and a["forest_mean_depth"].shape == (T,) else None)
 
-        # ---- forest as nested Python tuples for one window: an internal node is (feature,
-        # threshold, left node, right node), a leaf (-1, 0.0, ((class column, value), ...) for its
-        # non-zero class values, None); built bottom-up since children follow their parents.
-        fl, tl, ll, rl = feat.tolist(), thr.tolist(), left.tolist(), right.tolist()
-        lv, rows = self._leaf_value.tolist(), leaf_row.tolist()
-        self._tree_roots = []
-        for t in range(T):
-            o = int(no[t])
-            nodes: list = [None] * (int(no[t + 1]) - o)
-            for j in range(len(nodes) - 1, -1, -1):
-                n = o + j
-                if ll[n] == -1:
-                    nodes[j] = (-1, 0.0, tuple((k, v) for k, v in enumerate(lv[rows[n]]) if v != 0.0), None)
-                else:
-                    nodes[j] = (fl[n], tl[n], nodes[ll[n]], nodes[rl[n]])
-            self._tree_roots.append(nodes[0])
+        # ---- forest for one window: Python source generated from the arrays (nested ifs, one
+        # block per tree adding its leaf's non-zero class values, in tree order), compiled once.
+        # Only integers and floats (repr round-trips exactly) are written into it, never text read
+        # from the file, so loading still executes nothing that the file holds.
+        self._forest_one = _compile_forest(feat.tolist(), thr.tolist(), left.tolist(), right.tolist(),
+                                           no.tolist(), leaf_row.tolist(), self._leaf_value.tolist(),
+                                           self.n_classes, int(self.tree_max_depth.max()))
 
         self._init_stream()
 
@@ -493,20 +621,25 @@ class Detector:
 
     def _encode(self, Xn: np.ndarray) -> np.ndarray:
         """Final hidden state of each normalised window (n, L, d) float32, from a zero state."""
-        n, H = len(Xn), self.hidden_size
-        H3 = 3 * H
         xp = np.matmul(Xn, self._WihT)                     # (n, L, 4H): every step's input projection
         xp += self._bias
+        return self._recur([xp[:, t] for t in range(self.window_length)])
+
+    def _recur(self, steps: list[np.ndarray]) -> np.ndarray:
+        """Run the LSTM from a zero state over L steps given as their input projections (each
+        (n, 4H) float32, bias included, gates ordered i, f, o, g and pre-scaled); h_L (n, H)."""
+        n, H = len(steps[0]), self.hidden_size
+        H3 = 3 * H
         G = np.empty((n, 4 * H), np.float32)
         tmp = np.empty((n, H), np.float32)
         c = np.empty((n, H), np.float32)
         h = np.empty((n, H), np.float32)
-        for t in range(self.window_length):
+        for t, xp_t in enumerate(steps):
             if t == 0:
-                G[...] = xp[:, 0]
+                G[...] = xp_t
             else:
                 np.matmul(h, self._WhhT, out=G)
-                G += xp[:, t]
+                G += xp_t
             np.tanh(G, out=G)
             s = G[:, :H3]
             s *= 0.5
@@ -530,67 +663,184 @@ class Detector:
         out[:, self.hidden_size:] = Xn[:, -1]
         return out
 
-    def _forest_leaves(self, F: np.ndarray) -> np.ndarray:
-        """Global leaf node of each (window, tree): (n, T), vectorised over all pairs still descending."""
-        n, nf = F.shape
-        T = self.n_trees
-        node = np.tile(self._roots, n)                               # pair p = window p // T, tree p % T
-        base = np.repeat(np.arange(n, dtype=np.intp) * nf, T)
-        flat = np.ascontiguousarray(F).ravel()
-        act = np.flatnonzero(~np.tile(self._roots_leaf, n))
-        feat, thr, gl, gr, leaf = self._g_feat, self._g_thr32, self._g_left, self._g_right, self._g_leaf
-        while act.size:
-            g = node[act]
-            go_left = flat[base[act] + feat[g]] <= thr[g]
-            g = np.where(go_left, gl[g], gr[g])
-            node[act] = g
-            act = act[~leaf[g]]
-        return node.reshape(n, T)
-
     def _forest_proba(self, F: np.ndarray) -> np.ndarray:
-        rows = self._g_leaf_row[self._forest_leaves(F)]             # (n, T)
-        vals = self._leaf_value[rows]                                # (n, T, C)
-        proba = vals[:, 0].copy()
-        for t in range(1, self.n_trees):                             # tree order, as scikit-learn sums
-            proba += vals[:, t]
+        """Mean leaf distribution (n, C) of the features F (n, H + d) float32.
+
+        Tree by tree, all windows descend one level per step (``child = left + (x > threshold)``);
+        every 4 levels the windows that reached a leaf (threshold +inf) drop out, so the work follows
+        the mean leaf depth rather than the deepest leaf. Leaf values are summed in tree order, as
+        scikit-learn does, then divided by the number of trees."""
+        n, nf = F.shape
+        flat = np.ascontiguousarray(F).ravel()
+        rows0 = np.arange(n, dtype=np.intp)
+        base0 = rows0 * nf
+        proba = np.zeros((n, self.n_classes), np.float64)
+        node = np.empty(n, np.intp)
+        for child, feat, thr, leaf_row in self._trees:
+            node.fill(0)
+            rows, base, cur = rows0, base0, node[:]
+            level = 0
+            while rows.size:
+                x = flat[base + feat[cur]]
+                cur = child[cur] + (x > thr[cur])
+                level += 1
+                if level % 4 == 0 or level >= len(child):
+                    node[rows] = cur
+                    keep = thr[cur] != np.inf
+                    rows, base, cur = rows[keep], base[keep], cur[keep]
+            proba += self._leaf_value[leaf_row[node]]
         proba /= self.n_trees
         return proba
 
-    def predict_proba(self, windows: np.ndarray, normalized: bool = False, chunk: int = 1024) -> np.ndarray:
+    def _forest_settle(self, F: np.ndarray, min_probability: float) -> tuple[np.ndarray, np.ndarray]:
+        """The forest's class for each window of F (n, H + d), stopping early for the windows
+        whose class can no longer change: (column index (n,), probability (n,)).
+
+        A leaf adds at most 1 to a class's vote, so after t of T trees a window whose leading class
+        leads the second by more than T - t is settled; it is settled for the alarm rule too when
+        its final probability is known to be on one side of ``min_probability`` (votes / T is a
+        lower bound, (votes + T - t) / T an upper one). The class is the exact argmax of the full
+        forest; the probability is exact for windows that went through all trees and a lower
+        bound (on the same side of ``min_probability``) for the others."""
+        n, nf = F.shape
+        T, C = self.n_trees, self.n_classes
+        flat = np.ascontiguousarray(F).ravel()
+        acc = np.zeros((n, C), np.float64)
+        active = np.arange(n, dtype=np.intp)
+        node = np.empty(n, np.intp)
+        for t, (child, feat, thr, leaf_row) in enumerate(self._trees):
+            m = len(active)
+            nd = node[:m]
+            nd.fill(0)
+            rows, base, cur = np.arange(m, dtype=np.intp), active * nf, nd[:]
+            level = 0
+            while rows.size:
+                x = flat[base + feat[cur]]
+                cur = child[cur] + (x > thr[cur])
+                level += 1
+                if level % 4 == 0 or level >= len(child):
+                    nd[rows] = cur
+                    keep = thr[cur] != np.inf
+                    rows, base, cur = rows[keep], base[keep], cur[keep]
+            acc[active] += self._leaf_value[leaf_row[nd]]
+            left = T - t - 1
+            if left and C > 1 and self._votes_bounded and 2 * (t + 1) > T:
+                top2 = np.partition(acc[active], C - 2, axis=1)
+                first, second = top2[:, -1], top2[:, -2]
+                settled = first - second > left + 1e-9
+                if min_probability > 0.0:
+                    settled &= (first / T >= min_probability) | ((first + left) / T < min_probability - 1e-12)
+                active = active[~settled]
+                if not active.size:
+                    break
+        k = np.argmax(acc, axis=1)
+        return k, acc[np.arange(n), k] / T
+
+    def predict_proba(self, windows: np.ndarray, normalized: bool = False, chunk: int = 8192,
+                      threads: int | None = None) -> np.ndarray:
         """Class probabilities (n, C), columns :attr:`classes_`, of windows (n, P + 1, 6).
 
         Windows are raw rates in rad/s in the order of :attr:`channels`, normalised here; pass
-        ``normalized=True`` for windows already normalised with this detector's normaliser."""
+        ``normalized=True`` for windows already normalised with this detector's normaliser.
+        Blocks of ``chunk`` windows are classified independently, on ``threads`` threads (numpy
+        releases the GIL in its loops; default: the machine's CPUs, at most 4, and one thread
+        for a single block). Every block does the same arithmetic whatever the thread count, so
+        the result does not depend on it."""
         Xn = self._as_windows(windows, normalized)
-        out = np.empty((len(Xn), self.n_classes), np.float64)
+        n = len(Xn)
+        out = np.empty((n, self.n_classes), np.float64)
         H = self.hidden_size
-        for i in range(0, len(Xn), chunk):
+        starts = range(0, n, chunk)
+
+        def block(i: int) -> None:
             part = Xn[i:i + chunk]
             F = np.empty((len(part), H + self.n_inputs), np.float32)
-            F[:, :H] = self._encode(part)
+            for j in range(0, len(part), 1024):                    # LSTM in cache-sized pieces
+                F[j:j + 1024, :H] = self._encode(part[j:j + 1024])
             F[:, H:] = part[:, -1]
             out[i:i + chunk] = self._forest_proba(F)
+
+        if threads is None:
+            threads = min(os.cpu_count() or 1, 4)
+        threads = max(1, min(int(threads), len(starts)))
+        if threads == 1:
+            for i in starts:
+                block(i)
+        else:
+            from concurrent.futures import ThreadPoolExecutor
+            with ThreadPoolExecutor(threads) as pool:
+                list(pool.map(block, starts))
         return out
 
     def predict(self, windows: np.ndarray, normalized: bool = False) -> np.ndarray:
         """Class of each window (n,): 0 healthy, i motor i."""
         return self.classes_[np.argmax(self.predict_proba(windows, normalized), axis=1)]
 
-    def scan(self, signals: np.ndarray) -> list[Verdict]:
-        """Verdicts for a recorded sequence (n, 6) of raw samples, as a fresh stream of :meth:`update`
-        calls would give them (window classification in batches; the streaming state is untouched)."""
+    def _scan_windows(self, signals: np.ndarray, exact_probability: bool, chunk: int = 8192
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """(column index, probability) of every window of a raw sequence (n, d), n >= P + 1.
+
+        Each sample is normalised and projected through the LSTM's input weights once (a window's
+        step t is the projection of sample j + t, a view); then blocks of ``chunk`` windows run
+        the recurrence and the forest (all trees, or :meth:`_forest_settle`)."""
+        L, H, P = self.window_length, self.hidden_size, self.P
+        xn = ((np.asarray(signals, np.float64) - self._mean) / self._std).astype(np.float32)
+        proj = xn @ self._WihT
+        proj += self._bias
+        n = len(xn) - P
+        k = np.empty(n, np.intp)
+        prob = np.empty(n, np.float64)
+        for i in range(0, n, chunk):
+            m = min(chunk, n - i)
+            F = np.empty((m, H + self.n_inputs), np.float32)
+            for j in range(0, m, 1024):                            # LSTM in cache-sized pieces
+                q = min(1024, m - j)
+                F[j:j + q, :H] = self._recur([proj[i + j + t:i + j + t + q] for t in range(L)])
+            F[:, H:] = xn[i + P:i + P + m]
+            if exact_probability:
+                pr = self._forest_proba(F)
+                kk = np.argmax(pr, axis=1)
+                k[i:i + m], prob[i:i + m] = kk, pr[np.arange(m), kk]
+            else:
+                k[i:i + m], prob[i:i + m] = self._forest_settle(F, self.alarm_config["min_probability"])
+        return k, prob
+
+    def scan_arrays(self, signals: np.ndarray, exact_probability: bool = True, workers: int = 1) -> "Scan":
+        """Classify every window of a recorded sequence (n, 6) of raw samples in batch and apply the
+        alarm rule, vectorised: the verdicts a fresh stream of :meth:`update` calls would give, as
+        arrays (see :class:`Scan`). The streaming state is untouched.
+
+        ``exact_probability=False`` lets the forest stop early for windows whose class is settled
+        (:meth:`_forest_settle`): the classes, runs and the alarm are the same, ``probability`` is
+        then a lower bound for those windows (the alarm window's is recomputed exactly).
+        ``workers`` > 1 splits a long sequence between that many forked processes (POSIX only;
+        elsewhere, or for short sequences, one process)."""
         signals = np.asarray(signals)
         if signals.ndim != 2 or signals.shape[1] != self.n_inputs:
             raise ValueError(f"signals must be (n, {self.n_inputs}) samples of {self.channels}, got {signals.shape}")
-        W = sliding_windows(signals, self.P)
-        proba = self.predict_proba(W) if len(W) else np.zeros((0, self.n_classes))
-        k = np.argmax(proba, axis=1)
-        cls = self.classes_[k].tolist()
-        prob = proba[np.arange(len(k)), k].tolist()
-        alarm = _Alarm(self.alarm_config["k"], self.alarm_config["min_probability"])
-        out = [alarm.warming(s) for s in range(min(self.P, len(signals)))]
-        out += [alarm.verdict(self.P + j, c, p) for j, (c, p) in enumerate(zip(cls, prob))]
-        return out
+        if not np.all(np.isfinite(signals)):
+            raise ValueError("signals hold non-finite values (NaN or inf)")
+        n = len(signals) - self.P
+        if n <= 0:
+            k, prob = np.zeros(0, np.intp), np.zeros(0)
+        elif workers > 1 and n >= 2 * _MIN_WINDOWS_PER_WORKER and _can_fork():
+            k, prob = _scan_forked(self, signals, exact_probability, workers)
+        else:
+            k, prob = self._scan_windows(signals, exact_probability)
+        cls = self.classes_[k]
+        run, alarm_j = alarm_runs(cls, prob, self.alarm_config["k"], self.alarm_config["min_probability"])
+        if alarm_j >= 0 and not exact_probability:
+            w = signals[alarm_j:alarm_j + self.window_length][None]
+            prob = prob.copy()
+            prob[alarm_j] = self.predict_proba(w, threads=1)[0, k[alarm_j]]
+        alarm_step = -1 if alarm_j < 0 else self.P + alarm_j
+        return Scan(P=self.P, n_samples=len(signals), cls=cls, probability=prob, run=run, alarm_step=alarm_step,
+                    alarm_motor=int(cls[alarm_j]) if alarm_j >= 0 else 0)
+
+    def scan(self, signals: np.ndarray) -> list[Verdict]:
+        """Verdicts for a recorded sequence (n, 6) of raw samples, as a fresh stream of :meth:`update`
+        calls would give them (computed by :meth:`scan_arrays`; the streaming state is untouched)."""
+        return self.scan_arrays(signals).verdicts()
 
     # ------------------------------------------------------------------ streaming
     def _init_stream(self) -> None:
@@ -624,7 +874,6 @@ class Detector:
             q = 1 - p
             self._s_views.append((self._hb[p][1:P + 2], self._cb[p][1:P + 2],
                                   self._cb[q][:P + 1], self._hb[q][:P + 1], self._hb[q][0]))
-        self._acc = [0.0] * self.n_classes
         self._labels = self.classes_.tolist()
         self._class_range = range(self.n_classes)
         self._alarm = _Alarm(self.alarm_config["k"], self.alarm_config["min_probability"])
@@ -687,19 +936,45 @@ class Detector:
         # forest on [h_{P+1} | X_T]: sum the leaves' class values in tree order, then / T
         f = h_done.tolist()
         f.extend(xn.tolist())
-        acc = self._acc
-        for c in self._class_range:
-            acc[c] = 0.0
-        for node in self._tree_roots:
-            fi, th, le, ri = node
-            while fi >= 0:
-                fi, th, le, ri = le if f[fi] <= th else ri
-            for c, v in le:
-                acc[c] += v
         T = self.n_trees
-        p = self._proba = [a / T for a in acc]
+        p = self._proba = [v / T for v in self._forest_one(f)]
         k = max(self._class_range, key=p.__getitem__)
         return self._alarm.verdict(step, self._labels[k], p[k])
+
+
+# ------------------------------------------------------------------------------ forked workers
+_MIN_WINDOWS_PER_WORKER = 20000
+_FORK_JOB: tuple | None = None        # (detector, signals, exact) for the forked children to read
+
+
+def _can_fork() -> bool:
+    import multiprocessing
+
+    return hasattr(os, "fork") and "fork" in multiprocessing.get_all_start_methods()
+
+
+def _scan_part(bounds: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    det, signals, exact = _FORK_JOB
+    a, b = bounds
+    return det._scan_windows(signals[a:b + det.P], exact)
+
+
+def _scan_forked(det: "Detector", signals: np.ndarray, exact: bool, workers: int) -> tuple[np.ndarray, np.ndarray]:
+    """:meth:`Detector._scan_windows` over contiguous parts of the windows in forked processes
+    (each part gets its P samples of overlap; the children inherit detector and samples)."""
+    import multiprocessing
+
+    global _FORK_JOB
+    n = len(signals) - det.P
+    workers = max(1, min(int(workers), n // _MIN_WINDOWS_PER_WORKER))
+    cuts = np.linspace(0, n, workers + 1).astype(int)
+    _FORK_JOB = (det, signals, exact)
+    try:
+        with multiprocessing.get_context("fork").Pool(workers) as pool:
+            parts = pool.map(_scan_part, list(zip(cuts[:-1], cuts[1:])))
+    finally:
+        _FORK_JOB = None
+    return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
 
 
 # ------------------------------------------------------------------------------------ profiling

@@ -15,6 +15,7 @@ import csv
 import io
 import json
 import math
+import os
 import time
 from pathlib import Path
 from typing import Any, Iterable, Mapping
@@ -39,8 +40,14 @@ def _num(x) -> float | None:
     return f if math.isfinite(f) else None
 
 
-def score_flight(det: Detector, rows: pd.DataFrame, meta: Mapping[str, Any]) -> dict:
-    """Verdict of one flight's rows (sorted by t) with the detector's alarm rule."""
+def default_workers() -> int:
+    """Processes for a long flight: the machine's CPUs, at most 4."""
+    return max(1, min(os.cpu_count() or 1, 4))
+
+
+def score_flight(det: Detector, rows: pd.DataFrame, meta: Mapping[str, Any], workers: int = 1) -> dict:
+    """Verdict of one flight's rows (sorted by t) with the detector's alarm rule; a long flight is
+    split between ``workers`` processes (the verdict does not depend on it)."""
     rows = rows.sort_values("t")
     t = rows["t"].to_numpy(dtype=float)
     signals = rows[SIGNALS].to_numpy(dtype=np.float64)
@@ -55,12 +62,11 @@ def score_flight(det: Detector, rows: pd.DataFrame, meta: Mapping[str, Any]) -> 
     if bad.any():
         return {**out, "status": "error", "error": f"{int(bad.sum())} rows with NaN/inf rates (first at "
                                                    f"t={t[np.argmax(bad)]:.2f} s)"}
-    verdicts = det.scan(signals)
-    last = verdicts[-1] if verdicts else None
-    if last is not None and last.alarm:
-        v = verdicts[last.alarm_step]
-        out.update(verdict=f"motor {last.alarm_motor}", alarm_motor=int(last.alarm_motor),
-                   alarm_t_s=float(t[last.alarm_step]), alarm_probability=float(v.probability))
+    scan = det.scan_arrays(signals, exact_probability=False, workers=workers)
+    if scan.alarm:
+        out.update(verdict=f"motor {scan.alarm_motor}", alarm_motor=int(scan.alarm_motor),
+                   alarm_t_s=float(t[scan.alarm_step]),
+                   alarm_probability=float(scan.probability[scan.alarm_step - det.P]))
     else:
         out.update(verdict="healthy", alarm_motor=0, alarm_t_s=None, alarm_probability=None)
     true_motor = _num(meta.get("fault_motor"))
@@ -98,9 +104,11 @@ def summarize(results: list[dict]) -> dict:
 
 
 def score_paths(model: str | Path, paths: Iterable[str | Path], labels: pd.DataFrame | None = None,
-                params: Mapping[str, Any] | None = None) -> dict:
-    """Score every flight in ``paths``; unreadable files are listed with their error."""
+                params: Mapping[str, Any] | None = None, workers: int | None = None) -> dict:
+    """Score every flight in ``paths``; unreadable files are listed with their error. ``workers``:
+    processes per long flight (default :func:`default_workers`)."""
     det = Detector.load(model)
+    workers = default_workers() if workers is None else int(workers)
     t0 = time.perf_counter()
     res = ingest_paths(paths, params, labels)
     results = [{**{k: None for k in FIELDS}, "file": q["file"], "flight_id": "", "status": "error",
@@ -113,7 +121,7 @@ def score_paths(model: str | Path, paths: Iterable[str | Path], labels: pd.DataF
                             "status": "error", "error": f"fewer than {det.P + 1} samples", "windows": 0,
                             "duration_s": 0.0})
             continue
-        results.append({**{k: None for k in FIELDS}, **score_flight(det, rows, m)})
+        results.append({**{k: None for k in FIELDS}, **score_flight(det, rows, m, workers)})
     return {"model": str(model), "airframe": det.airframe, "n_motors": det.n_motors,
             "alarm_rule": det.alarm_config, "seconds": time.perf_counter() - t0,
             "flights": sorted(results, key=lambda r: (r["file"], r["flight_id"])),

@@ -148,6 +148,67 @@ def test_streaming_matches_batch_on_sliding_windows(trained):
     assert [v.cls for v in again] == [v.cls for v in verdicts[:50]]
 
 
+def test_batch_result_does_not_depend_on_blocks_or_threads(trained):
+    rt, Xt = trained["rt"], trained["Xt"]
+    one = rt.predict_proba(Xt, chunk=2000, threads=1)
+    np.testing.assert_array_equal(rt.predict_proba(Xt, chunk=300, threads=2), one)
+    np.testing.assert_array_equal(rt.predict_proba(Xt, chunk=7, threads=3), one)
+
+
+def test_generated_forest_source_matches_the_tuple_walk(trained, monkeypatch):
+    """The streaming forest is generated Python; deep trees fall back to walking tuples. Both give
+    the batch path's exact sums on the same features."""
+    rt, Xt = trained["rt"], trained["Xt"]
+    F = rt.features(Xt[:300])
+    batch = rt._forest_proba(F) * rt.n_trees
+    monkeypatch.setattr(runtime, "_MAX_SOURCE_DEPTH", 1)
+    walked = Detector.load(trained["path"])
+    for f, ref in zip(F, batch):
+        row = f.tolist()
+        assert rt._forest_one(row) == ref.tolist()
+        assert walked._forest_one(row) == ref.tolist()
+
+
+def test_fast_scan_settles_classes_exactly_and_splits_between_processes(trained):
+    """scan_arrays' fast paths give the classes and the alarm of the exact batch path: early
+    settling of the forest (probabilities become lower bounds), and forked workers."""
+    rt = trained["rt"]
+    seq = np.concatenate([synthetic_flight(25000, motor=0, onset=0, seed=7),
+                          synthetic_flight(20000, motor=5, onset=15000, seed=8)])
+    exact = rt.scan_arrays(seq)
+    ref = rt.predict_proba(sliding_windows(seq, P))
+    np.testing.assert_array_equal(exact.cls, rt.classes_[ref.argmax(1)])
+    np.testing.assert_allclose(exact.probability, ref.max(1), atol=1e-12)
+    for kw in ({"exact_probability": False}, {"workers": 2}, {"exact_probability": False, "workers": 2}):
+        fast = rt.scan_arrays(seq, **kw)
+        np.testing.assert_array_equal(fast.cls, exact.cls)
+        np.testing.assert_array_equal(fast.run, exact.run)
+        assert (fast.alarm_step, fast.alarm_motor) == (exact.alarm_step, exact.alarm_motor)
+        assert np.all(fast.probability <= exact.probability + 1e-12)
+        if exact.alarm:
+            j = exact.alarm_step - P
+            assert fast.probability[j] == pytest.approx(exact.probability[j], abs=1e-12)
+    # with a probability floor the settled windows stay on the right side of it
+    strict = Detector.load(trained["path"], alarm={"k": 3, "min_probability": 0.7})
+    a, b = strict.scan_arrays(seq), strict.scan_arrays(seq, exact_probability=False)
+    np.testing.assert_array_equal(a.run, b.run)
+    assert (a.alarm_step, a.alarm_motor) == (b.alarm_step, b.alarm_motor)
+
+
+def test_vectorised_alarm_rule_equals_the_streaming_latch():
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        n = int(rng.integers(0, 40))
+        cls = rng.choice([0, 0, 1, 2], size=n)
+        prob = rng.uniform(0.3, 1.0, size=n)
+        k, min_p = int(rng.integers(1, 4)), float(rng.choice([0.0, 0.6]))
+        latch = runtime._Alarm(k, min_p)
+        ref = [latch.verdict(j, int(c), float(p)) for j, (c, p) in enumerate(zip(cls, prob))]
+        run, first = runtime.alarm_runs(cls, prob, k, min_p)
+        assert run.tolist() == [v.run for v in ref]
+        assert first == next((v.alarm_step for v in ref if v.alarm), -1)
+
+
 # --------------------------------------------------------------------------------------- alarm
 def test_alarm_latches_after_k_consecutive_same_motor_windows():
     rt = Detector(toy_arrays(alarm_k=3), source="toy")
