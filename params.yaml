@@ -126,15 +126,16 @@ augment:
   train_copies: 0                 # noisy copies of the training windows (0: train on clean data, as the thesis)
   sweep: {start: 0.0, stop: 1.8, step: 0.2}
 
-pretrain:                         # REFERENCE.md section 1
-  hidden_size: 256
+pretrain:                         # REFERENCE.md section 1 (lr, batch size); hidden size our choice:
+  hidden_size: 32                 # the thesis's 256 gave balanced acc 0.9935, 32 gave 0.9959 here at 1/8 the
+                                  # streaming cost (issue 6 study, closing note of session 2)
   lr: 2.0e-4
   batch_size: 8
-  max_epochs: 8                  # 25-45 s per epoch at batch 8 on this 2-core machine; the val loss flattens by then
+  max_epochs: 8                   # ~6 s per epoch at batch 8 and H 32 on this 2-core machine; the val loss flattens by then
   patience: 2
   val_fraction: 0.15
   seed: 2024
-  threads: 2
+  threads: 1                     # at H 32 and batch 8 a second thread only adds synchronisation (26 s vs 6 s per epoch)
 
 fit:
   n_estimators: 20                # L = 20 trees, Gini, class weights w_c = n / n_c
@@ -198,3 +199,7 @@ track:
   experiment: hexfdi
   model_name: hexfdi-detector
   champion_alias: champion
+  gate:                           # the challenger replaces the champion only if, on the same windows
+    balanced_accuracy_margin: 0.002   # (champion's + challenger's test flights) it is worse by at most this,
+    no_more_false_alarms: true        # raises no more alarm-rule false alarms per flight hour,
+    latency_budget_ms: 1.0            # and its runtime streaming p50 (reports/latency.json) is within this

@@ -2,15 +2,19 @@
 
 Tracking URI: $MLFLOW_TRACKING_URI when set, else ``sqlite:///<repo root>/mlflow.db`` (absolute,
 so ``dvc exp run --temp/--queue`` runs land in the same store). The ``champion`` alias moves to a
-new version only when it beats the current champion on the same test windows (balanced accuracy;
-the first version becomes champion).
+new version only when the gate (:func:`champion_gate`, params ``track.gate``) passes: on the same
+windows (the champion's and the challenger's test flights) the challenger's balanced accuracy is
+not worse by more than a margin, its alarm-rule false alarms per flight hour are not higher, and its
+runtime latency is within the budget; the first version becomes champion.
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import subprocess
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
@@ -87,32 +91,122 @@ def file_sha256(path: str | os.PathLike) -> str:
     return hashlib.sha256(p.read_bytes()).hexdigest() if p.exists() else "none"
 
 
-def champion_gate(challenger_score: float, champion_score: float | None) -> tuple[bool, str]:
-    """Promote only when the challenger beats the champion on the same windows."""
-    if champion_score is None:
-        return True, "first registered version"
-    if challenger_score > champion_score:
-        return True, f"balanced accuracy {challenger_score:.4f} > champion {champion_score:.4f}"
-    return False, f"balanced accuracy {challenger_score:.4f} <= champion {champion_score:.4f}"
+@dataclass(frozen=True)
+class GateConfig:
+    """When a challenger replaces the champion (params ``track.gate``).
+
+    balanced_accuracy_margin: the challenger may be worse than the champion by at most this much
+    (balanced accuracy, on the same windows); false alarms per flight hour (the alarm rule, same
+    flights) must not be higher when ``no_more_false_alarms``; the challenger's runtime streaming
+    latency p50 (reports/latency.json, ms) must be <= ``latency_budget_ms`` (null: no budget)."""
+
+    balanced_accuracy_margin: float = 0.0
+    no_more_false_alarms: bool = True
+    latency_budget_ms: float | None = None
+
+    @classmethod
+    def from_params(cls, p: Mapping[str, Any] | None) -> "GateConfig":
+        from pipeline.params import ParamError, check_keys
+
+        p = check_keys(dict(p or {}), ["balanced_accuracy_margin", "no_more_false_alarms", "latency_budget_ms"],
+                       "track.gate")
+        m = p.get("balanced_accuracy_margin", 0.0)
+        if isinstance(m, bool) or not isinstance(m, (int, float)) or not 0.0 <= m < 1.0:
+            raise ParamError("track.gate.balanced_accuracy_margin", f"must be a number in [0, 1), got {m!r}")
+        fa = p.get("no_more_false_alarms", True)
+        if not isinstance(fa, bool):
+            raise ParamError("track.gate.no_more_false_alarms", f"must be true or false, got {fa!r}")
+        lat = p.get("latency_budget_ms")
+        if lat is not None and (isinstance(lat, bool) or not isinstance(lat, (int, float)) or lat <= 0):
+            raise ParamError("track.gate.latency_budget_ms", f"must be a positive number (ms) or null, got {lat!r}")
+        return cls(float(m), fa, None if lat is None else float(lat))
 
 
-def score_pyfunc(model, raw_windows: np.ndarray, y: np.ndarray, n_classes: int) -> float:
-    pred = np.asarray(model.predict(raw_windows)).astype(int)
-    return balanced_accuracy(confusion_matrix(y, pred, n_classes))
+def champion_gate(challenger: Mapping[str, Any], champion: Mapping[str, Any] | None,
+                  cfg: GateConfig = GateConfig()) -> tuple[bool, str]:
+    """Promote the challenger? Both dicts hold ``balanced_accuracy`` and ``false_alarms_per_hour``
+    measured on the same windows; the challenger also ``latency_p50_ms`` (None when unknown).
+    Returns (promote, reason) with every check in the reason."""
+    checks: list[tuple[bool, str]] = []
+    lat = challenger.get("latency_p50_ms")
+    if cfg.latency_budget_ms is not None:
+        if lat is None:
+            checks.append((False, f"latency unknown (budget {cfg.latency_budget_ms:g} ms)"))
+        else:
+            ok = lat <= cfg.latency_budget_ms
+            checks.append((ok, f"latency p50 {lat:.4f} ms {'<=' if ok else '>'} budget {cfg.latency_budget_ms:g} ms"))
+    if champion is None:
+        checks.insert(0, (True, "first registered version"))
+    else:
+        new, old = challenger["balanced_accuracy"], champion["balanced_accuracy"]
+        ok = new >= old - cfg.balanced_accuracy_margin - 1e-12
+        checks.append((ok, f"balanced accuracy {new:.4f} vs champion {old:.4f} "
+                           f"({'within' if ok else 'worse than'} margin {cfg.balanced_accuracy_margin:g})"))
+        if cfg.no_more_false_alarms:
+            fn, fo = challenger.get("false_alarms_per_hour"), champion.get("false_alarms_per_hour")
+            if fn is None or fo is None:
+                checks.append((True, "false alarms per hour not comparable (no healthy time)"))
+            else:
+                ok = fn <= fo + 1e-12
+                checks.append((ok, f"false alarms {fn:.3g}/h {'<=' if ok else '>'} champion {fo:.3g}/h"))
+    promote = all(ok for ok, _ in checks)
+    failed = [msg for ok, msg in checks if not ok]
+    reason = "; ".join(msg for _, msg in checks) if promote else "not promoted: " + "; ".join(failed)
+    return promote, reason
+
+
+def gate_scores(model, windows, n_classes: int, alarm: Mapping[str, Any]) -> dict:
+    """Balanced accuracy and alarm-rule false alarms of an MLflow pyfunc detector on labelled raw
+    windows (``windows``: X (n, L, 6) rad/s, y, flight, step as :class:`pipeline.windowing.Windows`)."""
+    from pipeline.metrics import alarm_rule_metrics
+
+    inner = model.unwrap_python_model()
+    proba = np.asarray(inner.predict_proba(windows.X))
+    classes = np.asarray(inner.detector.classes_)
+    k = np.argmax(proba, axis=1)
+    pred = classes[k].astype(int)
+    ba = balanced_accuracy(confusion_matrix(np.asarray(windows.y, int), pred, n_classes))
+    rule = alarm_rule_metrics(windows.y, pred, proba[np.arange(len(k)), k], windows.flight, windows.step,
+                              k=int(alarm.get("k", 3)), min_probability=float(alarm.get("min_probability", 0.0)))
+    return {"balanced_accuracy": ba, "false_alarms_per_hour": rule["false_alarms_per_hour"],
+            "false_alarm_flights": rule["false_alarm_flights"], "healthy_hours": rule["healthy_hours"],
+            "correct_flights": rule["correct_flights"], "faulty_flights": rule["faulty_flights"]}
+
+
+TEST_FLIGHTS_ARTIFACT = "gate/test_flights.json"
+
+
+def champion_test_flights(client, run_id: str) -> list[str] | None:
+    """The test flight ids logged with a champion's run (None if the run has none)."""
+    import tempfile
+
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            local = client.download_artifacts(run_id, TEST_FLIGHTS_ARTIFACT, tmp)
+            return [str(f) for f in json.loads(Path(local).read_text())]
+    except Exception:  # noqa: BLE001 -- an older run without the artifact
+        return None
 
 
 def track_run(*, root: str | os.PathLike, params: Mapping[str, Any], metrics: Mapping[str, Any],
               curves: Mapping[str, list[tuple[int, float]]], reports_dir: str | os.PathLike,
-              log_detector: Callable[[], Any], raw_test: Callable[[int], tuple[np.ndarray, np.ndarray]],
-              n_classes: int, experiment: str, model_name: str, alias: str = "champion",
-              extra_tags: Mapping[str, str] | None = None) -> dict:
-    """Log one run and gate the champion. ``log_detector()`` logs and registers the model inside
-    the active run and returns its ModelInfo; ``raw_test(L)`` gives raw test windows of length L
-    and their labels."""
+              log_detector: Callable[[], Any], windows_of: Callable[[int, list[str]], Any],
+              test_flights: list[str], n_classes: int, experiment: str, model_name: str,
+              alias: str = "champion", gate: GateConfig = GateConfig(), alarm: Mapping[str, Any] | None = None,
+              latency_p50_ms: float | None = None, extra_tags: Mapping[str, str] | None = None) -> dict:
+    """Log one run and gate the champion.
+
+    ``log_detector()`` logs and registers the model inside the active run and returns its
+    ModelInfo; ``windows_of(L, flight_ids)`` gives the labelled raw windows (length L) of those
+    flights from the current flight table. The gate compares challenger and champion on the same
+    windows: the union of the champion's test flights (logged with its run) and the challenger's
+    ``test_flights``, as far as they are in the table. The comparison goes to the new model
+    version's tags (``gate.*``)."""
     import mlflow
     from mlflow.exceptions import MlflowException
     from mlflow.tracking import MlflowClient
 
+    alarm = dict(alarm or {"k": 3, "min_probability": 0.0})
     uri = tracking_uri(root)
     mlflow.set_tracking_uri(uri)
     mlflow.set_registry_uri(uri)
@@ -131,6 +225,7 @@ def track_run(*, root: str | os.PathLike, params: Mapping[str, Any], metrics: Ma
                 if value is not None and np.isfinite(value):
                     mlflow.log_metric(name, float(value), step=int(step))
         mlflow.log_artifacts(str(reports_dir), artifact_path="reports")
+        mlflow.log_dict(sorted(map(str, test_flights)), TEST_FLIGHTS_ARTIFACT)
         info = log_detector()
         version = str(info.registered_model_version)
         new_model = mlflow.pyfunc.load_model(info.model_uri)
@@ -139,27 +234,50 @@ def track_run(*, root: str | os.PathLike, params: Mapping[str, Any], metrics: Ma
         except MlflowException:
             champ = None
         L_new = new_model.unwrap_python_model().window_length
+        flights = sorted(set(map(str, test_flights)))
+        note = ""
         if champ is None or str(champ.version) == version:
-            X, y = raw_test(L_new)
-            new_score, champ_score = score_pyfunc(new_model, X, y, n_classes), None
+            champ, champ_model, L = None, None, L_new
         else:
             champ_model = mlflow.pyfunc.load_model(f"models:/{model_name}@{alias}")
             L = max(L_new, champ_model.unwrap_python_model().window_length)
-            X, y = raw_test(L)  # the same windows for both (each model uses its last L steps)
-            new_score = score_pyfunc(new_model, X, y, n_classes)
-            champ_score = score_pyfunc(champ_model, X, y, n_classes)
-        promote, reason = champion_gate(new_score, champ_score)
+            old = champion_test_flights(client, champ.run_id)
+            if old is None:
+                note = "champion run has no test flight list: challenger's test flights only"
+            else:
+                flights = sorted(set(flights) | set(old))
+        W = windows_of(L, flights)  # the same windows for both (each model uses its last L steps)
+        new_scores = gate_scores(new_model, W, n_classes, alarm)
+        new_scores["latency_p50_ms"] = latency_p50_ms
+        champ_scores = None if champ_model is None else gate_scores(champ_model, W, n_classes, alarm)
+        promote, reason = champion_gate(new_scores, champ_scores, gate)
         if promote:
             client.set_registered_model_alias(model_name, alias, version)
-        gate_tags = {"gate.challenger_balanced_accuracy": f"{new_score:.6f}",
-                     "gate.champion_balanced_accuracy": "" if champ_score is None else f"{champ_score:.6f}",
+
+        def fmt(x):
+            return "" if x is None else (f"{x:.6f}" if isinstance(x, float) else str(x))
+        gate_tags = {"gate.challenger_balanced_accuracy": fmt(new_scores["balanced_accuracy"]),
+                     "gate.challenger_false_alarms_per_hour": fmt(new_scores["false_alarms_per_hour"]),
+                     "gate.challenger_latency_p50_ms": fmt(latency_p50_ms),
+                     "gate.champion_balanced_accuracy": fmt(None if champ_scores is None
+                                                            else champ_scores["balanced_accuracy"]),
+                     "gate.champion_false_alarms_per_hour": fmt(None if champ_scores is None
+                                                                else champ_scores["false_alarms_per_hour"]),
                      "gate.champion_version": "" if champ is None else str(champ.version),
-                     "gate.promoted": str(promote).lower(), "gate.reason": reason, "gate.test_windows": str(len(y))}
+                     "gate.margin": f"{gate.balanced_accuracy_margin:g}",
+                     "gate.latency_budget_ms": fmt(gate.latency_budget_ms),
+                     "gate.promoted": str(promote).lower(), "gate.reason": reason[:5000],
+                     "gate.test_flights": str(len(flights)), "gate.test_windows": str(len(W.y)),
+                     "gate.note": note}
         for k, v in gate_tags.items():
             client.set_model_version_tag(model_name, version, k, v)
         mlflow.set_tags(gate_tags)
         current = client.get_model_version_by_alias(model_name, alias)
         return {"run_id": run.info.run_id, "experiment_id": run.info.experiment_id, "experiment": experiment,
                 "model_name": model_name, "model_version": version, "champion_version": str(current.version),
-                "promoted": promote, "reason": reason, "challenger_balanced_accuracy": new_score,
-                "champion_balanced_accuracy": champ_score, "tracking_uri": uri}
+                "previous_champion_version": None if champ is None else str(champ.version),
+                "promoted": promote, "reason": reason, "challenger": new_scores, "champion": champ_scores,
+                "gate_flights": len(flights), "gate_windows": int(len(W.y)), "note": note,
+                "challenger_balanced_accuracy": new_scores["balanced_accuracy"],
+                "champion_balanced_accuracy": None if champ_scores is None else champ_scores["balanced_accuracy"],
+                "tracking_uri": uri}

@@ -4,7 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pipeline.tracking import champion_gate, flatten, numeric_metrics, store_root, tracking_uri
+import pytest
+
+from pipeline.params import ParamError
+from pipeline.tracking import GateConfig, champion_gate, flatten, numeric_metrics, store_root, tracking_uri
 
 
 def test_store_root_escapes_dvc_temp_copies(monkeypatch, tmp_path):
@@ -23,8 +26,36 @@ def test_flatten_and_numeric_metrics():
     assert m == {"m.acc": 0.9, "m.per_class.0": 1.0, "m.per_class.2": 0.5}
 
 
-def test_champion_gate():
-    assert champion_gate(0.5, None) == (True, "first registered version")
-    assert champion_gate(0.91, 0.90)[0] is True
-    assert champion_gate(0.90, 0.90)[0] is False  # must beat, not tie
-    assert champion_gate(0.80, 0.90)[0] is False
+def score(ba, fa=0.0, lat=0.05):
+    return {"balanced_accuracy": ba, "false_alarms_per_hour": fa, "latency_p50_ms": lat}
+
+
+def test_champion_gate_margin_false_alarms_and_latency():
+    cfg = GateConfig(balanced_accuracy_margin=0.01, latency_budget_ms=1.0)
+    assert champion_gate(score(0.5), None, cfg) == (True, "first registered version; latency p50 0.0500 ms <= budget 1 ms")
+    assert champion_gate(score(0.91), score(0.90), cfg)[0] is True
+    assert champion_gate(score(0.895), score(0.90), cfg)[0] is True       # within the margin
+    ok, why = champion_gate(score(0.88), score(0.90), cfg)
+    assert not ok and "worse than margin 0.01" in why
+    ok, why = champion_gate(score(0.95, fa=2.0), score(0.90, fa=1.0), cfg)
+    assert not ok and "false alarms 2/h > champion 1/h" in why
+    ok, why = champion_gate(score(0.95, lat=1.5), score(0.90), cfg)
+    assert not ok and "budget" in why
+    ok, why = champion_gate(score(0.95, lat=None), None, cfg)
+    assert not ok and "latency unknown" in why
+    # no margin: a tie passes (not worse), a loss fails; false alarms can be switched off
+    assert champion_gate(score(0.90), score(0.90))[0] is True
+    assert champion_gate(score(0.8999), score(0.90))[0] is False
+    assert champion_gate(score(0.95, fa=3.0), score(0.9, fa=1.0), GateConfig(no_more_false_alarms=False))[0] is True
+    assert champion_gate(score(0.95, fa=None), score(0.9, fa=1.0))[0] is True  # no healthy time: not comparable
+
+
+@pytest.mark.parametrize("bad, key", [({"balanced_accuracy_margin": -0.1}, "balanced_accuracy_margin"),
+                                      ({"balanced_accuracy_margin": "x"}, "balanced_accuracy_margin"),
+                                      ({"latency_budget_ms": 0}, "latency_budget_ms"),
+                                      ({"no_more_false_alarms": "yes"}, "no_more_false_alarms"),
+                                      ({"margin": 0.1}, "margin")])
+def test_gate_params_are_checked(bad, key):
+    with pytest.raises(ParamError, match=key):
+        GateConfig.from_params(bad)
+    assert GateConfig.from_params(None) == GateConfig()

@@ -10,25 +10,35 @@ import pandas as pd
 
 from pipeline.io import run_stage, read_json, stage_timer, write_json
 from pipeline.params import block, check_keys, load_params, repo_root
-from pipeline.tracking import track_run
+from pipeline.tracking import GateConfig, track_run
 from pipeline.windowing import make_windows
 
 OUT = "reports/mlflow.json"
 PIP_REQUIREMENTS = ["numpy", "pandas", "scikit-learn", "torch", "joblib", "mlflow", "hexfdi"]
 
 
-def _raw_test(L: int):
-    table = pd.read_parquet("data/interim/valid.parquet")
+def _windows_of(L: int, flight_ids: list[str]):
+    """Labelled raw windows (length L) of these flights from the validated flight table."""
+    w = make_windows(pd.read_parquet("data/interim/valid.parquet"), flight_ids, L - 1)
+    return w.subset(w.y >= 0)
+
+
+def _test_flights() -> list[str]:
     splits = pd.read_csv("data/processed/splits.csv")
-    ids = splits.loc[splits["split"] == "test", "flight_id"].astype(str).tolist()
-    w = make_windows(table, ids, L - 1)
-    keep = w.y >= 0
-    return w.X[keep], w.y[keep]
+    return splits.loc[splits["split"] == "test", "flight_id"].astype(str).tolist()
+
+
+def _latency_p50_ms() -> float | None:
+    """The exported runtime's streaming p50 from the profile stage (reports/latency.json)."""
+    p50 = read_json("reports/latency.json").get("models", {}).get("runtime_streaming", {}).get("p50_ms")
+    return None if p50 is None else float(p50)
 
 
 def main() -> int:
     params = load_params()
-    p = check_keys(block(params, "track"), ["experiment", "model_name", "champion_alias"], "track")
+    p = check_keys(block(params, "track"), ["experiment", "model_name", "champion_alias", "gate"], "track")
+    gate = GateConfig.from_params(p.get("gate"))
+    alarm = check_keys(block(params, "alarm"), ["rule", "k", "min_probability"], "alarm")
     root = repo_root()
     with stage_timer("track"):
         import mlflow
@@ -53,9 +63,10 @@ def main() -> int:
         metrics = {"eval": read_json("reports/metrics.json"), "pretrain": read_json("reports/pretrain.json")}
         n_classes = int(np.load("data/processed/windows.npz")["n_classes"])
         res = track_run(root=root, params=params, metrics=metrics, curves=curves, reports_dir="reports",
-                        log_detector=log_detector, raw_test=_raw_test, n_classes=n_classes,
-                        experiment=p.get("experiment", "hexfdi"), model_name=name,
-                        alias=p.get("champion_alias", "champion"))
+                        log_detector=log_detector, windows_of=_windows_of, test_flights=_test_flights(),
+                        n_classes=n_classes, experiment=p.get("experiment", "hexfdi"), model_name=name,
+                        alias=p.get("champion_alias", "champion"), gate=gate, alarm=alarm,
+                        latency_p50_ms=_latency_p50_ms())
         write_json(OUT, res)
         print(f"track: run {res['run_id']}, {name} v{res['model_version']}, champion v{res['champion_version']} "
               f"({res['reason']})", file=sys.stderr)
