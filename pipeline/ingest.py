@@ -10,6 +10,7 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 import pandas as pd
 
+from pipeline.parallel import ParallelConfig
 from pipeline.sources.csv_flights import LABELS, read_csv_files, read_csv_folder, read_labels
 from pipeline.sources.table import META_COLUMNS, IngestResult, concat
 
@@ -23,8 +24,9 @@ def _ulog_config(params: Mapping[str, Any] | None):
 
 
 def ingest_folder(folder: str | os.PathLike, params: Mapping[str, Any] | None = None,
-                  labels: pd.DataFrame | None = None) -> IngestResult:
-    """One folder: its CSV flights (manifest.csv or labels.csv for metadata) and its ULog files."""
+                  labels: pd.DataFrame | None = None, parallel: ParallelConfig | None = None) -> IngestResult:
+    """One folder: its CSV flights (manifest.csv or labels.csv for metadata) and its ULog files,
+    each file read as one task where ``parallel`` says (None: here); the result is the same."""
     folder = Path(folder)
     if not folder.is_dir():
         return IngestResult.empty()
@@ -35,24 +37,25 @@ def ingest_folder(folder: str | os.PathLike, params: Mapping[str, Any] | None = 
         except ValueError as exc:
             quarantine.append({"file": str(folder / LABELS), "reason": str(exc)})
             labels = None
-    parts = [read_csv_folder(folder, labels)]
+    parts = [read_csv_folder(folder, labels, parallel=parallel)]
     ulogs = sorted(p for p in folder.iterdir() if p.suffix.lower() in ULOG_SUFFIXES)
     if ulogs:
         from pipeline.sources.ulog import read_ulog_paths
 
-        parts.append(read_ulog_paths(ulogs, _ulog_config(params), labels))
+        parts.append(read_ulog_paths(ulogs, _ulog_config(params), labels, parallel=parallel))
     res = concat(parts)
     res.quarantine = quarantine + res.quarantine
     return res
 
 
 def ingest_paths(paths: Iterable[str | os.PathLike], params: Mapping[str, Any] | None = None,
-                 labels: pd.DataFrame | None = None) -> IngestResult:
-    """Files and folders (as ``hexfdi ingest`` takes them)."""
+                 labels: pd.DataFrame | None = None, parallel: ParallelConfig | None = None) -> IngestResult:
+    """Files and folders (as ``hexfdi ingest`` takes them), each file read as one task where
+    ``parallel`` says (None: here)."""
     parts, loose_csv, loose_ulog, missing = [], [], [], []
     for p in map(Path, paths):
         if p.is_dir():
-            parts.append(ingest_folder(p, params, labels))
+            parts.append(ingest_folder(p, params, labels, parallel))
         elif p.suffix.lower() in ULOG_SUFFIXES:
             loose_ulog.append(p)
         elif p.suffix.lower() == ".csv":
@@ -63,11 +66,11 @@ def ingest_paths(paths: Iterable[str | os.PathLike], params: Mapping[str, Any] |
             missing.append({"file": str(p), "reason": f"unknown file type {p.suffix!r} (expected .ulg or .csv)"})
     label_rows = {Path(str(r["file"])).name: r for r in labels.to_dict("records")} if labels is not None else {}
     if loose_csv:
-        parts.append(read_csv_files(loose_csv, None, label_rows))
+        parts.append(read_csv_files(loose_csv, None, label_rows, parallel=parallel))
     if loose_ulog:
         from pipeline.sources.ulog import read_ulog_paths
 
-        parts.append(read_ulog_paths(loose_ulog, _ulog_config(params), labels))
+        parts.append(read_ulog_paths(loose_ulog, _ulog_config(params), labels, parallel=parallel))
     res = concat(parts) if parts else IngestResult.empty()
     res.quarantine = missing + res.quarantine
     return res

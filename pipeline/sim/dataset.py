@@ -14,6 +14,7 @@ from typing import Any, Mapping
 import pandas as pd
 
 from pipeline.errors import ParamError
+from pipeline.parallel import ParallelConfig
 from pipeline.sim.airframes import airframe_from_params
 from pipeline.sim.config import sim_config_from_params
 from pipeline.sim.scenario import dataset_specs, mixed_specs
@@ -28,13 +29,14 @@ _DATASET_KEYS = {"seed", "airframe", "flights_per_motor", "healthy_flights", "se
 def simulate_dataset(params: Mapping[str, Any], airframes: Mapping[str, Any] | None = None, *,
                      flights: int | None = None, seed: int | None = None, airframe: str | None = None,
                      fault_motor: int | None = None, severity: float | None = None,
-                     progress: bool | None = None) -> list[FlightResult]:
+                     progress: bool | None = None, parallel: ParallelConfig | None = None) -> list[FlightResult]:
     """Simulate the dataset that ``params`` (the ``simulate`` block) describes.
 
     Without ``flights``: the default dataset (``healthy_flights`` + ``flights_per_motor`` per
     motor). With ``flights``: that many flights, all with ``fault_motor`` if given (0 = healthy),
     else cycling healthy, motor 1, ..., N. ``severity`` (remaining thrust fraction, 0 = stop)
-    replaces the drawn severity of every faulty flight.
+    replaces the drawn severity of every faulty flight. ``parallel`` (the ``parallel`` block)
+    says where the batches of flights run; the flights are the same wherever they run.
     """
     params = dict(params or {})
     unknown = set(params) - _DATASET_KEYS
@@ -53,7 +55,7 @@ def simulate_dataset(params: Mapping[str, Any], airframes: Mapping[str, Any] | N
             raise ParamError("fault_motor", "needs --flights (the default dataset has its own mix)")
     else:
         specs = mixed_specs(seed, af.n_motors, cfg, int(flights), fault_motor, severity)
-    return simulate_flights(specs, af, cfg, progress=progress)
+    return simulate_flights(specs, af, cfg, progress=progress, parallel=parallel)
 
 
 def write_dataset(results: list[FlightResult], out_dir: str | os.PathLike, overwrite: bool = False) -> pd.DataFrame:

@@ -10,12 +10,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Iterable, Sequence
 
 import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
+from pipeline.parallel import ParallelConfig, map_tasks
 from pipeline.sim import quaternion as Q
 from pipeline.sim.airframes import Airframe
 from pipeline.sim.config import SimConfig
@@ -92,16 +94,18 @@ class FlightResult:
 
 
 def simulate_flights(specs: Sequence[FlightSpec], airframe: Airframe, cfg: SimConfig,
-                     progress: bool | None = None) -> list[FlightResult]:
+                     progress: bool | None = None, parallel: ParallelConfig | None = None) -> list[FlightResult]:
     """Simulate the flights in batches of ``cfg.batch_size``; results in the order of ``specs``.
 
-    ``progress`` None shows a tqdm bar only on a terminal.
+    Each batch (its flights integrated together as arrays) is one task, run where ``parallel``
+    says (None: here, one after the other). The batches do not depend on ``parallel``, so
+    neither do the results. ``progress`` None shows a tqdm bar only on a terminal; tasks in
+    worker processes show none.
     """
-    out: list[FlightResult] = []
-    batches = [specs[i:i + cfg.batch_size] for i in range(0, len(specs), cfg.batch_size)]
-    for batch in batches:
-        out.extend(_simulate_batch(list(batch), airframe, cfg, progress))
-    return out
+    batches = [list(specs[i:i + cfg.batch_size]) for i in range(0, len(specs), cfg.batch_size)]
+    here = parallel is None or parallel.runs_here(len(batches))
+    task = partial(_simulate_batch, af=airframe, cfg=cfg, progress=progress if here else False)
+    return [r for batch in map_tasks(task, batches, parallel) for r in batch]
 
 
 def _simulate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,

@@ -20,6 +20,7 @@ from typing import Iterable
 import numpy as np
 import pandas as pd
 
+from pipeline.parallel import ParallelConfig, in_root, map_tasks
 from pipeline.sources.table import (META_COLUMNS, SIGNALS, UNKNOWN_LABEL, IngestResult, as_table, concat,
                                     onset_index)
 
@@ -64,12 +65,14 @@ def _label_from_row(t: np.ndarray, fault_motor: int, onset: float) -> np.ndarray
     return lab
 
 
-def read_flight_csv(path: str | os.PathLike, meta_row: dict | None = None) -> tuple[pd.DataFrame, dict]:
+def read_flight_csv(path: str | os.PathLike, meta_row: dict | None = None,
+                    root: str | os.PathLike | None = None) -> tuple[pd.DataFrame, dict]:
     """One flight CSV -> (rows in the flight-table columns, metadata row). Raises ValueError with
-    the reason when the file is not a usable flight CSV."""
+    the reason when the file is not a usable flight CSV. ``root``: the folder a relative ``path``
+    is read from (None: the working folder); the flight is named and reported by ``path``."""
     p = Path(path)
     try:
-        df = pd.read_csv(p)
+        df = pd.read_csv(in_root(p, root))
     except pd.errors.EmptyDataError:
         raise ValueError("empty file")
     except (UnicodeDecodeError, pd.errors.ParserError) as exc:
@@ -118,9 +121,10 @@ def read_flight_csv(path: str | os.PathLike, meta_row: dict | None = None) -> tu
 
 
 def read_csv_folder(folder: str | os.PathLike, labels: pd.DataFrame | None = None,
-                    default_meta: dict | None = None) -> IngestResult:
+                    default_meta: dict | None = None, parallel: ParallelConfig | None = None) -> IngestResult:
     """Every flight CSV in ``folder`` (not recursive). Metadata from ``manifest.csv`` when present,
-    else from ``labels`` (a labels.csv frame; defaults to the folder's own labels.csv)."""
+    else from ``labels`` (a labels.csv frame; defaults to the folder's own labels.csv). The files
+    are read one task each where ``parallel`` says (None: here)."""
     folder = Path(folder)
     if not folder.is_dir():
         return IngestResult.empty()
@@ -145,25 +149,24 @@ def read_csv_folder(folder: str | os.PathLike, labels: pd.DataFrame | None = Non
     if labels is not None and len(labels):
         label_rows = {Path(str(r["file"])).name: r for r in labels.to_dict("records")}
     return read_csv_files(sorted(p for p in folder.glob("*.csv") if p.name not in _SKIP), by_file, label_rows,
-                          default_meta, quarantine)
+                          default_meta, quarantine, parallel)
 
 
 def read_csv_files(paths: Iterable[Path], by_file: dict | None = None, label_rows: dict | None = None,
-                   default_meta: dict | None = None, quarantine: list[dict] | None = None) -> IngestResult:
+                   default_meta: dict | None = None, quarantine: list[dict] | None = None,
+                   parallel: ParallelConfig | None = None) -> IngestResult:
+    """Flight CSVs, one task each (where ``parallel`` says): metadata from ``by_file`` (manifest
+    rows by file name), else ``label_rows`` (labels.csv rows by file name) over ``default_meta``.
+    Unusable files go to ``quarantine`` (appended to the given list's copy) in the order of
+    ``paths``."""
+    paths = list(paths)
+    root = os.getcwd()
+    jobs = [(p, _meta_for(p, by_file, label_rows, default_meta), root) for p in paths]
     tables, metas = [], []
     quarantine = list(quarantine or [])
-    for p in paths:
-        meta = dict(default_meta or {})
-        meta.update((by_file or {}).get(p.name, {}))
-        lr = (label_rows or {}).get(p.name)
-        if lr is not None:
-            meta.update({k: lr[k] for k in ("fault_motor", "fault_onset_s", "fault_severity") if k in lr})
-        if not by_file or p.name not in by_file:
-            meta.pop("flight_id", None)
-        try:
-            df, m = read_flight_csv(p, meta)
-        except ValueError as exc:
-            quarantine.append({"file": str(p), "reason": str(exc)})
+    for p, (df, m, reason) in zip(paths, map_tasks(read_csv_task, jobs, parallel)):
+        if reason is not None:
+            quarantine.append({"file": str(p), "reason": reason})
             continue
         tables.append(df)
         metas.append(m)
@@ -176,3 +179,26 @@ def read_csv_files(paths: Iterable[Path], by_file: dict | None = None, label_row
         if c not in meta.columns:
             meta[c] = np.nan
     return IngestResult(as_table(pd.concat(tables, ignore_index=True)), meta, quarantine)
+
+
+def _meta_for(p: Path, by_file: dict | None, label_rows: dict | None, default_meta: dict | None) -> dict:
+    """The metadata row a flight CSV starts from: its manifest row, else its labels row."""
+    meta = dict(default_meta or {})
+    meta.update((by_file or {}).get(p.name, {}))
+    lr = (label_rows or {}).get(p.name)
+    if lr is not None:
+        meta.update({k: lr[k] for k in ("fault_motor", "fault_onset_s", "fault_severity") if k in lr})
+    if not by_file or p.name not in by_file:
+        meta.pop("flight_id", None)
+    return meta
+
+
+def read_csv_task(job: tuple[Path, dict, str | None]) -> tuple[pd.DataFrame | None, dict | None, str | None]:
+    """One task of :func:`read_csv_files`: ``(path, meta row, root)`` -> ``(rows, meta, None)``,
+    or ``(None, None, reason)`` when the file is not a usable flight CSV."""
+    path, meta, root = job
+    try:
+        df, m = read_flight_csv(path, meta, root)
+    except ValueError as exc:
+        return None, None, str(exc)
+    return df, m, None

@@ -78,6 +78,7 @@ import pandas as pd
 from tqdm import tqdm
 
 from pipeline.errors import InputFileError, ParamError
+from pipeline.parallel import ParallelConfig, in_root, map_tasks
 from pipeline.sources.csv_flights import LABELS, read_labels
 from pipeline.sources.table import (META_COLUMNS, RATES, SETPOINTS, TABLE_COLUMNS, UNKNOWN_LABEL, IngestResult,
                                     as_table, empty_table, onset_index)
@@ -434,18 +435,29 @@ def _num(x) -> float:
     return x
 
 
-def read_ulog(path: str | os.PathLike, cfg: UlogConfig | None = None,
-              label_row: Mapping | None = None) -> tuple[pd.DataFrame, pd.DataFrame, list[dict]]:
+def read_ulog(path: str | os.PathLike, cfg: UlogConfig | None = None, label_row: Mapping | None = None,
+              root: str | os.PathLike | None = None) -> tuple[pd.DataFrame, pd.DataFrame, list[dict]]:
     """One ULog -> (flight-table rows, one metadata row per segment, warnings).
 
     label_row: the file's labels.csv row (``fault_motor``, ``fault_onset_s`` in seconds since the
     log start, optional ``fault_severity``), or None to use the log's own failure injection.
     Warnings are ``{"file", "warning"}`` dicts. Raises :class:`InputFileError` (path, reason) when
-    the file cannot be used.
+    the file cannot be used. root: the folder a relative ``path`` is read from (None: the working
+    folder); the flights are named and reported by ``path``.
     """
     p = Path(path)
-    ulog, damage = _load(p)
+    ulog, damage = _load(in_root(p, root))
     return flights_from_ulog(ulog, p, cfg, label_row, damage)
+
+
+def read_ulog_task(job: tuple[Path, UlogConfig, Mapping | None, str | None]) -> tuple:
+    """One task of :func:`read_ulog_paths`: ``(path, cfg, label row, root)`` -> ``(rows, meta,
+    warnings, None)``, or ``(None, None, None, reason)`` when the log cannot be used."""
+    path, cfg, row, root = job
+    try:
+        return (*read_ulog(path, cfg, row, root), None)
+    except InputFileError as exc:
+        return None, None, None, exc.reason
 
 
 def flights_from_ulog(ulog, path: str | os.PathLike, cfg: UlogConfig | None = None, label_row: Mapping | None = None,
@@ -645,14 +657,16 @@ def _is_ulog_name(p: Path) -> bool:
 
 
 def read_ulog_paths(paths: Iterable[str | os.PathLike], cfg: UlogConfig | None = None,
-                    labels: pd.DataFrame | None = None, progress: bool | None = None) -> IngestResult:
+                    labels: pd.DataFrame | None = None, progress: bool | None = None,
+                    parallel: ParallelConfig | None = None) -> IngestResult:
     """Read log files and folders (a folder: every ``*.ulg`` / ``*.ulog`` in it, not recursive).
 
     labels: a labels.csv frame (:func:`read_labels`) matched on the file name; when None, each
     log's folder's own labels.csv is used when there is one. Never raises for bad input: files
     that cannot be used, missing paths and unreadable labels.csv files go to ``quarantine``
     (``{"file", "reason"}``), caveats to ``warnings`` (``{"file", "warning"}``).
-    progress: None shows a tqdm bar only on a terminal.
+    progress: None shows a tqdm bar only on a terminal. Each log is read as one task where
+    ``parallel`` says (None: here, one after the other); the result is the same.
     """
     cfg = cfg or UlogConfig()
     quarantine: list[dict] = []
@@ -703,15 +717,21 @@ def read_ulog_paths(paths: Iterable[str | os.PathLike], cfg: UlogConfig | None =
                 seen.add(key)
                 files.append(q)
 
+    jobs, labels_notes = [], []  # labels_notes: what reading the log's labels.csv quarantined, per log
+    root = os.getcwd()
+    for q in files:
+        before = len(quarantine)
+        rows = given if given is not None else labels_beside(q.parent)
+        jobs.append((q, cfg, rows.get(q.name, rows.get(q.stem)), root))
+        labels_notes.append(quarantine[before:])
+        del quarantine[before:]
+    bar = tqdm(jobs, desc="ingest ulog", unit="log", disable=None if progress is None else not progress)
     tables, metas = [], []
     ids: dict[str, str] = {}
-    for q in tqdm(files, desc="ingest ulog", unit="log", disable=None if progress is None else not progress):
-        rows = given if given is not None else labels_beside(q.parent)
-        row = rows.get(q.name, rows.get(q.stem))
-        try:
-            table, meta, warn = read_ulog(q, cfg, row)
-        except InputFileError as exc:
-            quarantine.append({"file": str(q), "reason": exc.reason})
+    for q, notes, (table, meta, warn, reason) in zip(files, labels_notes, map_tasks(read_ulog_task, bar, parallel)):
+        quarantine.extend(notes)
+        if reason is not None:
+            quarantine.append({"file": str(q), "reason": reason})
             continue
         taken = [f for f in meta["flight_id"] if f in ids]
         if taken:

@@ -1,4 +1,5 @@
-"""DVC stage ``ingest``: data/raw/sim + data/raw/real -> data/interim/flights{,_meta}.parquet."""
+"""DVC stage ``ingest``: data/raw/sim + data/raw/real -> data/interim/flights{,_meta}.parquet; the
+files are read where params ``parallel`` says."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from pathlib import Path
 from pipeline.errors import HexfdiError
 from pipeline.ingest import ingest_folder, tidy_meta
 from pipeline.io import run_stage, stage_timer, write_json
+from pipeline.parallel import ParallelConfig
 from pipeline.params import block, check_keys, load_params
 from pipeline.sources.table import concat
 
@@ -17,10 +19,12 @@ REPORT = "reports/ingest.json"
 
 
 def main() -> int:
-    p = check_keys(block(load_params(), "ingest"), ["sim_dir", "real_dir", "ulog"], "ingest")
+    params = load_params()
+    p = check_keys(block(params, "ingest"), ["sim_dir", "real_dir", "ulog"], "ingest")
+    par = ParallelConfig.from_params(block(params, "parallel"))
     with stage_timer("ingest"):
-        res = concat([ingest_folder(p.get("sim_dir", "data/raw/sim"), p),
-                      ingest_folder(p.get("real_dir", "data/raw/real"), p)])
+        res = concat([ingest_folder(p.get("sim_dir", "data/raw/sim"), p, parallel=par),
+                      ingest_folder(p.get("real_dir", "data/raw/real"), p, parallel=par)])
         for q in res.quarantine:
             print(f"ingest: quarantined {q['file']}: {q['reason']}", file=sys.stderr)
         if len(res.meta) == 0:

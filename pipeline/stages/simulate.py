@@ -1,4 +1,5 @@
-"""DVC stage ``simulate``: params ``simulate`` + ``airframes`` -> ``data/raw/sim/``."""
+"""DVC stage ``simulate``: params ``simulate`` + ``airframes`` -> ``data/raw/sim/``; the batches of
+flights run where params ``parallel`` says."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import sys
 import time
 
 from pipeline.io import run_stage
+from pipeline.parallel import ParallelConfig
 from pipeline.params import block, load_params
 from pipeline.sim.dataset import simulate_dataset, write_dataset
 
@@ -16,7 +18,8 @@ def main() -> int:
     params = load_params()
     t0 = time.perf_counter()
     sim = block(params, "simulate")
-    results = simulate_dataset(sim, block(params, "airframes"))
+    results = simulate_dataset(sim, block(params, "airframes"),
+                               parallel=ParallelConfig.from_params(block(params, "parallel")))
     if sim.get("format", "csv") == "ulog":  # PX4 logs with the fault as a failure-injection command
         from pipeline.sim.ulog_writer import write_dataset_ulog
 
