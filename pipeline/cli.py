@@ -29,6 +29,7 @@ def _flight_inputs(p: argparse.ArgumentParser) -> None:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
+    from pipeline.parallel import ParallelConfig
     from pipeline.params import block, load_params
     from pipeline.sim.dataset import simulate_dataset, write_dataset
 
@@ -39,7 +40,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         raise HexfdiError(f"simulate.format must be csv or ulog, got {args.format!r}")
     results = simulate_dataset(sim, block(params, "airframes"), flights=args.flights,
                                seed=args.seed, airframe=args.airframe, fault_motor=args.fault_motor,
-                               severity=args.severity)
+                               severity=args.severity,
+                               parallel=ParallelConfig.from_params(block(params, "parallel")))
     if args.format == "ulog":
         from pipeline.sim.ulog_writer import write_dataset_ulog
 
@@ -55,10 +57,12 @@ def _cmd_ingest(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from pipeline.ingest import ingest_paths, tidy_meta
+    from pipeline.parallel import ParallelConfig
     from pipeline.params import block, load_params
 
-    params = block(load_params(args.params), "ingest")
-    res = ingest_paths(args.paths, params, _labels(args.labels))
+    all_params = load_params(args.params)
+    res = ingest_paths(args.paths, block(all_params, "ingest"), _labels(args.labels),
+                       ParallelConfig.from_params(block(all_params, "parallel")))
     for q in res.quarantine:
         print(f"quarantined {q['file']}: {q['reason']}", file=sys.stderr)
     for w in res.warnings:
@@ -140,6 +144,22 @@ def _cmd_profile(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_retrain(args: argparse.Namespace) -> int:
+    """Exit codes: 0 promoted, 1 failed, 2 usage, 3 nothing new, 4 not promoted, 5 locked."""
+    from pipeline import retrain as rt
+
+    try:
+        code, summary = rt.retrain(args.incoming, repo=args.repo, dry_run=args.dry_run)
+    except rt.RetrainLocked as exc:
+        print(f"hexfdi retrain: {exc}", file=sys.stderr)
+        return rt.EXIT_LOCKED
+    except HexfdiError as exc:
+        print(f"hexfdi retrain: failed: {exc}", file=sys.stderr)
+        return rt.EXIT_FAILED
+    print(rt.format_summary(summary))
+    return code
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hexfdi", description="Motor fault detection and isolation for multirotors.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -177,6 +197,15 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--sample", help="labelled windows (default: profile_windows.npz beside the model; else synthetic)")
     f.add_argument("--out", help="write the latency JSON here")
     f.set_defaults(func=_cmd_profile)
+
+    r = sub.add_parser("retrain", help="take new flight logs in, validate, add them to data/raw/real, dvc repro, "
+                                       "champion gate (exit 0 promoted, 1 failed, 3 nothing new, 4 not promoted, "
+                                       "5 another retrain running)")
+    r.add_argument("--incoming", required=True, help="folder of new .ulg / .csv logs (and their labels.csv)")
+    r.add_argument("--repo", help="the hexfdi repository (default: the one around the current folder)")
+    r.add_argument("--dry-run", action="store_true", dest="dry_run",
+                   help="check and plan only: nothing is moved, nothing retrained")
+    r.set_defaults(func=_cmd_retrain)
     return p
 
 

@@ -1,0 +1,198 @@
+"""`hexfdi retrain` end to end on the tiny-params pipeline repo (a copy of the shared fixture).
+
+New flights arrive in an incoming folder; retrain validates them, moves the good ones into
+data/raw/real (tracked by DVC), quarantines the corrupt one with its reason, skips the duplicate,
+reruns the real `dvc repro` and the champion gate. Then: an empty incoming folder does nothing;
+two retrains started together (one refuses); one killed during `dvc repro` loses no file and the
+next run finishes its work.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from pipeline import retrain as rt
+
+HEXFDI = [sys.executable, "-m", "pipeline.cli"]
+
+
+def sha(p: Path) -> str:
+    return hashlib.sha256(p.read_bytes()).hexdigest()
+
+
+def simulate_incoming(repo, out: Path, seed: int, flights: int) -> list[Path]:
+    repo.run(*HEXFDI, "simulate", "--format", "ulog", "--flights", str(flights), "--seed", str(seed),
+             "--out", str(out))
+    (out / "manifest.csv").unlink()  # the simulator's metadata; labels.csv stays
+    return sorted(out.glob("*.ulg"))
+
+
+def retrain(repo, incoming: Path, *flags: str, **kw) -> subprocess.CompletedProcess:
+    return subprocess.run(HEXFDI + ["retrain", "--incoming", str(incoming), *flags], cwd=repo.path, env=repo.env,
+                          capture_output=True, text=True, **kw)
+
+
+def hashes_under(*folders: Path) -> set[str]:
+    return {sha(p) for f in folders if f.exists() for p in f.rglob("*") if p.is_file() and p.suffix == ".ulg"}
+
+
+@pytest.mark.slow
+def test_retrain_adds_quarantines_skips_and_gates(pipeline_repo, tmp_path):
+    from mlflow.tracking import MlflowClient
+
+    repo = pipeline_repo.copy(tmp_path / "repo")
+    real, quarantine = repo.path / "data/raw/real", repo.path / "data/quarantine"
+    incoming = tmp_path / "incoming"
+    good = simulate_incoming(repo, incoming, seed=71, flights=2)
+    (incoming / "corrupt.ulg").write_bytes(good[0].read_bytes()[:300])        # a truncated log
+    shutil.copy2(good[1], incoming / "again.ulg")                             # the same content twice
+    sent = {p.name: sha(p) for p in incoming.glob("*.ulg")}
+
+    dry = retrain(repo, incoming, "--dry-run", timeout=600)
+    assert dry.returncode == 0, dry.stdout + dry.stderr
+    assert "dry run" in dry.stdout and set(p.name for p in incoming.glob("*.ulg")) == set(sent)
+    assert "Running stage" not in dry.stdout + dry.stderr and not (repo.path / "data/retrain/last.json").exists()
+
+    proc = retrain(repo, incoming, timeout=900)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode in (rt.EXIT_PROMOTED, rt.EXIT_NOT_PROMOTED), out
+    summary = json.loads((repo.path / "data/retrain/last.json").read_text())
+    # the good flights are in data/raw/real, their labels merged, the folder tracked by DVC
+    assert sorted(Path(a["file"]).name for a in summary["added"]) == sorted(p.name for p in good)
+    for p in good:
+        assert sha(real / p.name) == sent[p.name]
+    labels = (real / "labels.csv").read_text()
+    assert all(p.name in labels for p in good)
+    assert (repo.path / "data/raw/real.dvc").exists()
+    assert "Running stage 'ingest'" in out and "Running stage 'track'" in out
+    # the corrupt log is quarantined with its reason; the duplicate is skipped, kept beside it
+    (q,) = summary["quarantined"]
+    assert Path(q["file"]).name == "corrupt.ulg" and Path(q["file"]).exists()
+    reason = json.loads(Path(q["file"] + ".reason.json").read_text())
+    assert reason["kind"] == "quarantine" and "ingest" in reason["reason"]
+    (d,) = summary["duplicates"]
+    assert Path(d["file"]).name == "again.ulg" and "duplicate of" in d["reason"]  # the labelled copy was added
+    assert not list(incoming.glob("*.ulg"))                                  # nothing left, nothing lost
+    assert hashes_under(real, quarantine) >= set(sent.values())
+    # a new MLflow run and model version; the champion alias follows the gate
+    uri = f"sqlite:///{repo.path / 'mlflow.db'}"
+    client = MlflowClient(tracking_uri=uri, registry_uri=uri)
+    exp = client.get_experiment_by_name("hexfdi")
+    assert len(client.search_runs([exp.experiment_id])) == 2
+    v2 = client.get_model_version("hexfdi-detector", "2")
+    assert v2.tags["gate.champion_version"] == "1"
+    for key in ("gate.challenger_balanced_accuracy", "gate.champion_balanced_accuracy", "gate.reason",
+                "gate.challenger_false_alarms_per_hour", "gate.margin", "gate.test_windows"):
+        assert key in v2.tags, key
+    promoted = v2.tags["gate.promoted"] == "true"
+    assert summary["promoted"] is promoted
+    assert proc.returncode == (rt.EXIT_PROMOTED if promoted else rt.EXIT_NOT_PROMOTED)
+    champ = str(client.get_model_version_by_alias("hexfdi-detector", "champion").version)
+    assert champ == ("2" if promoted else "1")
+    assert "PROMOTED" in proc.stdout or "not promoted" in proc.stdout
+
+    # an empty incoming folder: nothing to do, and it says so
+    again = retrain(repo, incoming, timeout=300)
+    assert again.returncode == rt.EXIT_NOTHING_NEW, again.stdout + again.stderr
+    assert "nothing new" in again.stdout
+    assert len(client.search_runs([exp.experiment_id])) == 2
+
+    # two retrains at once, the running one killed during dvc repro
+    incoming2 = tmp_path / "incoming2"
+    new = simulate_incoming(repo, incoming2, seed=72, flights=1)
+    shutil.copy2(real / good[0].name, incoming2 / "seen_before.ulg")           # already in data/raw/real
+    sent2 = {p.name: sha(p) for p in incoming2.glob("*.ulg")}
+    cmd = HEXFDI + ["retrain", "--incoming", str(incoming2)]
+    a = subprocess.Popen(cmd, cwd=repo.path, env=repo.env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                         text=True, start_new_session=True)
+    b = subprocess.Popen(cmd, cwd=repo.path, env=repo.env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                         text=True, start_new_session=True)
+    journal = repo.path / "data/retrain/journal.json"
+    deadline = time.time() + 600
+    refused = None
+    while time.time() < deadline:
+        for p in (a, b):
+            if refused is None and p.poll() is not None:
+                refused = p
+        if journal.exists() and json.loads(journal.read_text()).get("phase") == "reproducing":
+            break
+        time.sleep(0.2)
+    else:
+        pytest.fail("no retrain reached dvc repro")
+    time.sleep(3.0)  # well inside dvc repro
+    runner = b if refused is a else a
+    if refused is None:  # the refusing one may not have ended yet
+        refused = b if runner is a else a
+    assert refused.wait(timeout=120) == rt.EXIT_LOCKED
+    assert "another retrain is running" in refused.stdout.read()
+    os.killpg(runner.pid, signal.SIGKILL)
+    runner.wait(timeout=60)
+    runner.stdout.close()
+    refused.stdout.close()
+    # nothing lost: each file is still incoming, or fully in data/raw/real or the quarantine
+    here = hashes_under(incoming2, real, quarantine)
+    assert set(sent2.values()) <= here
+    assert json.loads(journal.read_text())["phase"] == "reproducing"
+
+    # the next run finishes the interrupted one
+    rec = retrain(repo, incoming2, timeout=900)
+    assert rec.returncode in (rt.EXIT_PROMOTED, rt.EXIT_NOT_PROMOTED), rec.stdout + rec.stderr
+    assert "finishing the interrupted run" in rec.stderr and "recovered" in rec.stdout
+    assert not journal.exists()
+    last = json.loads((repo.path / "data/retrain/last.json").read_text())
+    assert [Path(x["from"]).name for x in last["added"]] == [new[0].name]
+    assert [Path(x["from"]).name for x in last["duplicates"]] == ["seen_before.ulg"]
+    assert sha(Path(last["added"][0]["file"])) == sent2[new[0].name]
+    assert len(client.search_runs([exp.experiment_id])) == 3
+    assert not list(incoming2.glob("*.ulg"))
+
+
+def test_move_file_finishes_an_interrupted_cross_device_move(tmp_path):
+    src, dst = tmp_path / "in" / "a.ulg", tmp_path / "real" / "a.ulg"
+    src.parent.mkdir()
+    src.write_bytes(b"log" * 100)
+    digest = sha(src)
+    dst.parent.mkdir()
+    shutil.copy2(src, dst)                       # killed after the copy, before the unlink
+    rt.move_file(src, dst, digest)
+    assert not src.exists() and sha(dst) == digest
+    rt.move_file(src, dst, digest)               # already done: nothing to do
+    with pytest.raises(rt.HexfdiError, match="vanished"):
+        rt.move_file(tmp_path / "in" / "b.ulg", tmp_path / "real" / "b.ulg", digest)
+
+
+def test_lock_refuses_a_second_holder(tmp_path):
+    path = tmp_path / "retrain.lock"
+    with rt.Lock(path):
+        with pytest.raises(rt.RetrainLocked, match=f"pid {os.getpid()}"):
+            with rt.Lock(path):
+                pass
+    with rt.Lock(path):  # released
+        pass
+
+
+def test_merge_labels_replaces_rows_of_the_same_file(tmp_path):
+    labels = tmp_path / "labels.csv"
+    labels.write_text("file,fault_motor,fault_onset_s,fault_severity\na.ulg,0,,\nb.ulg,2,3.5,0\n")
+    rt.merge_labels(labels, [{"file": "b.ulg", "fault_motor": 3, "fault_onset_s": 4.0, "fault_severity": 0.0},
+                             {"file": "c.ulg", "fault_motor": 0}])
+    text = labels.read_text().splitlines()
+    assert text[0] == "file,fault_motor,fault_onset_s,fault_severity"
+    assert text[1].startswith("a.ulg,0") and any(r.startswith("b.ulg,3,4.0") for r in text)
+    assert any(r.startswith("c.ulg,0") for r in text) and len(text) == 4
+
+
+def test_missing_incoming_folder_is_a_clear_error(tmp_path):
+    (tmp_path / "params.yaml").write_text("ingest: {real_dir: data/raw/real}\n")
+    with pytest.raises(rt.HexfdiError, match="no such folder"):
+        rt.retrain(tmp_path / "nope", repo=tmp_path)
