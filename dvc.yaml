@@ -3,10 +3,12 @@ stages:
     cmd: python -m pipeline.stages.simulate
     deps:
       - pipeline/sim
+      - pipeline/parallel.py
       - pipeline/stages/simulate.py
     params:
       - simulate
       - airframes
+      - parallel
     outs:
       - data/raw/sim
 
@@ -17,9 +19,11 @@ stages:
       - data/raw/real
       - pipeline/sources
       - pipeline/ingest.py
+      - pipeline/parallel.py
       - pipeline/stages/ingest.py
     params:
       - ingest
+      - parallel
     outs:
       - data/interim/flights.parquet
       - data/interim/flights_meta.parquet
@@ -215,6 +219,31 @@ stages:
       - reports/latency_by_class.png:
           cache: false
 
+  generalize:
+    cmd: python -m pipeline.stages.generalize
+    deps:
+      - models/detector.npz
+      - models/baselines
+      - data/processed/windows.npz
+      - data/processed/norm.json
+      - tests/data/ulog
+      - pipeline/generalization.py
+      - pipeline/runtime.py
+      - pipeline/sim
+      - pipeline/stages/generalize.py
+    params:
+      - generalize
+      - simulate
+      - airframes
+      - alarm
+      - ingest
+    metrics:
+      - reports/generalization.json:
+          cache: false
+    outs:
+      - reports/generalization.md:
+          cache: false
+
   report:
     cmd: python -m pipeline.stages.report
     deps:
@@ -234,6 +263,7 @@ stages:
       - reports/validation.json
       - reports/tables.md
       - reports/latency.json
+      - reports/generalization.json
       - models/detector.npz
       - models/forecaster
       - models/detector

@@ -1,5 +1,15 @@
 # hexfdi parameters: one block per DVC stage. Units are in the names (s, Hz, m, m/s, rad/s, deg).
 
+# Where the per-flight work runs (pipeline/parallel.py): simulate's batches of flights, ingest's
+# files; the results are the same whatever is set here. local: n_jobs worker processes, one numpy
+# thread each (1 = in the stage's own process, no pool). dask: every worker of the Dask cluster
+# whose scheduler is at scheduler_address (its workers need this package and the data at the same
+# paths). With the default dataset (84 flights, one batch of batch_size 128) simulate has one task.
+parallel:
+  backend: local                  # local or dask
+  n_jobs: 2                       # this machine's cores
+  scheduler_address: null         # needed for dask, e.g. "tcp://10.0.0.5:8786"
+
 simulate:
   seed: 2024
   airframe: typhoon_h480          # a name from `airframes` below
@@ -194,6 +204,23 @@ export:
 profile:
   windows: 1000                   # per-window latency over this many test windows, one thread
   baselines: true                 # also time every baseline per window
+
+# Out-of-distribution test sets (issue 8): the training simulator with one setting shifted beyond
+# what training saw. `scale` multiplies (lists element-wise), `set` replaces; paths are
+# airframe.<key> (the training airframe) or simulate.<section>.<key>.
+generalize:
+  seed: 4242                      # never the training seed
+  flights: 14                     # per set, cycling healthy, motor 1, ..., N
+  real_logs: tests/data/ulog      # real healthy PX4 logs (airborne parts scored; every alarm is false)
+  sets:
+    heavy:        {scale: {airframe.mass_kg: 1.3}}
+    light:        {scale: {airframe.mass_kg: 0.75}}
+    slow_motors:  {scale: {airframe.tau_up_s: 2.0, airframe.tau_down_s: 2.0}}
+    noisy_gyro:   {scale: {simulate.sensors.gyro_noise_density: 2.0, simulate.sensors.gyro_random_walk: 2.0}}
+    strong_gusts: {set: {simulate.wind.gust_probability: 1.0, simulate.wind.gust_max_ms: 8.0,
+                         simulate.wind.turbulence_std_ms: 1.5}}
+    soft_rate_gains: {scale: {simulate.control.rate_p: 0.7, simulate.control.rate_i: 0.7,
+                              simulate.control.rate_d: 0.7}}
 
 track:
   experiment: hexfdi

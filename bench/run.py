@@ -3,7 +3,9 @@
 - simulator: simulated seconds per wall second, the default dataset's wall time (target < 60 s);
 - runtime: per-window streaming latency of the exported detector, single thread (target p50
   <= 50 us, >= 10x faster than the torch + sklearn reference path timed in the same run);
-- scoring a one-hour flight log in batch (target < 1 s); detector.npz size (target < 5 MB).
+- scoring a one-hour flight log in batch (target < 1 s): a log of simulated healthy flights and a
+  log of Gaussian noise (the forest's worst case), on one process and on all CPUs; detector.npz
+  size (target < 5 MB).
 
 The detector is the pipeline's (models/detector.npz, after `make run`) and, for comparison,
 smaller LSTMs trained briefly here on the same windows (timing depends on the architecture, not
@@ -45,15 +47,33 @@ def bench_simulator() -> dict:
             "single_flight_sim_s_per_wall_s": round(float(single[0].t_s[-1]) / wall1, 1)}
 
 
-def _hour_log(det, path: Path) -> None:
-    """A one-hour CSV flight log (50 Hz) of Gaussian samples with the training statistics."""
+SIGNAL_COLUMNS = ["roll_rate", "pitch_rate", "yaw_rate", "roll_rate_sp", "pitch_rate_sp", "yaw_rate_sp"]
+
+
+def _write_hour(path: Path, sig: np.ndarray) -> None:
     import pandas as pd
 
     n = 3600 * 50
+    sig = np.resize(sig, (n, 6))
+    pd.DataFrame({"t": np.arange(n) / 50.0, **{c: sig[:, i] for i, c in enumerate(SIGNAL_COLUMNS)}}).to_csv(
+        path, index=False)
+
+
+def _hour_log_noise(det, path: Path) -> None:
+    """A one-hour CSV log (50 Hz) of Gaussian samples with the training statistics: the forest's
+    worst case (no window is clear-cut, so none settles early)."""
     rng = np.random.default_rng(0)
-    sig = rng.standard_normal((n, 6)) * det._std + det._mean
-    cols = ["roll_rate", "pitch_rate", "yaw_rate", "roll_rate_sp", "pitch_rate_sp", "yaw_rate_sp"]
-    pd.DataFrame({"t": np.arange(n) / 50.0, **{c: sig[:, i] for i, c in enumerate(cols)}}).to_csv(path, index=False)
+    _write_hour(path, rng.standard_normal((3600 * 50, 6)) * det._std + det._mean)
+
+
+def _hour_log_flights(path: Path) -> None:
+    """A one-hour CSV log (50 Hz): the airborne parts of 12 simulated healthy flights of the
+    default params (hover, waypoints, yaw turns, wind), one after the other, repeated."""
+    params = load_params()
+    res = simulate_dataset(block(params, "simulate"), block(params, "airframes"), flights=12, fault_motor=0,
+                           seed=99, progress=False)
+    parts = [np.hstack([r.rates_rad_s, r.rates_sp_rad_s])[r.t_s >= r.liftoff_s] for r in res]
+    _write_hour(path, np.vstack(parts).astype(np.float64))
 
 
 def bench_detector(npz: Path, windows: np.ndarray, reference=None, label: str = "") -> dict:
@@ -74,16 +94,23 @@ def bench_detector(npz: Path, windows: np.ndarray, reference=None, label: str = 
         out["reference_p50_us"] = round(ref["p50_ms"] * 1e3, 1)
         out["speedup_p50_streaming"] = round(ref["p50_ms"] / st["p50_ms"], 1)
     with tempfile.TemporaryDirectory() as tmp:
-        log = Path(tmp) / "hour.csv"
-        _hour_log(det, log)
-        t0 = time.perf_counter()
-        rep = score_paths(npz, [log])
-        out["score_one_hour_log_s"] = round(time.perf_counter() - t0, 2)
-        out["score_one_hour_windows"] = rep["flights"][0]["windows"]
+        for name, write in (("flights", _hour_log_flights), ("noise", lambda p: _hour_log_noise(det, p))):
+            log = Path(tmp) / f"hour_{name}.csv"
+            write(log)
+            for workers in (1, None):
+                best = float("inf")
+                for _ in range(2):
+                    t0 = time.perf_counter()
+                    rep = score_paths(npz, [log], workers=workers)
+                    best = min(best, time.perf_counter() - t0)
+                key = f"score_one_hour_{name}_log_s_{'1_process' if workers == 1 else 'all_cpus'}"
+                out[key] = round(best, 2)
+            out[f"score_one_hour_{name}_windows"] = rep["flights"][0]["windows"]
+            out[f"score_one_hour_{name}_read_and_score_s_in_report"] = round(rep["seconds"], 2)
     return out
 
 
-def small_detectors(hidden_sizes=(64, 32), n_train: int = 20000) -> list[tuple[int, Path, object]]:
+def small_detectors(hidden_sizes=(256, 64), n_train: int = 20000) -> list[tuple[int, Path, object]]:
     """Quickly trained detectors of other LSTM sizes on the pipeline's windows (for timing)."""
     import torch
 
@@ -134,7 +161,8 @@ def main() -> None:
     norm = Normalizer.from_dict(read_json("data/processed/norm.json"))
     ref = LstmForestDetector.load("models/detector", LstmForecaster.load("models/forecaster"))
     ref.forest_.n_jobs = 1
-    rows = [bench_detector(npz, windows, lambda w: ref.predict_proba(norm.transform(w)), "pipeline (H=256)")]
+    H = read_json("models/forecaster/forecaster.json")["params"]["hidden_size"]
+    rows = [bench_detector(npz, windows, lambda w: ref.predict_proba(norm.transform(w)), f"pipeline (H={H})")]
     for H, path, det in small_detectors():
         det.forest_.n_jobs = 1
         rows.append(bench_detector(path, windows, lambda w, det=det: det.predict_proba(norm.transform(w)),

@@ -210,6 +210,7 @@ class Scan:
 
 
 _MAX_SOURCE_DEPTH = 90     # CPython's tokenizer allows 100 indentation levels
+_SMALL_BATCH = 16          # up to this many windows, the batch forest runs the generated Python
 
 
 def _compile_forest(feat: list, thr: list, left: list, right: list, offsets: list, leaf_row: list,
@@ -671,6 +672,9 @@ class Detector:
         the mean leaf depth rather than the deepest leaf. Leaf values are summed in tree order, as
         scikit-learn does, then divided by the number of trees."""
         n, nf = F.shape
+        if n <= _SMALL_BATCH:  # a few windows: the generated Python forest, same sums, no array overhead
+            return np.array([self._forest_one(f) for f in F.tolist()], np.float64).reshape(n, self.n_classes) \
+                / self.n_trees
         flat = np.ascontiguousarray(F).ravel()
         rows0 = np.arange(n, dtype=np.intp)
         base0 = rows0 * nf

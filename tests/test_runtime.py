@@ -153,6 +153,9 @@ def test_batch_result_does_not_depend_on_blocks_or_threads(trained):
     one = rt.predict_proba(Xt, chunk=2000, threads=1)
     np.testing.assert_array_equal(rt.predict_proba(Xt, chunk=300, threads=2), one)
     np.testing.assert_array_equal(rt.predict_proba(Xt, chunk=7, threads=3), one)
+    # up to runtime._SMALL_BATCH windows the forest is the generated Python one: the same numbers
+    for i in range(0, 40, 5):
+        np.testing.assert_array_equal(rt.predict_proba(Xt[i:i + 5]), one[i:i + 5])
 
 
 def test_generated_forest_source_matches_the_tuple_walk(trained, monkeypatch):

@@ -1,0 +1,154 @@
+"""Out-of-distribution (ood) test sets and the generalization report.
+
+An ood set is the training simulator with one setting shifted beyond what training saw (a
+heavier vehicle, slower motors, twice the gyro noise, strong gusts, softer rate gains, ...).
+params.yaml ``generalize.sets`` names each set and its shift as ``scale`` (multiply) and / or
+``set`` (replace) entries on dotted paths:
+
+- ``airframe.<key>``: the training airframe's entry in ``airframes`` (e.g. ``airframe.mass_kg``);
+- ``simulate.<section>.<key>``: the simulator block (e.g. ``simulate.sensors.gyro_noise_density``);
+  list values are scaled element-wise.
+
+:func:`resolve_set` applies a shift and returns the changed paths, so a test can check that a set
+differs from training in what it claims and only in it. :func:`evaluate_windows` scores one model's
+window predictions the same way for every set: balanced accuracy, the alarm rule's per-flight
+right-motor rate, median detection delay and false alarms per flight hour.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any, Mapping
+
+import numpy as np
+import pandas as pd
+
+from pipeline.errors import ParamError
+from pipeline.metrics import SAMPLE_RATE_HZ, alarm_rule_metrics, balanced_accuracy, confusion_matrix
+from pipeline.sources.table import TABLE_COLUMNS, as_table
+
+
+def _flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, Mapping):
+            out.update(_flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def _get_parent(root: dict, parts: list[str], path: str) -> dict:
+    node = root
+    for p in parts[:-1]:
+        if not isinstance(node, dict) or p not in node:
+            raise ParamError(path, "no such setting to shift")
+        node = node[p]
+    if not isinstance(node, dict) or parts[-1] not in node:
+        raise ParamError(path, "no such setting to shift")
+    return node
+
+
+def _scaled(value: Any, factor: float, path: str) -> Any:
+    if isinstance(value, bool) or value is None:
+        raise ParamError(path, f"cannot scale {value!r}")
+    if isinstance(value, (list, tuple)):
+        return [_scaled(v, factor, path) for v in value]
+    if not isinstance(value, (int, float)):
+        raise ParamError(path, f"cannot scale {value!r}")
+    return float(value) * float(factor)
+
+
+def resolve_set(simulate: Mapping[str, Any], airframes: Mapping[str, Any], shift: Mapping[str, Any],
+                name: str = "set") -> tuple[dict, dict, list[str]]:
+    """The simulate block and airframes of one ood set: (simulate, airframes, changed paths).
+
+    ``shift``: {"scale": {path: factor}, "set": {path: value}}; paths as in the module docstring.
+    The changed paths are those whose value differs from training (sorted), in the same
+    ``airframe.<key>`` / ``simulate.<...>`` form."""
+    unknown = set(shift) - {"scale", "set", "flights", "note"}
+    if unknown:
+        raise ParamError(f"generalize.sets.{name}", f"unknown keys {sorted(unknown)}; use scale, set, note")
+    sim, afs = copy.deepcopy(dict(simulate)), copy.deepcopy(dict(airframes))
+    af_name = sim.get("airframe", "typhoon_h480")
+    if af_name not in afs:
+        raise ParamError("simulate.airframe", f"{af_name!r} is not in airframes")
+    roots = {"airframe": afs[af_name], "simulate": sim}
+    for op in ("scale", "set"):
+        for path, value in (shift.get(op) or {}).items():
+            parts = str(path).split(".")
+            if parts[0] not in roots or len(parts) < 2:
+                raise ParamError(f"generalize.sets.{name}.{op}.{path}",
+                                 "a path starts with airframe. or simulate.")
+            parent = _get_parent(roots[parts[0]], parts[1:], f"generalize.sets.{name}.{op}.{path}")
+            key = parts[-1]
+            parent[key] = _scaled(parent[key], value, f"generalize.sets.{name}.{op}.{path}") if op == "scale" \
+                else copy.deepcopy(value)
+    before = {**{f"airframe.{k}": v for k, v in _flatten(airframes[af_name]).items()},
+              **{f"simulate.{k}": v for k, v in _flatten(simulate).items()}}
+    after = {**{f"airframe.{k}": v for k, v in _flatten(afs[af_name]).items()},
+             **{f"simulate.{k}": v for k, v in _flatten(sim).items()}}
+    changed = sorted(k for k in set(before) | set(after) if before.get(k) != after.get(k))
+    return sim, afs, changed
+
+
+def flights_table(results) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Simulated flights as the flight table and its metadata (airborne rows only: from lift-off)."""
+    parts, meta = [], []
+    for r in results:
+        df = r.frame()
+        if np.isfinite(r.liftoff_s):
+            df = df[df["t"] >= r.liftoff_s - 1e-9]
+        df.insert(0, "flight_id", r.spec.flight_id)
+        parts.append(df)
+        meta.append(r.manifest_row())
+    table = as_table(pd.concat(parts, ignore_index=True)) if parts else pd.DataFrame(columns=TABLE_COLUMNS)
+    return table, pd.DataFrame(meta)
+
+
+def evaluate_windows(y: np.ndarray, pred: np.ndarray, proba: np.ndarray, flight: np.ndarray, step: np.ndarray,
+                     n_classes: int, alarm: Mapping[str, Any]) -> dict:
+    """One model on one set's labelled windows: the generalization table's columns."""
+    y, pred = np.asarray(y, int), np.asarray(pred, int)
+    keep = y >= 0
+    ba = balanced_accuracy(confusion_matrix(y[keep], pred[keep], n_classes)) if keep.any() else None
+    rule = alarm_rule_metrics(y[keep], pred[keep], np.asarray(proba)[keep], np.asarray(flight)[keep],
+                              np.asarray(step)[keep], k=int(alarm.get("k", 3)),
+                              min_probability=float(alarm.get("min_probability", 0.0)))
+    faulty = rule["faulty_flights"]
+    return {"balanced_accuracy": ba,
+            "right_motor_rate": rule["correct_flights"] / faulty if faulty else None,
+            "detection_delay_steps_median": rule["detection_delay_steps_median"],
+            "detection_delay_ms_median": rule["detection_delay_ms_median"],
+            "false_alarms_per_hour": rule["false_alarms_per_hour"], "false_alarm_flights": rule["false_alarm_flights"],
+            "healthy_hours": rule["healthy_hours"], "faulty_flights": faulty, "windows": int(keep.sum())}
+
+
+def real_log_false_alarms(det, table: pd.DataFrame, meta: pd.DataFrame) -> dict:
+    """False alarms of the runtime detector on real flights without failures (every alarm is false).
+
+    Flights of an airframe with another motor count than the detector's are listed as refused."""
+    flights, alarms, seconds, refused = [], 0, 0.0, []
+    groups = {str(k): g.sort_values("t") for k, g in table.groupby("flight_id", sort=False)}
+    for m in meta.to_dict("records"):
+        fid = str(m["flight_id"])
+        n_motors = m.get("n_motors")
+        if n_motors is not None and not pd.isna(n_motors) and int(n_motors) != det.n_motors:
+            refused.append({"flight_id": fid, "reason": f"{int(n_motors)} motors, the detector is for {det.n_motors}"})
+            continue
+        g = groups.get(fid)
+        if g is None or len(g) <= det.P:
+            continue
+        from pipeline.sources.table import SIGNALS
+
+        scan = det.scan_arrays(g[SIGNALS].to_numpy(np.float64), exact_probability=False)
+        dur = (len(g) - det.P) / SAMPLE_RATE_HZ
+        seconds += dur
+        alarms += int(scan.alarm)
+        flights.append({"flight_id": fid, "airborne_s": dur, "alarm": bool(scan.alarm),
+                        "alarm_motor": scan.alarm_motor,
+                        "alarm_t_s": float(g["t"].iloc[scan.alarm_step]) if scan.alarm else None})
+    hours = seconds / 3600.0
+    return {"flights": flights, "refused": refused, "false_alarm_flights": alarms, "airborne_hours": hours,
+            "false_alarms_per_hour": alarms / hours if hours > 0 else None}

@@ -1,0 +1,149 @@
+"""DVC stage ``generalize``: the detector and every baseline on out-of-distribution test sets.
+
+Each set of params ``generalize.sets`` is simulated (``flights`` flights cycling healthy, motor 1,
+..., N; seed ``generalize.seed``, never the training seed) with one setting shifted, windowed with
+the training P and normaliser, and scored like the in-distribution test set. The real healthy logs
+(``generalize.real_logs``, airborne parts) give the exported runtime's false alarms per flight hour
+when their motor count matches the detector's. Writes reports/generalization.json and a markdown
+table reports/generalization.md.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import joblib
+import numpy as np
+
+from pipeline.errors import ParamError
+from pipeline.generalization import evaluate_windows, flights_table, real_log_false_alarms, resolve_set
+from pipeline.io import read_json, run_stage, stage_timer, write_json
+from pipeline.params import block, check_keys, load_params
+from pipeline.windowing import Normalizer, make_windows
+
+WINDOWS, NORM, BASELINES = "data/processed/windows.npz", "data/processed/norm.json", "models/baselines"
+DETECTOR, REPORT, TABLE = "models/detector.npz", "reports/generalization.json", "reports/generalization.md"
+IN_DIST = "in_distribution"
+
+
+def _score_models(det, baselines: dict, X_raw: np.ndarray, norm: Normalizer, y, flight, step, n_classes, alarm):
+    """{model: metrics} on raw windows X_raw (n, L, 6) rad/s."""
+    out = {}
+    proba = det.predict_proba(X_raw) if len(X_raw) else np.zeros((0, n_classes))
+    k = np.argmax(proba, axis=1)
+    out["lstm_rf"] = evaluate_windows(y, det.classes_[k], proba[np.arange(len(k)), k], flight, step, n_classes, alarm)
+    Xn = norm.transform(X_raw)
+    for name, model in baselines.items():
+        try:
+            pred = np.asarray(model.predict(Xn)).astype(int)
+            out[name] = evaluate_windows(y, pred, np.ones(len(pred)), flight, step, n_classes, alarm)
+        except Exception as exc:  # a failing baseline is reported, the others go on
+            out[name] = {"status": "failed", "error": f"{type(exc).__name__}: {exc}"}
+    return out
+
+
+def _fmt(v, pct: bool = False, digits: int = 3) -> str:
+    if v is None:
+        return "n/a"
+    return f"{100 * v:.0f} %" if pct else (f"{v:.{digits}f}" if isinstance(v, float) else str(v))
+
+
+def table_md(report: dict) -> str:
+    sets = [IN_DIST] + list(report["ood"]) + ["ood_mean"]
+    lines = ["## Generalization: balanced accuracy / right-motor flights / median delay (steps) / false alarms per hour",
+             "", "| model | " + " | ".join(sets) + " |", "|---" * (len(sets) + 1) + "|"]
+    models = list(report[IN_DIST])
+    for m in models:
+        cells = []
+        for s in sets:
+            r = report["ood_mean"].get(m) if s == "ood_mean" else (report[IN_DIST] if s == IN_DIST
+                                                                   else report["ood"][s]["models"]).get(m, {})
+            if not r or "balanced_accuracy" not in r:
+                cells.append("failed" if r else "n/a")
+                continue
+            cells.append(f"{_fmt(r['balanced_accuracy'])} / {_fmt(r.get('right_motor_rate'), True)} / "
+                         f"{_fmt(r.get('detection_delay_steps_median'), digits=1)} / "
+                         f"{_fmt(r.get('false_alarms_per_hour'), digits=1)}")
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    lines += ["", "Shifts: " + "; ".join(f"**{k}**: {', '.join(v['changed'])}" for k, v in report["ood"].items()), ""]
+    real = report.get("real_logs") or {}
+    if real.get("airborne_hours"):
+        lines.append(f"Real healthy logs ({real['source']}): lstm_rf runtime {real['false_alarm_flights']} false "
+                     f"alarms in {real['airborne_hours'] * 60:.1f} airborne minutes "
+                     f"({_fmt(real['false_alarms_per_hour'])} per hour).")
+    else:
+        why = "; ".join(sorted({r["reason"] for r in real.get("refused", [])})) or "no airborne flight"
+        lines.append(f"Real healthy logs ({real.get('source')}): not scored -- {why}.")
+    drop = report.get("lstm_rf_drop")
+    if drop is not None:
+        lines.append(f"\nlstm_rf: in-distribution {_fmt(report[IN_DIST]['lstm_rf']['balanced_accuracy'])}, "
+                     f"ood mean {_fmt(report['ood_mean']['lstm_rf']['balanced_accuracy'])}, drop {drop:.3f}.")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> int:
+    params = load_params()
+    g = check_keys(block(params, "generalize"), ["seed", "flights", "sets", "real_logs"], "generalize")
+    sets = g.get("sets") or {}
+    if not isinstance(sets, dict):
+        raise ParamError("generalize.sets", "must be a mapping {name: {scale: {...}, set: {...}}}")
+    alarm = check_keys(block(params, "alarm"), ["rule", "k", "min_probability"], "alarm")
+    sim, afs = block(params, "simulate"), block(params, "airframes")
+    if int(g.get("seed", 0)) == int(sim.get("seed", 0)):
+        raise ParamError("generalize.seed", "must differ from simulate.seed (the ood flights must be new)")
+    with stage_timer("generalize"):
+        from pipeline.runtime import Detector
+        from pipeline.sim.dataset import simulate_dataset
+
+        det = Detector.load(DETECTOR)
+        norm_info = read_json(NORM)
+        norm, P, n_classes = Normalizer.from_dict(norm_info), int(norm_info["P"]), int(norm_info["n_classes"])
+        baselines = {p.stem: joblib.load(p) for p in sorted(Path(BASELINES).glob("*.joblib"))}
+        d = np.load(WINDOWS)
+        report: dict = {"alarm": alarm, "P": P, "ood": {}}
+        report[IN_DIST] = _score_models(det, baselines, norm.inverse(d["test_X"]), norm, d["test_y"], d["test_flight"],
+                                        d["test_step"], n_classes, alarm)
+        for name, shift in sets.items():
+            s_sim, s_afs, changed = resolve_set(sim, afs, shift or {}, str(name))
+            if not changed:
+                raise ParamError(f"generalize.sets.{name}", "shifts nothing: every value equals training")
+            n = int((shift or {}).get("flights", g.get("flights", 14)))
+            results = simulate_dataset(s_sim, s_afs, flights=n, seed=int(g.get("seed", 0)), progress=False)
+            table, meta = flights_table(results)
+            w = make_windows(table, meta["flight_id"].tolist(), P)
+            report["ood"][str(name)] = {"changed": changed, "flights": n, "windows": int(len(w)),
+                                        "note": str((shift or {}).get("note", "")),
+                                        "models": _score_models(det, baselines, w.X, norm, w.y, w.flight, w.step,
+                                                                n_classes, alarm)}
+            print(f"generalize: {name} ({', '.join(changed)}): lstm_rf balanced accuracy "
+                  f"{report['ood'][str(name)]['models']['lstm_rf']['balanced_accuracy']:.4f}", file=sys.stderr)
+        mean = {}
+        for m in report[IN_DIST]:
+            vals = [s["models"].get(m, {}) for s in report["ood"].values()]
+            vals = [v for v in vals if "balanced_accuracy" in v]
+            if not vals:
+                continue
+            mean[m] = {}
+            for key in ("balanced_accuracy", "right_motor_rate", "detection_delay_steps_median", "false_alarms_per_hour"):
+                xs = [v[key] for v in vals if v.get(key) is not None]
+                mean[m][key] = float(np.mean(xs)) if xs else None
+        report["ood_mean"] = mean
+        ind, ood = report[IN_DIST]["lstm_rf"]["balanced_accuracy"], mean.get("lstm_rf", {}).get("balanced_accuracy")
+        report["lstm_rf_drop"] = None if ood is None else float(ind - ood)
+        real_dir = g.get("real_logs")
+        if real_dir:
+            from pipeline.ingest import ingest_paths
+
+            res = ingest_paths([real_dir], block(params, "ingest"))
+            real = real_log_false_alarms(det, res.table, res.meta)
+            real["source"] = str(real_dir)
+            real["quarantined"] = res.quarantine
+            report["real_logs"] = real
+        write_json(REPORT, report)
+        Path(TABLE).write_text(table_md(report))
+    return 0
+
+
+if __name__ == "__main__":
+    run_stage(main)
