@@ -68,6 +68,7 @@ TINY = {
                  "mission": {"onset_s": [1.0, 2.0], "post_fault_s": 1.5, "altitude_m": [2.0, 3.0]}},
     "pretrain": {"hidden_size": 8, "max_epochs": 1, "batch_size": 64, "threads": 1},
     "fit": {"n_estimators": 5, "n_jobs": 1},
+    "generalize": {"flights": 7},
     "baselines": [
         {"name": "logistic_regression", "max_iter": 200},
         {"name": "svm", "max_train_samples": 300},
@@ -131,7 +132,7 @@ def pipeline_repo(tmp_path_factory) -> PipelineRepo:
                            text=True, check=True).stdout.split()
     for f in files:
         src = ROOT / f
-        if src.is_file() and not f.startswith("tests/"):
+        if src.is_file() and (not f.startswith("tests/") or f.startswith("tests/data/")):  # real logs: generalize
             (dst / f).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(src, dst / f)
     params = yaml.safe_load((dst / "params.yaml").read_text())

@@ -18,7 +18,7 @@ def test_dvc_repro_end_to_end(pipeline_repo):
     project = pipeline_repo.path
     out1 = pipeline_repo.first_repro
     for stage in ("simulate", "ingest", "validate", "window", "weights", "augment", "pretrain", "fit", "baselines",
-                  "evaluate", "report", "track"):
+                  "evaluate", "export", "profile", "generalize", "report", "track"):
         assert f"Running stage '{stage}'" in out1, stage
 
     # The NaN flight is quarantined with its reason; the rest went on.
@@ -37,6 +37,13 @@ def test_dvc_repro_end_to_end(pipeline_repo):
     noise = json.loads((project / "reports/noise.json").read_text())["lstm_rf"]
     assert [p["level"] for p in noise] == pytest.approx([0.2 * i for i in range(10)])
     assert (project / "reports/figures/confusion_lstm_rf.png").stat().st_size > 1000
+    # The ood sets: each model on each shifted set; the real quad logs are refused by the hexa detector.
+    gen = json.loads((project / "reports/generalization.json").read_text())
+    assert set(gen["ood"]) >= {"heavy", "slow_motors", "noisy_gyro"}
+    for name, s in gen["ood"].items():
+        assert s["changed"] and "balanced_accuracy" in s["models"]["lstm_rf"], name
+    assert gen["lstm_rf_drop"] is not None
+    assert gen["real_logs"]["refused"] and "4 motors" in gen["real_logs"]["refused"][0]["reason"]
 
     # Second repro: nothing to do.
     out2 = pipeline_repo.run("dvc", "repro")

@@ -93,3 +93,46 @@ def test_profile_cli_runs_with_numpy_only(setup, tmp_path):
     assert rep["windows"] == 50 and rep["window_source"] == "synthetic"
     assert rep["models"]["runtime_streaming"]["p50_ms"] > 0
     assert "runtime_streaming" in proc.stdout
+
+
+def test_ground_segments_are_never_scored(setup, tmp_path):
+    """A log whose long ground segment holds a failure-like transient (a real motor stop's rates,
+    replayed while on the ground) raises no alarm when the log says it is on the ground, by an
+    `airborne` column or the manifest's liftoff_s; the same rows scored as airborne do alarm."""
+    man = pd.read_csv(setup / "test" / "manifest.csv")
+    row = man[man["fault_motor"] == 3].iloc[0]
+    faulty = pd.read_csv(setup / "test" / row["file"])
+    transient = faulty[faulty["t"] >= row["fault_onset_s"]]
+    healthy = pd.read_csv(setup / "test" / man[man["fault_motor"] == 0].iloc[0]["file"])
+    cols = ["roll_rate", "pitch_rate", "yaw_rate", "roll_rate_sp", "pitch_rate_sp", "yaw_rate_sp"]
+    idle = pd.DataFrame({c: np.zeros(500) for c in cols})                     # 10 s standing still
+    parts = [idle, transient[cols], healthy[cols]]
+    log = pd.concat(parts, ignore_index=True)
+    log.insert(0, "t", np.arange(len(log)) / 50.0)
+    n_ground = len(idle) + len(transient)
+    liftoff_s = n_ground / 50.0
+    model = str(setup / "detector.npz")
+
+    def score(folder: Path) -> dict:
+        out = folder / "report.json"
+        assert main(["score", "--model", model, "--out", str(out), str(folder)]) == 0
+        (r,) = json.loads(out.read_text())["flights"]
+        return r
+
+    as_air = tmp_path / "as_airborne"
+    as_air.mkdir()
+    log.to_csv(as_air / "f.csv", index=False)
+    r = score(as_air)
+    assert r["verdict"] != "healthy" and r["alarm_t_s"] < liftoff_s      # the transient alarms when scored
+    by_column = tmp_path / "by_column"
+    by_column.mkdir()
+    log.assign(airborne=(np.arange(len(log)) >= n_ground).astype(int)).to_csv(by_column / "f.csv", index=False)
+    r = score(by_column)
+    assert r["verdict"] == "healthy" and r["duration_s"] < (len(log) - n_ground) / 50.0
+    by_manifest = tmp_path / "by_manifest"
+    by_manifest.mkdir()
+    log.to_csv(by_manifest / "f.csv", index=False)
+    pd.DataFrame([{"flight_id": "f", "file": "f.csv", "fault_motor": 0, "liftoff_s": liftoff_s}]).to_csv(
+        by_manifest / "manifest.csv", index=False)
+    r = score(by_manifest)
+    assert r["verdict"] == "healthy" and r["outcome"] == "true_negative"

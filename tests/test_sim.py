@@ -225,3 +225,64 @@ def test_cli_simulate_and_bad_motor(tmp_path, capsys):
     assert rc == 2
     assert "fault_motor" in capsys.readouterr().err
     assert not (tmp_path / "x" / "manifest.csv").exists()
+
+
+# ------------------------------------------------------------------------ domain randomisation
+DOMAIN = {"mass_scale": [0.85, 1.15], "inertia_scale": [0.8, 1.2], "k_thrust_scale": [0.9, 1.1],
+          "k_moment_scale": [0.9, 1.1], "motor_tau_scale": [0.8, 1.5], "rotor_spread": 0.05,
+          "gyro_noise_scale": [0.5, 1.5], "gyro_bias_scale": [0.0001, 1.5], "gyro_cutoff_scale": [0.7, 1.3],
+          "rate_gain_scale": [0.8, 1.2], "wind_scale": [0.5, 1.3], "gust_scale": [0.5, 1.3],
+          "control_latency_s": [0.0, 0.008], "log_latency_s": [0.0, 0.008]}
+
+
+def test_domain_draws_honour_their_ranges_and_spread_over_them():
+    from pipeline.sim.config import sim_config_from_params
+    from pipeline.sim.scenario import draw_domain
+
+    cfg = sim_config_from_params({"domain": DOMAIN})
+    draws = [draw_domain(7, i, 6, cfg) for i in range(400)]
+    for name in ("mass_scale", "k_thrust_scale", "k_moment_scale", "motor_tau_scale", "gyro_noise_scale",
+                 "gyro_bias_scale", "gyro_cutoff_scale", "rate_gain_scale", "wind_scale", "gust_scale"):
+        lo, hi = DOMAIN[name]
+        v = np.array([getattr(d, name) for d in draws])
+        assert v.min() >= lo and v.max() <= hi, name
+        # uniform: the draws cover the range (each tenth of it holds some)
+        assert len(np.unique(np.floor((v - lo) / (hi - lo) * 10))) >= 9, name
+    inertia = np.array([d.inertia_scale for d in draws])
+    assert inertia.shape == (400, 3) and inertia.min() >= 0.8 and inertia.max() <= 1.2
+    assert np.corrcoef(inertia[:, 0], inertia[:, 1])[0, 1] < 0.2            # drawn per axis
+    rotors = np.array([d.rotor_scale for d in draws])
+    assert rotors.shape == (400, 6) and rotors.min() >= 0.95 and rotors.max() <= 1.05
+    lat = np.array([d.control_latency_steps for d in draws])
+    assert set(lat) == {0, 1, 2}                                              # 0..8 ms at 250 Hz
+    assert set(d.log_latency_steps for d in draws) == {0, 1, 2}
+    # same seed, same draws; another seed, others
+    assert draws[:5] == [draw_domain(7, i, 6, cfg) for i in range(5)]
+    assert draws[0] != draw_domain(8, 0, 6, cfg)
+
+
+def test_randomised_flights_are_reproducible_and_differ_from_the_nominal(quick_sim):
+    from pipeline.sim.dataset import simulate_dataset
+
+    nominal = simulate_dataset(quick_sim, None, flights=2, progress=False)
+    assert all("domain_mass_scale" not in r.manifest_row() for r in nominal)
+    sim = merged(quick_sim, {"domain": DOMAIN})
+    a = simulate_dataset(sim, None, flights=2, progress=False)
+    b = simulate_dataset(sim, None, flights=2, progress=False)
+    for x, y, n in zip(a, b, nominal):
+        np.testing.assert_array_equal(x.rates_rad_s, y.rates_rad_s)
+        assert repr(x.manifest_row()) == repr(y.manifest_row())   # (NaN != NaN, repr is exact)
+        assert x.spec.mission == n.spec.mission and x.spec.onset_s == n.spec.onset_s   # same scenario
+        m = min(len(x.t_s), len(n.t_s))
+        assert not np.array_equal(x.rates_rad_s[:m], n.rates_rad_s[:m])           # another vehicle
+        assert x.manifest_row()["domain_mass_scale"] == x.spec.domain.mass_scale
+
+
+@pytest.mark.parametrize("key, value", [("mass_scale", [1.2, 1.1]), ("mass_scale", [0.0, 1.0]),
+                                        ("rotor_spread", 1.0), ("control_latency_s", [0.0, 0.5]),
+                                        ("nonsense", [1, 1])])
+def test_bad_domain_params_name_the_key(key, value):
+    from pipeline.sim.config import sim_config_from_params
+
+    with pytest.raises(ParamError, match=f"simulate.domain"):
+        sim_config_from_params({"domain": {key: value}})

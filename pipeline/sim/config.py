@@ -88,6 +88,35 @@ class Faults:
 
 
 @dataclass(frozen=True)
+class Domain:
+    """Domain randomisation: per-flight draws, uniform in [low, high] (multipliers of the
+    airframe's or the section's nominal value, unless the name has a unit). [1, 1] and [0, 0]
+    switch a draw off; with every range off each flight is the nominal vehicle.
+
+    The controller is not told: it allocates and schedules with the nominal airframe, as a PX4
+    build tuned for the nominal vehicle flies a heavier or worn one."""
+
+    mass_scale: tuple = (1.0, 1.0)         # airframe mass (payload is drawn separately)
+    inertia_scale: tuple = (1.0, 1.0)      # each principal inertia, drawn per axis
+    k_thrust_scale: tuple = (1.0, 1.0)     # rotor thrust constant, the whole vehicle
+    k_moment_scale: tuple = (1.0, 1.0)     # rotor yaw-moment constant
+    motor_tau_scale: tuple = (1.0, 1.0)    # both motor time constants (up and down)
+    rotor_spread: float = 0.0              # each rotor's thrust factor in [1 - this, 1 + this]
+    gyro_noise_scale: tuple = (1.0, 1.0)   # gyro white noise and random walk
+    gyro_bias_scale: tuple = (1.0, 1.0)    # turn-on bias bound
+    gyro_cutoff_scale: tuple = (1.0, 1.0)  # the rate filter's cutoff
+    rate_gain_scale: tuple = (1.0, 1.0)    # rate-loop P, I and D together
+    wind_scale: tuple = (1.0, 1.0)         # mean wind and turbulence
+    gust_scale: tuple = (1.0, 1.0)         # gust peak
+    control_latency_s: tuple = (0.0, 0.0)  # motor command delay, whole rate-loop steps (4 ms at 250 Hz)
+    log_latency_s: tuple = (0.0, 0.0)      # logged rate older than the logged setpoint, whole rate-loop steps
+
+    SCALES = ("mass_scale", "inertia_scale", "k_thrust_scale", "k_moment_scale", "motor_tau_scale",
+              "gyro_noise_scale", "gyro_bias_scale", "gyro_cutoff_scale", "rate_gain_scale", "wind_scale",
+              "gust_scale")
+
+
+@dataclass(frozen=True)
 class SimConfig:
     timing: Timing = field(default_factory=Timing)
     control: ControlGains = field(default_factory=ControlGains)
@@ -95,11 +124,12 @@ class SimConfig:
     wind: Wind = field(default_factory=Wind)
     mission: Mission = field(default_factory=Mission)
     faults: Faults = field(default_factory=Faults)
+    domain: Domain = field(default_factory=Domain)
     batch_size: int = 128  # flights integrated together as arrays
 
 
 _SECTIONS = {"timing": Timing, "control": ControlGains, "sensors": Sensors, "wind": Wind,
-             "mission": Mission, "faults": Faults}
+             "mission": Mission, "faults": Faults, "domain": Domain}
 
 
 def _coerce(path: str, default: Any, value: Any) -> Any:
@@ -184,3 +214,14 @@ def _check(cfg: SimConfig, path: str) -> None:
         raise ParamError(f"{path}.faults.partial_severity", "must be [low, high] within [0, 1)")
     if cfg.batch_size < 1:
         raise ParamError(f"{path}.batch_size", "must be >= 1")
+    d = cfg.domain
+    for name in Domain.SCALES:
+        lo, hi = getattr(d, name)
+        if not 0.0 < lo <= hi:
+            raise ParamError(f"{path}.domain.{name}", f"must be [low, high] with 0 < low <= high, got {[lo, hi]}")
+    if not 0.0 <= d.rotor_spread < 1.0:
+        raise ParamError(f"{path}.domain.rotor_spread", f"must be in [0, 1), got {d.rotor_spread}")
+    for name in ("control_latency_s", "log_latency_s"):
+        lo, hi = getattr(d, name)
+        if not 0.0 <= lo <= hi <= 0.1:
+            raise ParamError(f"{path}.domain.{name}", f"must be [low, high] within [0, 0.1] s, got {[lo, hi]}")

@@ -75,7 +75,8 @@ class Px4LikeController:
         self.mix = allocation_matrix(airframe)  # (N, 4)
         self.hover_u = airframe.hover_command()
         self.rate_max = np.radians(np.asarray(gains.rate_max_deg_s))
-        self.alpha_gyro = _lpf_alpha(gyro_cutoff_hz, dt)
+        self.alpha_gyro = _lpf_alpha(gyro_cutoff_hz, dt)  # or (B, 1) per flight
+        self.rate_gain = 1.0  # or (B, 1): factor on the rate loop's P, I and D per flight
         self.alpha_d = _lpf_alpha(gains.dterm_cutoff_hz, dt)
         yaw_w = min(max(gains.yaw_weight, 0.0), 1.0)
         self.yaw_w = yaw_w
@@ -170,9 +171,10 @@ class Px4LikeController:
         """PX4 RateControl::update -> normalised torque (B, 3)."""
         g = self.g
         err = rate_sp - rate
-        torque = np.asarray(g.rate_p) * err + st.rate_int - np.asarray(g.rate_d) * st.dgyro
+        k = self.rate_gain  # 1, or (B, 1) per-flight gain factors (domain randomisation)
+        torque = k * (np.asarray(g.rate_p) * err) + st.rate_int - k * (np.asarray(g.rate_d) * st.dgyro)
         i_factor = np.maximum(0.0, 1.0 - (err / math.radians(400.0)) ** 2)
-        new_int = np.clip(st.rate_int + i_factor * np.asarray(g.rate_i) * err * self.dt,
+        new_int = np.clip(st.rate_int + k * (i_factor * np.asarray(g.rate_i) * err) * self.dt,
                           -np.asarray(g.rate_int_lim), np.asarray(g.rate_int_lim))
         st.rate_int = np.where(on_ground[:, None], 0.0, new_int)
         return torque

@@ -55,6 +55,7 @@ class Physics:
         self.c_body = af.body_drag_coef
         self.a_up = np.full(B, 1.0 - math.exp(-dt / af.tau_up_s))
         self.a_down = np.full(B, 1.0 - math.exp(-dt / af.tau_down_s))
+        self.rotor_gain: np.ndarray | None = None  # (B, N) thrust factor per rotor, None = all 1
 
     def initial_state(self, B: int, n_motors: int, yaw0: np.ndarray) -> BodyState:
         z = np.zeros((B, 3))
@@ -80,6 +81,8 @@ class Physics:
         v_axial_up = -v_air_b[:, 2]
         scale = np.clip(1.0 - v_axial_up / self.v_zero, 0.0, 1.0)
         F = self.kT[:, None] * s.rotor_w**2 * scale[:, None]  # (B, N) N
+        if self.rotor_gain is not None:  # rotor-to-rotor spread (domain randomisation)
+            F = F * self.rotor_gain
         thrust = F.sum(axis=1)
         tau = np.stack([F @ -self.y, F @ self.x, -(self.kM[:, None] * F) @ self.spin], axis=1)
         # Forces: thrust along -z body, in-plane rotor drag, body drag, gravity.

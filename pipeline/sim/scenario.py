@@ -41,6 +41,62 @@ class FlightSpec:
     payload_kg: float
     end_s: float
     mission_start_s: float
+    domain: "DomainDraw" = None  # type: ignore[assignment]  # the nominal vehicle when None
+
+    def __post_init__(self):
+        if self.domain is None:
+            object.__setattr__(self, "domain", DomainDraw())
+
+
+@dataclass(frozen=True)
+class DomainDraw:
+    """One flight's draw of :class:`pipeline.sim.config.Domain` (the nominal vehicle by default).
+
+    Scales are multipliers; inertia_scale (3,) per axis; rotor_scale (N,) each rotor's thrust
+    factor (empty: all 1); latencies in whole rate-loop steps."""
+
+    mass_scale: float = 1.0
+    inertia_scale: tuple = (1.0, 1.0, 1.0)
+    k_thrust_scale: float = 1.0
+    k_moment_scale: float = 1.0
+    motor_tau_scale: float = 1.0
+    rotor_scale: tuple = ()
+    gyro_noise_scale: float = 1.0
+    gyro_bias_scale: float = 1.0
+    gyro_cutoff_scale: float = 1.0
+    rate_gain_scale: float = 1.0
+    wind_scale: float = 1.0
+    gust_scale: float = 1.0
+    control_latency_steps: int = 0
+    log_latency_steps: int = 0
+
+    def as_dict(self) -> dict:
+        """Flat JSON-ready values for the manifest (``domain_<name>``)."""
+        out = {}
+        for k, v in self.__dict__.items():
+            if isinstance(v, tuple):
+                out.update({f"domain_{k}_{i}": float(x) for i, x in enumerate(v)})
+            else:
+                out[f"domain_{k}"] = v
+        return out
+
+
+def draw_domain(seed: int, index: int, n_motors: int, cfg: SimConfig) -> DomainDraw:
+    """One flight's vehicle, sensors, controller and wind draw (its own random stream, 2, so the
+    scenario and tracks of a flight do not change when randomisation is switched on or off)."""
+    d = cfg.domain
+    rng = flight_rng(seed, index, 2)
+    u = lambda lohi: _u(rng, lohi)
+    steps = lambda lohi: int(round(u(lohi) * cfg.timing.rate_loop_hz))
+    return DomainDraw(
+        mass_scale=u(d.mass_scale), inertia_scale=tuple(u(d.inertia_scale) for _ in range(3)),
+        k_thrust_scale=u(d.k_thrust_scale), k_moment_scale=u(d.k_moment_scale), motor_tau_scale=u(d.motor_tau_scale),
+        rotor_scale=tuple(u((1.0 - d.rotor_spread, 1.0 + d.rotor_spread)) for _ in range(n_motors))
+        if d.rotor_spread > 0 else (),
+        gyro_noise_scale=u(d.gyro_noise_scale), gyro_bias_scale=u(d.gyro_bias_scale),
+        gyro_cutoff_scale=u(d.gyro_cutoff_scale), rate_gain_scale=u(d.rate_gain_scale),
+        wind_scale=u(d.wind_scale), gust_scale=u(d.gust_scale),
+        control_latency_steps=steps(d.control_latency_s), log_latency_steps=steps(d.log_latency_s))
 
 
 @dataclass
@@ -100,7 +156,7 @@ def draw_spec(seed: int, index: int, fault_motor: int, n_motors: int, cfg: SimCo
         flight_id=f"sim-{int(seed)}-{int(index)}", seed=int(seed), index=int(index), mission=mission,
         fault_motor=int(fault_motor), onset_s=float(onset), severity=float(sev), altitude_m=altitude,
         payload_kg=payload, end_s=float(min(onset + m.post_fault_s, m.max_duration_s)),
-        mission_start_s=float(mission_start),
+        mission_start_s=float(mission_start), domain=draw_domain(seed, index, n_motors, cfg),
     )
 
 
@@ -140,6 +196,7 @@ def _knot_series(t: np.ndarray, kt: np.ndarray, kv: np.ndarray) -> tuple[np.ndar
 def make_tracks(spec: FlightSpec, cfg: SimConfig, t_end_s: float) -> Tracks:
     """Setpoints, wind and gyro noise for one flight, sampled at the rate-loop rate up to t_end_s."""
     m, wc, sc = cfg.mission, cfg.wind, cfg.sensors
+    dom = spec.domain
     dt = 1.0 / cfg.timing.rate_loop_hz
     T = int(math.ceil(t_end_s / dt)) + 1
     t = np.arange(T) * dt
@@ -215,10 +272,10 @@ def make_tracks(spec: FlightSpec, cfg: SimConfig, t_end_s: float) -> Tracks:
         inside = (phase >= 0) & (phase <= 1)
         mag = np.where(inside, 0.5 * g_peak * (1 - np.cos(2 * math.pi * phase)), 0.0)
         gust[:, 0], gust[:, 1] = mag * math.cos(g_dir), mag * math.sin(g_dir)
-    wind = mean[None, :] + turb + gust
+    wind = dom.wind_scale * (mean[None, :] + turb) + dom.gust_scale * gust
 
     # Gyro: turn-on bias, white noise at the sample rate, random walk.
-    bias = rng.uniform(-sc.gyro_bias_max_rad_s, sc.gyro_bias_max_rad_s, 3)
+    bias = rng.uniform(-sc.gyro_bias_max_rad_s, sc.gyro_bias_max_rad_s, 3) * dom.gyro_bias_scale
     white = rng.standard_normal((T, 3)) * sc.gyro_noise_density * math.sqrt(cfg.timing.rate_loop_hz)
     walk = np.cumsum(rng.standard_normal((T, 3)) * sc.gyro_random_walk * math.sqrt(dt), axis=0)
-    return Tracks(pos, vel, yaw_sp, yawrate, wind, white + walk, bias)
+    return Tracks(pos, vel, yaw_sp, yawrate, wind, (white + walk) * dom.gyro_noise_scale, bias)

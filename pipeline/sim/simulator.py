@@ -89,6 +89,7 @@ class FlightResult:
             "liftoff_s": round(self.liftoff_s, 6) if np.isfinite(self.liftoff_s) else float("nan"),
             "altitude_m": round(s.altitude_m, 6),
             "payload_kg": round(s.payload_kg, 6),
+            **({} if s.domain == type(s.domain)() else s.domain.as_dict()),   # the randomised draw
             **self.extra,
         }
 
@@ -108,6 +109,24 @@ def simulate_flights(specs: Sequence[FlightSpec], airframe: Airframe, cfg: SimCo
     return [r for batch in map_tasks(task, batches, parallel) for r in batch]
 
 
+def _randomise(phys: Physics, ctrl: Px4LikeController, dom: list, af: Airframe, cfg: SimConfig, dt_c: float) -> None:
+    """Apply each flight's :class:`DomainDraw` to the batch's physics and controller arrays."""
+    import math as _m
+
+    phys.J = phys.J * np.array([d.inertia_scale for d in dom])
+    phys.kT = phys.kT * np.array([d.k_thrust_scale for d in dom])
+    phys.kM = phys.kM * np.array([d.k_moment_scale for d in dom])
+    if any(d.rotor_scale for d in dom):
+        phys.rotor_gain = np.array([d.rotor_scale or (1.0,) * af.n_motors for d in dom])
+    tau = np.array([d.motor_tau_scale for d in dom])
+    phys.a_up = 1.0 - np.exp(-phys.dt / (af.tau_up_s * tau))
+    phys.a_down = 1.0 - np.exp(-phys.dt / (af.tau_down_s * tau))
+    cut = np.array([d.gyro_cutoff_scale for d in dom]) * cfg.sensors.gyro_cutoff_hz
+    rc = 1.0 / (2.0 * _m.pi * cut)
+    ctrl.alpha_gyro = (dt_c / (dt_c + rc))[:, None]
+    ctrl.rate_gain = np.array([d.rate_gain_scale for d in dom])[:, None]
+
+
 def _simulate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
                     progress: bool | None) -> list[FlightResult]:
     B, N = len(specs), af.n_motors
@@ -124,9 +143,18 @@ def _simulate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
     wind, noise = stack("wind_ms"), stack("gyro_noise_rad_s")
     bias = np.stack([tr.gyro_bias_rad_s for tr in tracks])  # (B, 3)
 
-    mass = np.array([af.mass_kg + s.payload_kg for s in specs])
+    dom = [s.domain for s in specs]
+    mass = np.array([af.mass_kg * d.mass_scale + s.payload_kg for s, d in zip(specs, dom)])
     phys = Physics(af, mass, 1.0 / tm.physics_hz)
     ctrl = Px4LikeController(af, cfg.control, dt_c, cfg.sensors.gyro_cutoff_hz)
+    if any(d != dom[0] for d in dom) or dom[0] != type(dom[0])():   # domain randomisation on
+        _randomise(phys, ctrl, dom, af, cfg, dt_c)
+    delay_c = np.array([d.control_latency_steps for d in dom])      # rate-loop steps
+    delay_l = np.array([d.log_latency_steps for d in dom])
+    hist_len = int(max(delay_c.max(), delay_l.max())) + 1
+    w_hist = np.zeros((hist_len, B, N))                            # recent motor speed commands
+    r_hist = np.zeros((hist_len, B, 3))                            # recent filtered rates
+    cols = np.arange(B)
     st = ctrl.init_state(B)
     body = phys.initial_state(B, N, yaw_sp[0])
     rate_f = np.zeros((B, 3))
@@ -163,9 +191,15 @@ def _simulate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
         w_ref = phys.rotor_ref(u)
         faulted = (fm > 0) & (t >= onset)
         w_ref = np.where(faulted[:, None], w_ref * fault_gain, w_ref)
+        if hist_len > 1:  # control and logging latency: use the command / rate of d steps ago
+            w_hist[k % hist_len], r_hist[k % hist_len] = w_ref, rate_f
+            w_ref = w_hist[np.maximum(k - delay_c, 0) % hist_len, cols]
+            rate_log = r_hist[np.maximum(k - delay_l, 0) % hist_len, cols]
+        else:
+            rate_log = rate_f
         if k % log_every == 0:
             i = k // log_every
-            L["rate"][i], L["rate_sp"][i] = rate_f, rate_sp
+            L["rate"][i], L["rate_sp"][i] = rate_log, rate_sp
             L["pos"][i], L["vel"][i], L["euler"][i] = body.pos, body.vel, Q.to_euler(body.q)
             L["w"][i], L["u"][i], L["pos_sp"][i] = body.rotor_w, u, pos_sp[k]
             L_ground[i] = body.on_ground

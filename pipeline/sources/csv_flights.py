@@ -65,6 +65,40 @@ def _label_from_row(t: np.ndarray, fault_motor: int, onset: float) -> np.ndarray
     return lab
 
 
+def _finite(x) -> float | None:
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
+
+
+def airborne_rows(df: pd.DataFrame, t: np.ndarray, meta: dict) -> tuple[np.ndarray | None, str]:
+    """Which rows of a flight CSV are airborne, and from what: a column ``airborne`` (1/true in the
+    air) or ``on_ground`` (1/true on the ground), else the metadata's ``liftoff_s`` (and
+    ``landing_s``, s since the log start; the simulator's manifest has liftoff_s); (None, "") when
+    the flight says nothing, and then all of it is used."""
+    for col, air_when in (("airborne", True), ("on_ground", False)):
+        if col in df.columns:
+            v = df[col]
+            if v.dtype == object:
+                v = v.astype(str).str.strip().str.lower().map({"true": 1, "false": 0, "1": 1, "0": 0})
+            v = pd.to_numeric(v, errors="coerce")
+            if v.isna().any():
+                raise ValueError(f"column {col} must hold 0/1 or true/false (row {int(np.argmax(v.isna().to_numpy())) + 2})")
+            flag = v.to_numpy() != 0
+            return (flag if air_when else ~flag), f"column {col}"
+    lift, land = _finite(meta.get("liftoff_s")), _finite(meta.get("landing_s"))
+    if lift is None and land is None:
+        return None, ""
+    air = np.ones(len(t), bool)
+    if lift is not None:
+        air &= t >= lift - 1e-9
+    if land is not None:
+        air &= t <= land + 1e-9
+    return air, "liftoff_s/landing_s of the metadata"
+
+
 def read_flight_csv(path: str | os.PathLike, meta_row: dict | None = None,
                     root: str | os.PathLike | None = None) -> tuple[pd.DataFrame, dict]:
     """One flight CSV -> (rows in the flight-table columns, metadata row). Raises ValueError with
@@ -108,6 +142,12 @@ def read_flight_csv(path: str | os.PathLike, meta_row: dict | None = None,
             label = _label_from_row(t, int(fm), float(meta.get("fault_onset_s", np.nan)))
     out = pd.DataFrame({"flight_id": fid, "t": t, **{c: df[c].to_numpy(dtype=np.float32) for c in SIGNALS},
                         "label": label})
+    air, source = airborne_rows(df, t, meta)
+    if air is not None:
+        if not air.any():
+            raise ValueError(f"no airborne rows ({source})")
+        out = out[air].reset_index(drop=True)
+        meta["airborne_from"] = source
     meta.setdefault("source", "csv")
     meta.setdefault("airframe", "")
     meta.setdefault("n_motors", np.nan)
