@@ -249,8 +249,17 @@ def track_run(*, root: str | os.PathLike, params: Mapping[str, Any], metrics: Ma
         W = windows_of(L, flights)  # the same windows for both (each model uses its last L steps)
         new_scores = gate_scores(new_model, W, n_classes, alarm)
         new_scores["latency_p50_ms"] = latency_p50_ms
-        champ_scores = None if champ_model is None else gate_scores(champ_model, W, n_classes, alarm)
-        promote, reason = champion_gate(new_scores, champ_scores, gate)
+        new_classes = list(new_model.unwrap_python_model().detector.classes_)
+        champ_classes = None if champ_model is None else list(champ_model.unwrap_python_model().detector.classes_)
+        if champ_model is not None and champ_classes != new_classes:
+            # another airframe (motor count): the two cannot be scored on the same windows
+            champ_scores = None
+            promote, reason = False, (f"not promoted: the champion v{champ.version} classifies {champ_classes}, "
+                                      f"this model {new_classes} (another airframe); register it under its own "
+                                      f"track.model_name")
+        else:
+            champ_scores = None if champ_model is None else gate_scores(champ_model, W, n_classes, alarm)
+            promote, reason = champion_gate(new_scores, champ_scores, gate)
         if promote:
             client.set_registered_model_alias(model_name, alias, version)
 

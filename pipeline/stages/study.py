@@ -1,0 +1,78 @@
+"""``python -m pipeline.stages.study``: the robustness study (see :mod:`pipeline.study`).
+
+Reads the pipeline's validated flights and split (run ``dvc repro`` first), trains every variant of
+params ``study.variants`` and writes reports/study.json and reports/study.md. Not a DVC stage:
+it takes about a minute per trained variant, and its result decides params, it does not feed them.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+
+from pipeline.errors import ParamError
+from pipeline.io import run_stage, write_json
+from pipeline.params import block, load_params
+from pipeline.study import apply_overrides, ood_tables, score_variant, summarize, train_variant
+
+REPORT, TABLE = "reports/study.json", "reports/study.md"
+
+
+def _simulate(sim, afs, flights, seed):
+    from pipeline.sim.dataset import simulate_dataset
+
+    return simulate_dataset(sim, afs, flights=flights, seed=seed, progress=False)
+
+
+def table_md(rows: dict, variants: dict) -> str:
+    f = lambda v, d=3: "n/a" if v is None else f"{v:.{d}f}"
+    lines = ["## Robustness study: one choice changed per variant", "",
+             "| variant | change | in-dist. bal. acc. | ood mean | drop | ood worst | ood right motor | ood delay (steps) "
+             "| ood false alarms/h |", "|---|---|---|---|---|---|---|---|---|"]
+    for name, r in rows.items():
+        change = ", ".join(f"{k}={v}" for k, v in (variants.get(name) or {}).items()) or "(the default)"
+        lines.append(f"| {name} | {change} | {f(r['in_distribution_balanced_accuracy'])} | "
+                     f"{f(r['ood_mean_balanced_accuracy'])} | {f(r['drop'])} | {f(r['ood_worst_balanced_accuracy'])} | "
+                     f"{f(r['ood_mean_right_motor_rate'], 2)} | {f(r['ood_mean_delay_steps'], 1)} | "
+                     f"{f(r['ood_mean_false_alarms_per_hour'], 1)} |")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> int:
+    params = load_params()
+    variants = block(params, "study").get("variants") or {"default": {}}
+    if not isinstance(variants, dict):
+        raise ParamError("study.variants", "must be a mapping {name: {dotted.key: value}}")
+    table = pd.read_parquet("data/interim/valid.parquet")
+    splits = pd.read_csv("data/processed/splits.csv")
+    train_ids = splits.loc[splits["split"] == "train", "flight_id"].astype(str).tolist()
+    test_ids = set(splits.loc[splits["split"] == "test", "flight_id"].astype(str))
+    n_classes = int(table["label"].max()) + 1
+    t0 = time.perf_counter()
+    sets = {"in_distribution": table[table["flight_id"].astype(str).isin(test_ids)]}
+    sets.update(ood_tables(params, _simulate))
+    print(f"study: {len(sets) - 1} ood sets simulated in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    scores, models = {}, {}
+    for name, overrides in variants.items():
+        p = apply_overrides(params, overrides or {}, str(name))
+        key = json.dumps({k: v for k, v in (overrides or {}).items() if not k.startswith("alarm.")}, sort_keys=True)
+        t1 = time.perf_counter()
+        if key not in models:
+            models[key] = train_variant(p, table, train_ids, seed=int(p["fit"].get("seed", 0)))
+        det, norm, P = models[key]
+        scores[str(name)] = score_variant(det, norm, P, sets, n_classes, p["alarm"])
+        s = summarize({name: scores[str(name)]})[name]
+        print(f"study: {name}: in-dist {s['in_distribution_balanced_accuracy']:.4f}, ood mean "
+              f"{s['ood_mean_balanced_accuracy']:.4f} ({time.perf_counter() - t1:.0f} s)", file=sys.stderr)
+    rows = summarize(scores)
+    write_json(REPORT, {"variants": variants, "summary": rows, "scores": scores})
+    Path(TABLE).write_text(table_md(rows, variants))
+    return 0
+
+
+if __name__ == "__main__":
+    run_stage(main)

@@ -1,0 +1,111 @@
+"""The robustness study: which detector choices hold up out of distribution.
+
+Each variant changes one choice of the default pipeline (params ``study.variants``: dotted
+overrides of ``window.P``, ``pretrain.hidden_size``, ``augment.train_level`` / ``train_copies``,
+``alarm.k``, ...), is trained on the pipeline's validated flights with the pipeline's split, and is
+scored on the in-distribution test flights and on every ood set of ``generalize.sets`` (simulated
+once per window length). The table it writes (reports/study.md, reports/study.json) is the
+comparison that decided the defaults; run it with ``python -m pipeline.stages.study`` (about a
+minute per trained variant here), it is not part of ``dvc repro``.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any, Callable, Mapping
+
+import numpy as np
+import pandas as pd
+
+from pipeline.augment import add_noise, channel_sigma, class_weights, sample_weights
+from pipeline.errors import ParamError
+from pipeline.generalization import evaluate_windows, flights_table, resolve_set
+from pipeline.windowing import Normalizer, make_windows
+
+STUDY_KEYS = {"window.P", "pretrain.hidden_size", "pretrain.max_epochs", "augment.train_level",
+              "augment.train_copies", "alarm.k", "fit.max_depth", "fit.min_samples_leaf"}
+
+
+def apply_overrides(params: Mapping[str, Any], overrides: Mapping[str, Any], name: str) -> dict:
+    """params with dotted ``overrides`` applied (only :data:`STUDY_KEYS`)."""
+    out = copy.deepcopy(dict(params))
+    for key, value in overrides.items():
+        if key not in STUDY_KEYS:
+            raise ParamError(f"study.variants.{name}.{key}", f"not a studied choice; known: {sorted(STUDY_KEYS)}")
+        block, k = key.split(".")
+        out.setdefault(block, {})[k] = value
+    return out
+
+
+def train_variant(params: Mapping[str, Any], table: pd.DataFrame, train_ids: list[str], seed: int = 0):
+    """Window, normalise, augment, pretrain and fit one variant: (detector, normaliser, P)."""
+    from pipeline.models.hybrid import LstmForestDetector
+    from pipeline.models.lstm import LstmForecaster
+
+    P = int(params["window"]["P"])
+    w = make_windows(table, train_ids, P)
+    keep = w.y >= 0
+    w = w.subset(keep)
+    norm = Normalizer.fit(w.X)
+    X, Xn, y, groups, has = norm.transform(w.X), norm.transform(w.X_next), w.y, w.flight, w.has_next
+    aug = params.get("augment", {})
+    copies, level = int(aug.get("train_copies", 0)), float(aug.get("train_level", 0.0))
+    if copies and level > 0:
+        rng = np.random.default_rng(int(aug.get("seed", seed)))
+        sigma = channel_sigma(X)
+        X = np.concatenate([X] + [add_noise(X, level, sigma, rng) for _ in range(copies)])
+        Xn, y = np.concatenate([Xn] * (copies + 1)), np.concatenate([y] * (copies + 1))
+        groups, has = np.concatenate([groups] * (copies + 1)), np.concatenate([has] * (copies + 1))
+    pre = {k: v for k, v in params["pretrain"].items()}
+    f = LstmForecaster(**pre).fit(X[has], Xn[has], groups=groups[has], progress=False)
+    fit = {k: v for k, v in params["fit"].items()}
+    fit["n_jobs"] = int(fit.get("n_jobs", 1))
+    det = LstmForestDetector(f, **fit)
+    n_classes = int(table["label"].max()) + 1
+    det.fit(X, y, sample_weight=sample_weights(y, class_weights(y, n_classes)))
+    return det, norm, P
+
+
+def score_variant(det, norm: Normalizer, P: int, sets: Mapping[str, pd.DataFrame], n_classes: int,
+                  alarm: Mapping[str, Any]) -> dict:
+    """{set name: metrics} of one trained variant; ``sets`` maps names to flight tables."""
+    out = {}
+    for name, table in sets.items():
+        w = make_windows(table, sorted(table["flight_id"].astype(str).unique()), P)
+        w = w.subset(w.y >= 0)
+        proba = det.predict_proba(norm.transform(w.X))
+        k = np.argmax(proba, axis=1)
+        out[name] = evaluate_windows(w.y, np.asarray(det.classes_)[k], proba[np.arange(len(k)), k], w.flight, w.step,
+                                     n_classes, alarm)
+    return out
+
+
+def ood_tables(params: Mapping[str, Any], simulate: Callable) -> dict[str, pd.DataFrame]:
+    """The flight tables of every ood set of ``generalize.sets`` (``simulate(sim, airframes,
+    flights, seed)`` returns FlightResults)."""
+    g = params["generalize"]
+    out = {}
+    for name, shift in (g.get("sets") or {}).items():
+        sim, afs, _ = resolve_set(params["simulate"], params["airframes"], shift or {}, name)
+        res = simulate(sim, afs, int((shift or {}).get("flights", g.get("flights", 14))), int(g["seed"]))
+        out[str(name)] = flights_table(res)[0]
+    return out
+
+
+def summarize(scores: Mapping[str, Mapping[str, dict]], in_dist: str = "in_distribution") -> dict:
+    """Per variant: in-distribution and mean-ood balanced accuracy, their drop, mean right-motor
+    rate, mean delay and mean false alarms per hour over the ood sets."""
+    rows = {}
+    for variant, per_set in scores.items():
+        ood = [m for s, m in per_set.items() if s != in_dist]
+        mean = lambda key: (float(np.mean([m[key] for m in ood if m.get(key) is not None]))
+                            if any(m.get(key) is not None for m in ood) else None)
+        ind = per_set[in_dist]["balanced_accuracy"]
+        rows[variant] = {"in_distribution_balanced_accuracy": ind, "ood_mean_balanced_accuracy": mean("balanced_accuracy"),
+                         "drop": None if mean("balanced_accuracy") is None else ind - mean("balanced_accuracy"),
+                         "ood_worst_balanced_accuracy": min(m["balanced_accuracy"] for m in ood) if ood else None,
+                         "ood_mean_right_motor_rate": mean("right_motor_rate"),
+                         "ood_mean_delay_steps": mean("detection_delay_steps_median"),
+                         "ood_mean_false_alarms_per_hour": mean("false_alarms_per_hour"),
+                         "in_distribution_false_alarms_per_hour": per_set[in_dist]["false_alarms_per_hour"]}
+    return rows
