@@ -69,8 +69,24 @@ simulate:
     yaw_step_deg: [45.0, 180.0]
     payload_kg: [0.0, 0.3]
   faults:
-    stop_fraction: 1.0            # the thesis's case: complete stops
+    stop_fraction: 1.0            # complete stops (the thesis's case); 0.5 (half partial losses) cut the
+                                  # in-distribution balanced accuracy to 0.89 (closing note of session 2)
     partial_severity: [0.3, 0.8]  # remaining thrust fraction of partial faults
+  domain:                         # domain randomisation, drawn per flight (multipliers unless a unit is named);
+    mass_scale: [0.85, 1.15]      # the controller is not told (it keeps the nominal airframe)
+    inertia_scale: [0.85, 1.15]   # per axis
+    k_thrust_scale: [0.9, 1.1]
+    k_moment_scale: [0.85, 1.15]
+    motor_tau_scale: [0.8, 1.5]
+    rotor_spread: 0.05            # each rotor's thrust factor in [0.95, 1.05]
+    gyro_noise_scale: [0.5, 1.5]
+    gyro_bias_scale: [0.2, 1.5]
+    gyro_cutoff_scale: [0.7, 1.3] # 21..39 Hz around sensors.gyro_cutoff_hz
+    rate_gain_scale: [0.8, 1.2]   # rate-loop P, I, D together
+    wind_scale: [0.5, 1.3]
+    gust_scale: [0.5, 1.3]
+    control_latency_s: [0.0, 0.008]   # 0..2 rate-loop steps of motor command delay
+    log_latency_s: [0.0, 0.008]       # logged rate up to 2 steps older than the logged setpoint
 
 # Airframes (REFERENCE.md sections 3-4). A new planar layout: give `rotors: [{x, y, spin}, ...]`
 # in PX4 motor order (m, spin +1 = CW seen from above) instead of `layout` and `arm_m`.
@@ -212,15 +228,27 @@ generalize:
   seed: 4242                      # never the training seed
   flights: 14                     # per set, cycling healthy, motor 1, ..., N
   real_logs: tests/data/ulog      # real healthy PX4 logs (airborne parts scored; every alarm is false)
-  sets:
-    heavy:        {scale: {airframe.mass_kg: 1.3}}
-    light:        {scale: {airframe.mass_kg: 0.75}}
-    slow_motors:  {scale: {airframe.tau_up_s: 2.0, airframe.tau_down_s: 2.0}}
-    noisy_gyro:   {scale: {simulate.sensors.gyro_noise_density: 2.0, simulate.sensors.gyro_random_walk: 2.0}}
-    strong_gusts: {set: {simulate.wind.gust_probability: 1.0, simulate.wind.gust_max_ms: 8.0,
+  sets:                           # each beyond simulate.domain's training range of the same setting
+    heavy:        {scale: {airframe.mass_kg: 1.4}}
+    light:        {scale: {airframe.mass_kg: 0.7}}
+    slow_motors:  {scale: {airframe.tau_up_s: 2.5, airframe.tau_down_s: 2.5}}
+    noisy_gyro:   {scale: {simulate.sensors.gyro_noise_density: 2.5, simulate.sensors.gyro_random_walk: 2.5}}
+    strong_gusts: {set: {simulate.wind.gust_probability: 1.0, simulate.wind.gust_max_ms: 10.0,
                          simulate.wind.turbulence_std_ms: 1.5}}
-    soft_rate_gains: {scale: {simulate.control.rate_p: 0.7, simulate.control.rate_i: 0.7,
-                              simulate.control.rate_d: 0.7}}
+    soft_rate_gains: {scale: {simulate.control.rate_p: 0.6, simulate.control.rate_i: 0.6,
+                              simulate.control.rate_d: 0.6}}
+
+# The robustness study (python -m pipeline.stages.study; not part of dvc repro): each variant
+# changes one choice; reports/study.md is the comparison that decided the defaults above.
+study:
+  variants:
+    default: {}
+    lstm_16: {pretrain.hidden_size: 16}
+    lstm_64: {pretrain.hidden_size: 64}
+    window_5: {window.P: 5}
+    noise_aug_0.5: {augment.train_level: 0.5, augment.train_copies: 1}
+    alarm_k2: {alarm.k: 2}
+    alarm_k5: {alarm.k: 5}
 
 track:
   experiment: hexfdi
