@@ -434,7 +434,8 @@ class Detector:
     exactly with its float64 thresholds and averages its trees' leaf distributions in float64.
     """
 
-    def __init__(self, arrays: dict[str, np.ndarray], source: str = "<arrays>", alarm: dict | None = None):
+    def __init__(self, arrays: dict[str, np.ndarray], source: str = "<arrays>", alarm: dict | None = None,
+                 streaming: bool = True):
         arrays = {str(k): np.asarray(v) for k, v in arrays.items()}
         _check_arrays(arrays, source)
         self.source = source
@@ -529,16 +530,20 @@ class Detector:
         # block per tree adding its leaf's non-zero class values, in tree order), compiled once.
         # Only integers and floats (repr round-trips exactly) are written into it, never text read
         # from the file, so loading still executes nothing that the file holds.
-        self._forest_one = _compile_forest(feat.tolist(), thr.tolist(), left.tolist(), right.tolist(),
-                                           no.tolist(), leaf_row.tolist(), self._leaf_value.tolist(),
-                                           self.n_classes, int(self.tree_max_depth.max()))
+        self._forest_src = (feat.tolist(), thr.tolist(), left.tolist(), right.tolist(), no.tolist(),
+                            leaf_row.tolist(), self._leaf_value.tolist(), self.n_classes,
+                            int(self.tree_max_depth.max()))
+        self._forest_fn = None
+        if streaming:
+            self._forest_one  # compile now (about 0.2 s), not at the first streamed sample
 
         self._init_stream()
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def load(cls, path: str | os.PathLike, alarm: dict | None = None) -> "Detector":
+    def load(cls, path: str | os.PathLike, alarm: dict | None = None, streaming: bool = True) -> "Detector":
         """Load ``detector.npz``; ``alarm`` overrides the file's alarm rule (keys k, min_probability).
+        ``streaming=False`` (batch scoring) defers compiling the one-window forest until it is used.
 
         Raises FileNotFoundError for a missing file and :class:`DetectorFileError` (a ValueError)
         naming the file and the problem for a corrupt, truncated, foreign or wrong-version file."""
@@ -546,9 +551,16 @@ class Detector:
         if not p.is_file():
             raise FileNotFoundError(f"{p}: no such detector file")
         arrays = _read_npz(p)
-        self = cls(arrays, source=str(p), alarm=alarm)
+        self = cls(arrays, source=str(p), alarm=alarm, streaming=streaming)
         self.file_bytes = p.stat().st_size
         return self
+
+    @property
+    def _forest_one(self):
+        """The one-window forest (:func:`_compile_forest`), compiled on first use."""
+        if self._forest_fn is None:
+            self._forest_fn = _compile_forest(*self._forest_src)
+        return self._forest_fn
 
     # ------------------------------------------------------------------ sizes and cost
     @property
@@ -664,7 +676,7 @@ class Detector:
         out[:, self.hidden_size:] = Xn[:, -1]
         return out
 
-    def _forest_proba(self, F: np.ndarray) -> np.ndarray:
+    def _forest_proba(self, F: np.ndarray, small: bool = True) -> np.ndarray:
         """Mean leaf distribution (n, C) of the features F (n, H + d) float32.
 
         Tree by tree, all windows descend one level per step (``child = left + (x > threshold)``);
@@ -672,7 +684,7 @@ class Detector:
         the mean leaf depth rather than the deepest leaf. Leaf values are summed in tree order, as
         scikit-learn does, then divided by the number of trees."""
         n, nf = F.shape
-        if n <= _SMALL_BATCH:  # a few windows: the generated Python forest, same sums, no array overhead
+        if small and n <= _SMALL_BATCH:  # a few windows: the generated Python forest, same sums
             return np.array([self._forest_one(f) for f in F.tolist()], np.float64).reshape(n, self.n_classes) \
                 / self.n_trees
         flat = np.ascontiguousarray(F).ravel()
@@ -711,6 +723,7 @@ class Detector:
         flat = np.ascontiguousarray(F).ravel()
         acc = np.zeros((n, C), np.float64)
         active = np.arange(n, dtype=np.intp)
+        every = active                                   # while nothing has settled: all rows, no scatter
         node = np.empty(n, np.intp)
         for t, (child, feat, thr, leaf_row) in enumerate(self._trees):
             m = len(active)
@@ -726,15 +739,19 @@ class Detector:
                     nd[rows] = cur
                     keep = thr[cur] != np.inf
                     rows, base, cur = rows[keep], base[keep], cur[keep]
-            acc[active] += self._leaf_value[leaf_row[nd]]
+            if active is every:
+                acc += self._leaf_value[leaf_row[nd]]
+            else:
+                acc[active] += self._leaf_value[leaf_row[nd]]
             left = T - t - 1
             if left and C > 1 and self._votes_bounded and 2 * (t + 1) > T:
-                top2 = np.partition(acc[active], C - 2, axis=1)
+                top2 = np.partition(acc if active is every else acc[active], C - 2, axis=1)
                 first, second = top2[:, -1], top2[:, -2]
                 settled = first - second > left + 1e-9
                 if min_probability > 0.0:
                     settled &= (first / T >= min_probability) | ((first + left) / T < min_probability - 1e-12)
-                active = active[~settled]
+                if settled.any():
+                    active = active[~settled]
                 if not active.size:
                     break
         k = np.argmax(acc, axis=1)
@@ -833,10 +850,10 @@ class Detector:
             k, prob = self._scan_windows(signals, exact_probability)
         cls = self.classes_[k]
         run, alarm_j = alarm_runs(cls, prob, self.alarm_config["k"], self.alarm_config["min_probability"])
-        if alarm_j >= 0 and not exact_probability:
-            w = signals[alarm_j:alarm_j + self.window_length][None]
+        if alarm_j >= 0 and not exact_probability:  # the alarm window's exact probability
+            F = self.features(signals[alarm_j:alarm_j + self.window_length][None])
             prob = prob.copy()
-            prob[alarm_j] = self.predict_proba(w, threads=1)[0, k[alarm_j]]
+            prob[alarm_j] = self._forest_proba(F, small=False)[0, k[alarm_j]]
         alarm_step = -1 if alarm_j < 0 else self.P + alarm_j
         return Scan(P=self.P, n_samples=len(signals), cls=cls, probability=prob, run=run, alarm_step=alarm_step,
                     alarm_motor=int(cls[alarm_j]) if alarm_j >= 0 else 0)
@@ -852,27 +869,26 @@ class Detector:
 
         Streaming keeps the LSTM chains in flight: the chain started j samples ago has seen j
         samples. Each new sample advances the P chains and starts a new one from the zero state in
-        one product per gate, (P + 1) x H @ H x H (the new chain is a zero row: one weight pass
-        serves all rows, BLAS being bound by streaming the weights); the oldest chain has then seen
-        P + 1 samples and its hidden state is the window's h_{P+1} -- the numbers of running the
-        window from a zero state, at about a third of the cost. Gates are stored gate-major,
-        (4, P + 1, H), so every element-wise operation runs on contiguous memory. Two state buffers
+        one product, (P + 1) x H @ H x 4H (the new chain is a zero row: one weight pass serves all
+        rows); the oldest chain has then seen P + 1 samples and its hidden state is the window's
+        h_{P+1} -- the numbers of running the window from a zero state. The input projection
+        W_ih x + b is one product with the bias as a last column. Two state buffers
         of P + 2 rows alternate: rows 1..P + 1 of the previous one are the GEMM's input (the last
         row always zero), rows 0..P of the next one its output, row 0 the finished window."""
         H, P, d = self.hidden_size, self.P, self.n_inputs
         self._mean_list, self._std_list = self._mean.tolist(), self._std.tolist()
-        self._xn = np.empty(d, np.float32)
+        self._xn1 = np.ones(d + 1, np.float32)                 # [x_normalised | 1]
+        self._xn = self._xn1[:d]
+        self._Wih1 = np.ascontiguousarray(np.hstack([self._Wih, self._bias[:, None]]))   # (4H, d + 1): W x + b
         self._xp4 = np.empty((4, 1, H), np.float32)
         self._xp_flat = self._xp4.reshape(4 * H)
-        self._G4 = np.zeros((4, P + 1, H), np.float32)
+        self._G = np.zeros((P + 1, 4 * H), np.float32)          # one product for all gates ...
+        self._G4 = self._G.reshape(P + 1, 4, H).transpose(1, 0, 2)   # ... seen gate by gate (4, P + 1, H)
         self._tmp = np.empty((P + 1, H), np.float32)
         self._hb = [np.zeros((P + 2, H), np.float32) for _ in range(2)]
         self._cb = [np.zeros((P + 2, H), np.float32) for _ in range(2)]
-        whhT = self._WhhT
-        self._Whh4 = [np.ascontiguousarray(whhT[:, k * H:(k + 1) * H]) for k in range(4)]   # (H, H) per gate
         G4 = self._G4
         self._g_views = (G4[:3], G4[0], G4[1], G4[2], G4[3])
-        self._gemm = [(self._Whh4[k], G4[k]) for k in range(4)]
         self._s_views = []
         for p in (0, 1):
             q = 1 - p
@@ -913,14 +929,11 @@ class Detector:
             raise ValueError(f"sample {list(sample)} holds non-finite values")
         xn = self._xn
         xn[:] = x
-        xp = self._xp_flat
-        np.dot(self._Wih, xn, out=xp)
-        np.add(xp, self._bias, out=xp)
+        np.dot(self._Wih1, self._xn1, out=self._xp_flat)          # W_ih x + b
         # advance the P chains in flight and start a new one (the zero last row)
         h_prev, c_prev, c_next, h_next, h_done = self._s_views[self._parity]
         G4 = self._G4
-        for w, out in self._gemm:
-            np.dot(h_prev, w, out=out)
+        np.dot(h_prev, self._WhhT, out=self._G)
         np.add(G4, self._xp4, out=G4)
         np.tanh(G4, out=G4)
         g_sig, g_i, g_f, g_o, g_g = self._g_views

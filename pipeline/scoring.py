@@ -107,7 +107,7 @@ def score_paths(model: str | Path, paths: Iterable[str | Path], labels: pd.DataF
                 params: Mapping[str, Any] | None = None, workers: int | None = None) -> dict:
     """Score every flight in ``paths``; unreadable files are listed with their error. ``workers``:
     processes per long flight (default :func:`default_workers`)."""
-    det = Detector.load(model)
+    det = Detector.load(model, streaming=False)
     workers = default_workers() if workers is None else int(workers)
     t0 = time.perf_counter()
     res = ingest_paths(paths, params, labels)

@@ -200,4 +200,5 @@ def test_simulate_and_ingest_stages_on_dask_give_the_local_flight_table(tmp_path
     here = simulate_dataset(TINY_SIM, progress=False)
     for r in here:
         rows = sim[sim["flight_id"] == r.spec.flight_id]
-        np.testing.assert_array_equal(rows[["roll_rate", "pitch_rate", "yaw_rate"]].to_numpy(), r.rates_rad_s)
+        air = r.t_s >= r.liftoff_s - 1e-9  # ingest keeps the airborne rows (the manifest's liftoff_s)
+        np.testing.assert_array_equal(rows[["roll_rate", "pitch_rate", "yaw_rate"]].to_numpy(), r.rates_rad_s[air])

@@ -52,6 +52,11 @@ def test_retrain_adds_quarantines_skips_and_gates(pipeline_repo, tmp_path):
 
     repo = pipeline_repo.copy(tmp_path / "repo")
     real, quarantine = repo.path / "data/raw/real", repo.path / "data/quarantine"
+    uri = f"sqlite:///{repo.path / 'mlflow.db'}"
+    client = MlflowClient(tracking_uri=uri, registry_uri=uri)
+    exp = client.get_experiment_by_name("hexfdi")
+    runs0 = len(client.search_runs([exp.experiment_id]))   # the fixture's runs (the e2e test may add one)
+    champ0 = str(client.get_model_version_by_alias("hexfdi-detector", "champion").version)
     incoming = tmp_path / "incoming"
     good = simulate_incoming(repo, incoming, seed=71, flights=2)
     (incoming / "corrupt.ulg").write_bytes(good[0].read_bytes()[:300])        # a truncated log
@@ -85,12 +90,10 @@ def test_retrain_adds_quarantines_skips_and_gates(pipeline_repo, tmp_path):
     assert not list(incoming.glob("*.ulg"))                                  # nothing left, nothing lost
     assert hashes_under(real, quarantine) >= set(sent.values())
     # a new MLflow run and model version; the champion alias follows the gate
-    uri = f"sqlite:///{repo.path / 'mlflow.db'}"
-    client = MlflowClient(tracking_uri=uri, registry_uri=uri)
-    exp = client.get_experiment_by_name("hexfdi")
-    assert len(client.search_runs([exp.experiment_id])) == 2
-    v2 = client.get_model_version("hexfdi-detector", "2")
-    assert v2.tags["gate.champion_version"] == "1"
+    assert len(client.search_runs([exp.experiment_id])) == runs0 + 1
+    new_version = json.loads((repo.path / "reports/mlflow.json").read_text())["model_version"]
+    v2 = client.get_model_version("hexfdi-detector", new_version)
+    assert v2.tags["gate.champion_version"] == champ0
     for key in ("gate.challenger_balanced_accuracy", "gate.champion_balanced_accuracy", "gate.reason",
                 "gate.challenger_false_alarms_per_hour", "gate.margin", "gate.test_windows"):
         assert key in v2.tags, key
@@ -98,14 +101,14 @@ def test_retrain_adds_quarantines_skips_and_gates(pipeline_repo, tmp_path):
     assert summary["promoted"] is promoted
     assert proc.returncode == (rt.EXIT_PROMOTED if promoted else rt.EXIT_NOT_PROMOTED)
     champ = str(client.get_model_version_by_alias("hexfdi-detector", "champion").version)
-    assert champ == ("2" if promoted else "1")
+    assert champ == (new_version if promoted else champ0)
     assert "PROMOTED" in proc.stdout or "not promoted" in proc.stdout
 
     # an empty incoming folder: nothing to do, and it says so
     again = retrain(repo, incoming, timeout=300)
     assert again.returncode == rt.EXIT_NOTHING_NEW, again.stdout + again.stderr
     assert "nothing new" in again.stdout
-    assert len(client.search_runs([exp.experiment_id])) == 2
+    assert len(client.search_runs([exp.experiment_id])) == runs0 + 1
 
     # two retrains at once, the running one killed during dvc repro
     incoming2 = tmp_path / "incoming2"
@@ -153,7 +156,7 @@ def test_retrain_adds_quarantines_skips_and_gates(pipeline_repo, tmp_path):
     assert [Path(x["from"]).name for x in last["added"]] == [new[0].name]
     assert [Path(x["from"]).name for x in last["duplicates"]] == ["seen_before.ulg"]
     assert sha(Path(last["added"][0]["file"])) == sent2[new[0].name]
-    assert len(client.search_runs([exp.experiment_id])) == 3
+    assert len(client.search_runs([exp.experiment_id])) == runs0 + 2
     assert not list(incoming2.glob("*.ulg"))
 
 

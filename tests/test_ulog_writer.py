@@ -23,6 +23,7 @@ from conftest import CALM, QUICK_SIM, merged
 
 HEXA_MOTOR = 3
 ALL_DATA = UlogConfig(airborne_only=False)
+AIRBORNE = UlogConfig(airborne_only=True, min_segment_s=0.0)
 US = 1_000_000
 
 # (topic, field) -> ULog type; the fields the project's reader uses must be exactly these.
@@ -120,9 +121,10 @@ def test_pyulog_reads_topics_fields_and_samples(key, flights, logs):
     t_ld = ld["timestamp"].astype(np.int64)
     assert t_ld[0] == LOG_START_US and arm_us in t_ld
     assert np.all(np.diff(t_ld) <= US)
-    # the latest land-detector message at each sample says what the simulator's on_ground says
+    # the latest land-detector message at each sample says what the simulator's on_ground says,
+    # and landed until the manifest's liftoff_s (where the CSV's airborne rows start)
     latest = np.searchsorted(t_ld, ts, side="right") - 1
-    np.testing.assert_array_equal(ld["landed"][latest].astype(bool), r.on_ground)
+    np.testing.assert_array_equal(ld["landed"][latest].astype(bool), r.on_ground | (r.t_s < r.liftoff_s - 1e-9))
     assert ld["landed"][0] == 1 and not r.on_ground[-1]  # starts landed, ends airborne (no crash)
     np.testing.assert_array_equal(ld["maybe_landed"], ld["landed"])
     np.testing.assert_array_equal(ld["ground_contact"], ld["landed"])
@@ -173,8 +175,8 @@ def test_reader_takes_labels_airframe_and_airborne_part_from_the_log(key, flight
 
     air, air_meta, warnings = read_ulog(logs[key])  # default: airborne_only=True
     assert warnings == []
-    first_air = int(np.argmax(~r.on_ground))
-    assert first_air > 10 and r.on_ground[:first_air].all() and not r.on_ground[first_air:].any()
+    first_air = int(np.argmax(r.t_s >= r.liftoff_s - 1e-9))  # the log says landed until the manifest's liftoff_s
+    assert first_air > 10 and r.on_ground[:int(np.argmax(~r.on_ground))].all() and not r.on_ground[first_air:].any()
     assert air["t"].iloc[0] == pytest.approx(r.t_s[first_air] + ARM_OFFSET_S)
     assert len(air) == len(r.t_s) - first_air
     pd.testing.assert_frame_equal(air, table.iloc[first_air:].reset_index(drop=True))
@@ -187,9 +189,9 @@ def test_csv_and_ulog_give_the_same_flight_table(key, flights, logs, tmp_path):
     write_dataset([r], tmp_path / "csv")
     csv = read_csv_folder(tmp_path / "csv")
     assert csv.quarantine == []
-    ulog, _, _ = read_ulog(logs[key], ALL_DATA)
-    a, b = csv.table, ulog
-    assert len(a) == len(b) == len(r.t_s)
+    ulog, _, _ = read_ulog(logs[key], AIRBORNE)
+    a, b = csv.table, ulog  # both from lift-off: the CSV by the manifest's liftoff_s, the log by its land detector
+    assert len(a) == len(b) == int(np.sum(r.t_s >= r.liftoff_s - 1e-9))
     np.testing.assert_allclose(b["t"].to_numpy() - ARM_OFFSET_S, a["t"].to_numpy(), rtol=0, atol=1e-9)
     for c in SIGNALS:  # float32 in both: the CSV's %.9g and the ULog's float round-trip exactly
         assert a[c].dtype == b[c].dtype == np.float32
@@ -219,7 +221,7 @@ def test_dataset_manifest_labels_and_folder_ingest(flights, tmp_path):
     write_dataset_ulog(results, tmp_path / "ulg", overwrite=True)
 
     # folder ingest: labels.csv wins, so the healthy flight is 0 and the severity survives
-    res = read_ulog_paths([tmp_path / "ulg"], ALL_DATA, progress=False)
+    res = read_ulog_paths([tmp_path / "ulg"], AIRBORNE, progress=False)
     assert res.quarantine == [] and res.warnings == []
     meta = res.meta.set_index("flight_id")
     assert meta["label_source"].tolist() == ["labels.csv"] * 3

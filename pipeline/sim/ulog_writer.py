@@ -252,6 +252,9 @@ def _topic_data(result: FlightResult, ids: dict[str, int]) -> list[tuple[str, np
     sps = np.asarray(result.rates_sp_rad_s, dtype=np.float32)
     u = np.asarray(result.u, dtype=np.float32)
     on_ground = np.asarray(result.on_ground, dtype=bool)
+    # landed until the manifest's liftoff_s (the CSV's airborne rows start there too), then contact
+    lift = result.liftoff_s if np.isfinite(result.liftoff_s) else np.inf
+    on_ground = on_ground | (np.asarray(result.t_s) < lift - 1e-9)
     out = []
 
     av = _records("vehicle_angular_velocity", n, ids["vehicle_angular_velocity"])

@@ -65,6 +65,15 @@ def _label_from_row(t: np.ndarray, fault_motor: int, onset: float) -> np.ndarray
     return lab
 
 
+def _read_csv_fast(path) -> pd.DataFrame:
+    """pandas' pyarrow CSV reader (about twice as fast on long logs); anything it refuses is read
+    again by the C reader, whose errors the callers turn into their messages."""
+    try:
+        return pd.read_csv(path, engine="pyarrow")
+    except Exception:  # noqa: BLE001 -- malformed or unusual file: the reference reader decides
+        return pd.read_csv(path)
+
+
 def _finite(x) -> float | None:
     try:
         v = float(x)
@@ -106,7 +115,7 @@ def read_flight_csv(path: str | os.PathLike, meta_row: dict | None = None,
     is read from (None: the working folder); the flight is named and reported by ``path``."""
     p = Path(path)
     try:
-        df = pd.read_csv(in_root(p, root))
+        df = _read_csv_fast(in_root(p, root))
     except pd.errors.EmptyDataError:
         raise ValueError("empty file")
     except (UnicodeDecodeError, pd.errors.ParserError) as exc:
