@@ -218,7 +218,8 @@ def _compile_forest(feat: list, thr: list, left: list, right: list, offsets: lis
     """A Python function ``forest(f) -> [C floats]``: the sum over trees of the leaf's class values
     for one feature list f (H + d floats).
 
-    Each tree becomes nested ``if f[i] <= threshold:`` blocks in generated source: plain Python
+    Each tree becomes nested ``if x<i> <= threshold:`` blocks in generated source (``x<i>`` a local
+    holding ``f[i]``): plain Python
     comparisons on a list run the forest several times faster than walking node arrays. Only
     integers and floats (``repr`` round-trips exactly) are written into the source, never text
     from the file. Trees deeper than the tokenizer's indentation limit are walked as nested tuples
@@ -227,7 +228,10 @@ def _compile_forest(feat: list, thr: list, left: list, right: list, offsets: lis
     if max_depth >= _MAX_SOURCE_DEPTH:
         return _tuple_forest(feat, thr, left, right, offsets, leaf_row, leaf_value, n_classes)
     acc = [f"a{c}" for c in range(n_classes)]
+    used = sorted({feat[n] for n in range(len(feat)) if left[n] != -1})
     lines = ["def forest(f):", "    " + " = ".join(acc) + " = 0.0"]
+    if used:  # the features the trees compare, as local names (faster than indexing f each time)
+        lines.append("    " + ", ".join(f"x{i}" for i in used) + ", = " + ", ".join(f"f[{i}]" for i in used) + ",")
     for t in range(len(offsets) - 1):
         o = offsets[t]
         todo = [("node", 0, 1)]                                # pre-order: if, left subtree, else, right
@@ -242,7 +246,7 @@ def _compile_forest(feat: list, thr: list, left: list, right: list, offsets: lis
                 adds = [f"a{c} += {v!r}" for c, v in enumerate(leaf_value[leaf_row[n]]) if v != 0.0]
                 lines.append(pad + ("; ".join(adds) if adds else "pass"))
             else:
-                lines.append(f"{pad}if f[{feat[n]}] <= {thr[n]!r}:")
+                lines.append(f"{pad}if x{feat[n]} <= {thr[n]!r}:")
                 todo += [("node", right[n], ind + 1), ("else", 0, ind), ("node", left[n], ind + 1)]
     lines.append("    return [" + ", ".join(acc) + "]")
     namespace: dict = {}
@@ -869,26 +873,28 @@ class Detector:
 
         Streaming keeps the LSTM chains in flight: the chain started j samples ago has seen j
         samples. Each new sample advances the P chains and starts a new one from the zero state in
-        one product, (P + 1) x H @ H x 4H (the new chain is a zero row: one weight pass serves all
-        rows); the oldest chain has then seen P + 1 samples and its hidden state is the window's
-        h_{P+1} -- the numbers of running the window from a zero state. The input projection
-        W_ih x + b is one product with the bias as a last column. Two state buffers
+        one product per gate, (P + 1) x H @ H x H (the new chain is a zero row: one weight pass
+        serves all rows); the oldest chain has then seen P + 1 samples and its hidden state is the
+        window's h_{P+1} -- the numbers of running the window from a zero state. Gates are stored
+        gate-major, (4, P + 1, H), so every element-wise operation runs on contiguous memory (one
+        (P + 1) x H @ H x 4H product measured 3x slower at H 256 with this OpenBLAS). Two state
+        buffers
         of P + 2 rows alternate: rows 1..P + 1 of the previous one are the GEMM's input (the last
         row always zero), rows 0..P of the next one its output, row 0 the finished window."""
         H, P, d = self.hidden_size, self.P, self.n_inputs
         self._mean_list, self._std_list = self._mean.tolist(), self._std.tolist()
-        self._xn1 = np.ones(d + 1, np.float32)                 # [x_normalised | 1]
-        self._xn = self._xn1[:d]
-        self._Wih1 = np.ascontiguousarray(np.hstack([self._Wih, self._bias[:, None]]))   # (4H, d + 1): W x + b
+        self._xn = np.empty(d, np.float32)
         self._xp4 = np.empty((4, 1, H), np.float32)
         self._xp_flat = self._xp4.reshape(4 * H)
-        self._G = np.zeros((P + 1, 4 * H), np.float32)          # one product for all gates ...
-        self._G4 = self._G.reshape(P + 1, 4, H).transpose(1, 0, 2)   # ... seen gate by gate (4, P + 1, H)
+        self._G4 = np.zeros((4, P + 1, H), np.float32)
         self._tmp = np.empty((P + 1, H), np.float32)
         self._hb = [np.zeros((P + 2, H), np.float32) for _ in range(2)]
         self._cb = [np.zeros((P + 2, H), np.float32) for _ in range(2)]
+        whhT = self._WhhT
+        self._Whh4 = [np.ascontiguousarray(whhT[:, k * H:(k + 1) * H]) for k in range(4)]   # (H, H) per gate
         G4 = self._G4
         self._g_views = (G4[:3], G4[0], G4[1], G4[2], G4[3])
+        self._gemm = [(self._Whh4[k], G4[k]) for k in range(4)]
         self._s_views = []
         for p in (0, 1):
             q = 1 - p
@@ -929,11 +935,14 @@ class Detector:
             raise ValueError(f"sample {list(sample)} holds non-finite values")
         xn = self._xn
         xn[:] = x
-        np.dot(self._Wih1, self._xn1, out=self._xp_flat)          # W_ih x + b
+        xp = self._xp_flat
+        np.dot(self._Wih, xn, out=xp)
+        np.add(xp, self._bias, out=xp)
         # advance the P chains in flight and start a new one (the zero last row)
         h_prev, c_prev, c_next, h_next, h_done = self._s_views[self._parity]
         G4 = self._G4
-        np.dot(h_prev, self._WhhT, out=self._G)
+        for w, out in self._gemm:
+            np.dot(h_prev, w, out=out)
         np.add(G4, self._xp4, out=G4)
         np.tanh(G4, out=G4)
         g_sig, g_i, g_f, g_o, g_g = self._g_views
