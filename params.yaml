@@ -208,7 +208,8 @@ baselines:
 # evaluation use the same rule; metrics.json reports it beside the raw per-window verdict).
 alarm:
   rule: consecutive
-  k: 3
+  k: 5                            # the study (reports/study.md): k 5 vs 3 cut ood false alarms 34 -> 6 per hour
+                                  # and raised right-motor flights 0.96 -> 0.99, for 2 more steps (40 ms) of delay
   min_probability: 0.0
 
 export:
