@@ -282,6 +282,29 @@ def _tuple_forest(feat: list, thr: list, left: list, right: list, offsets: list,
     return forest
 
 
+def _tree_leaves(tree: tuple, flat: np.ndarray, base: np.ndarray, node: np.ndarray) -> np.ndarray:
+    """Leaf rows (into forest_leaf_value) that one tree sends each window to.
+
+    tree: (child, feature, threshold, leaf_row) in the breadth-first layout of :class:`Detector`
+    (siblings adjacent, a leaf points to itself with threshold +inf); flat: the features of all
+    windows, flattened; base (m,): where each window's features start in flat; node (m,): scratch.
+    All windows descend one level per step (``child = left + (x > threshold)``); every 4 levels the
+    ones that reached a leaf drop out, so the work follows the mean leaf depth."""
+    child, feat, thr, leaf_row = tree
+    node.fill(0)
+    rows, cur = np.arange(len(base), dtype=np.intp), node[:]
+    level = 0
+    while rows.size:
+        x = flat[base + feat[cur]]
+        cur = child[cur] + (x > thr[cur])
+        level += 1
+        if level % 4 == 0 or level >= len(child):
+            node[rows] = cur
+            keep = thr[cur] != np.inf
+            rows, base, cur = rows[keep], base[keep], cur[keep]
+    return leaf_row[node]
+
+
 # ---------------------------------------------------------------------------------------- loading
 _REQUIRED = {
     # key: (dtype kind(s), ndim)
@@ -692,23 +715,11 @@ class Detector:
             return np.array([self._forest_one(f) for f in F.tolist()], np.float64).reshape(n, self.n_classes) \
                 / self.n_trees
         flat = np.ascontiguousarray(F).ravel()
-        rows0 = np.arange(n, dtype=np.intp)
-        base0 = rows0 * nf
+        base = np.arange(n, dtype=np.intp) * nf
         proba = np.zeros((n, self.n_classes), np.float64)
         node = np.empty(n, np.intp)
-        for child, feat, thr, leaf_row in self._trees:
-            node.fill(0)
-            rows, base, cur = rows0, base0, node[:]
-            level = 0
-            while rows.size:
-                x = flat[base + feat[cur]]
-                cur = child[cur] + (x > thr[cur])
-                level += 1
-                if level % 4 == 0 or level >= len(child):
-                    node[rows] = cur
-                    keep = thr[cur] != np.inf
-                    rows, base, cur = rows[keep], base[keep], cur[keep]
-            proba += self._leaf_value[leaf_row[node]]
+        for tree in self._trees:
+            proba += self._leaf_value[_tree_leaves(tree, flat, base, node)]
         proba /= self.n_trees
         return proba
 
@@ -729,24 +740,12 @@ class Detector:
         active = np.arange(n, dtype=np.intp)
         every = active                                   # while nothing has settled: all rows, no scatter
         node = np.empty(n, np.intp)
-        for t, (child, feat, thr, leaf_row) in enumerate(self._trees):
-            m = len(active)
-            nd = node[:m]
-            nd.fill(0)
-            rows, base, cur = np.arange(m, dtype=np.intp), active * nf, nd[:]
-            level = 0
-            while rows.size:
-                x = flat[base + feat[cur]]
-                cur = child[cur] + (x > thr[cur])
-                level += 1
-                if level % 4 == 0 or level >= len(child):
-                    nd[rows] = cur
-                    keep = thr[cur] != np.inf
-                    rows, base, cur = rows[keep], base[keep], cur[keep]
+        for t, tree in enumerate(self._trees):
+            values = self._leaf_value[_tree_leaves(tree, flat, active * nf, node[:len(active)])]
             if active is every:
-                acc += self._leaf_value[leaf_row[nd]]
+                acc += values
             else:
-                acc[active] += self._leaf_value[leaf_row[nd]]
+                acc[active] += values
             left = T - t - 1
             if left and C > 1 and self._votes_bounded and 2 * (t + 1) > T:
                 top2 = np.partition(acc if active is every else acc[active], C - 2, axis=1)
