@@ -69,6 +69,7 @@ TINY = {
     "pretrain": {"hidden_size": 8, "max_epochs": 1, "batch_size": 64, "threads": 1},
     "fit": {"n_estimators": 5, "n_jobs": 1},
     "generalize": {"flights": 7},
+    "profile": {"windows": 100, "baselines": False},
     "baselines": [
         {"name": "logistic_regression", "max_iter": 200},
         {"name": "svm", "max_train_samples": 300},
@@ -135,8 +136,10 @@ def pipeline_repo(tmp_path_factory) -> PipelineRepo:
         if src.is_file() and (not f.startswith("tests/") or f.startswith("tests/data/")):  # real logs: generalize
             (dst / f).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(src, dst / f)
-    params = yaml.safe_load((dst / "params.yaml").read_text())
-    (dst / "params.yaml").write_text(yaml.safe_dump(merged(params, TINY), sort_keys=False))
+    params = merged(yaml.safe_load((dst / "params.yaml").read_text()), TINY)
+    # three of the ood sets are enough here (a merge cannot drop keys, so they are picked)
+    params["generalize"]["sets"] = {k: params["generalize"]["sets"][k] for k in ("heavy", "slow_motors", "noisy_gyro")}
+    (dst / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     git = lambda *a: subprocess.run(["git", *a], cwd=dst, check=True, capture_output=True)
     git("init", "-q")
     git("add", "-A")

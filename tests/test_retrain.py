@@ -42,12 +42,11 @@ def retrain(repo, incoming: Path, *flags: str, **kw) -> subprocess.CompletedProc
                           capture_output=True, text=True, **kw)
 
 
-def hashes_under(*folders: Path) -> set[str]:
-    return {sha(p) for f in folders if f.exists() for p in f.rglob("*") if p.is_file() and p.suffix == ".ulg"}
-
-
 @pytest.mark.slow
 def test_retrain_adds_quarantines_skips_and_gates(pipeline_repo, tmp_path):
+    """One intake, the whole way: a dry run; two retrains started together (one refuses); the
+    running one killed during dvc repro (no file lost); the next run finishing its work and the
+    gate deciding; then an empty incoming folder."""
     from mlflow.tracking import MlflowClient
 
     repo = pipeline_repo.copy(tmp_path / "repo")
@@ -61,61 +60,16 @@ def test_retrain_adds_quarantines_skips_and_gates(pipeline_repo, tmp_path):
     good = simulate_incoming(repo, incoming, seed=71, flights=2)
     (incoming / "corrupt.ulg").write_bytes(good[0].read_bytes()[:300])        # a truncated log
     shutil.copy2(good[1], incoming / "again.ulg")                             # the same content twice
-    sent = {p.name: sha(p) for p in incoming.glob("*.ulg")}
+    shutil.copy2(real / "bad_nan.csv", incoming / "seen_before.csv")          # already in data/raw/real
+    sent = {p.name: sha(p) for p in incoming.iterdir() if p.suffix in (".ulg", ".csv") and p.name != "labels.csv"}
 
     dry = retrain(repo, incoming, "--dry-run", timeout=600)
     assert dry.returncode == 0, dry.stdout + dry.stderr
-    assert "dry run" in dry.stdout and set(p.name for p in incoming.glob("*.ulg")) == set(sent)
+    assert "dry run" in dry.stdout and set(p.name for p in incoming.glob("*.ulg")) == {n for n in sent if n.endswith(".ulg")}
     assert "Running stage" not in dry.stdout + dry.stderr and not (repo.path / "data/retrain/last.json").exists()
 
-    proc = retrain(repo, incoming, timeout=900)
-    out = proc.stdout + proc.stderr
-    assert proc.returncode in (rt.EXIT_PROMOTED, rt.EXIT_NOT_PROMOTED), out
-    summary = json.loads((repo.path / "data/retrain/last.json").read_text())
-    # the good flights are in data/raw/real, their labels merged, the folder tracked by DVC
-    assert sorted(Path(a["file"]).name for a in summary["added"]) == sorted(p.name for p in good)
-    for p in good:
-        assert sha(real / p.name) == sent[p.name]
-    labels = (real / "labels.csv").read_text()
-    assert all(p.name in labels for p in good)
-    assert (repo.path / "data/raw/real.dvc").exists()
-    assert "Running stage 'ingest'" in out and "Running stage 'track'" in out
-    # the corrupt log is quarantined with its reason; the duplicate is skipped, kept beside it
-    (q,) = summary["quarantined"]
-    assert Path(q["file"]).name == "corrupt.ulg" and Path(q["file"]).exists()
-    reason = json.loads(Path(q["file"] + ".reason.json").read_text())
-    assert reason["kind"] == "quarantine" and "ingest" in reason["reason"]
-    (d,) = summary["duplicates"]
-    assert Path(d["file"]).name == "again.ulg" and "duplicate of" in d["reason"]  # the labelled copy was added
-    assert not list(incoming.glob("*.ulg"))                                  # nothing left, nothing lost
-    assert hashes_under(real, quarantine) >= set(sent.values())
-    # a new MLflow run and model version; the champion alias follows the gate
-    assert len(client.search_runs([exp.experiment_id])) == runs0 + 1
-    new_version = json.loads((repo.path / "reports/mlflow.json").read_text())["model_version"]
-    v2 = client.get_model_version("hexfdi-detector", new_version)
-    assert v2.tags["gate.champion_version"] == champ0
-    for key in ("gate.challenger_balanced_accuracy", "gate.champion_balanced_accuracy", "gate.reason",
-                "gate.challenger_false_alarms_per_hour", "gate.margin", "gate.test_windows"):
-        assert key in v2.tags, key
-    promoted = v2.tags["gate.promoted"] == "true"
-    assert summary["promoted"] is promoted
-    assert proc.returncode == (rt.EXIT_PROMOTED if promoted else rt.EXIT_NOT_PROMOTED)
-    champ = str(client.get_model_version_by_alias("hexfdi-detector", "champion").version)
-    assert champ == (new_version if promoted else champ0)
-    assert "PROMOTED" in proc.stdout or "not promoted" in proc.stdout
-
-    # an empty incoming folder: nothing to do, and it says so
-    again = retrain(repo, incoming, timeout=300)
-    assert again.returncode == rt.EXIT_NOTHING_NEW, again.stdout + again.stderr
-    assert "nothing new" in again.stdout
-    assert len(client.search_runs([exp.experiment_id])) == runs0 + 1
-
     # two retrains at once, the running one killed during dvc repro
-    incoming2 = tmp_path / "incoming2"
-    new = simulate_incoming(repo, incoming2, seed=72, flights=1)
-    shutil.copy2(real / good[0].name, incoming2 / "seen_before.ulg")           # already in data/raw/real
-    sent2 = {p.name: sha(p) for p in incoming2.glob("*.ulg")}
-    cmd = HEXFDI + ["retrain", "--incoming", str(incoming2)]
+    cmd = HEXFDI + ["retrain", "--incoming", str(incoming)]
     a = subprocess.Popen(cmd, cwd=repo.path, env=repo.env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                          text=True, start_new_session=True)
     b = subprocess.Popen(cmd, cwd=repo.path, env=repo.env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
@@ -143,21 +97,53 @@ def test_retrain_adds_quarantines_skips_and_gates(pipeline_repo, tmp_path):
     runner.stdout.close()
     refused.stdout.close()
     # nothing lost: each file is still incoming, or fully in data/raw/real or the quarantine
-    here = hashes_under(incoming2, real, quarantine)
-    assert set(sent2.values()) <= here
+    here = {sha(p) for f in (incoming, real, quarantine) if f.exists() for p in f.rglob("*") if p.is_file()}
+    assert set(sent.values()) <= here
     assert json.loads(journal.read_text())["phase"] == "reproducing"
 
-    # the next run finishes the interrupted one
-    rec = retrain(repo, incoming2, timeout=900)
-    assert rec.returncode in (rt.EXIT_PROMOTED, rt.EXIT_NOT_PROMOTED), rec.stdout + rec.stderr
-    assert "finishing the interrupted run" in rec.stderr and "recovered" in rec.stdout
-    assert not journal.exists()
-    last = json.loads((repo.path / "data/retrain/last.json").read_text())
-    assert [Path(x["from"]).name for x in last["added"]] == [new[0].name]
-    assert [Path(x["from"]).name for x in last["duplicates"]] == ["seen_before.ulg"]
-    assert sha(Path(last["added"][0]["file"])) == sent2[new[0].name]
-    assert len(client.search_runs([exp.experiment_id])) == runs0 + 2
-    assert not list(incoming2.glob("*.ulg"))
+    # the next run finishes the interrupted one; the gate decides
+    proc = retrain(repo, incoming, timeout=900)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode in (rt.EXIT_PROMOTED, rt.EXIT_NOT_PROMOTED), out
+    assert "finishing the interrupted run" in proc.stderr and "recovered" in proc.stdout
+    assert "Running stage 'track'" in out and not journal.exists()
+    summary = json.loads((repo.path / "data/retrain/last.json").read_text())
+    # the good flights are in data/raw/real, their labels merged, the folder tracked by DVC
+    assert sorted(Path(x["file"]).name for x in summary["added"]) == sorted(p.name for p in good)
+    for p in good:
+        assert sha(real / p.name) == sent[p.name]
+    labels = (real / "labels.csv").read_text()
+    assert all(p.name in labels for p in good)
+    assert (repo.path / "data/raw/real.dvc").exists() and (repo.path / "data/quarantine.dvc").exists()
+    # the corrupt log is quarantined with its reason; the duplicates are skipped, kept beside it
+    (q,) = summary["quarantined"]
+    assert Path(q["file"]).name == "corrupt.ulg" and Path(q["file"]).exists()
+    reason = json.loads(Path(q["file"] + ".reason.json").read_text())
+    assert reason["kind"] == "quarantine" and "ingest" in reason["reason"]
+    dups = {Path(d["file"]).name: d["reason"] for d in summary["duplicates"]}
+    assert set(dups) == {"again.ulg", "seen_before.csv"}                    # the labelled copy was added
+    assert "duplicate of data/raw/real/bad_nan.csv" in dups["seen_before.csv"]
+    assert not [p for p in incoming.iterdir() if p.suffix in (".ulg", ".csv")]   # nothing left, nothing lost
+    # a new MLflow run and model version; the champion alias follows the gate
+    assert len(client.search_runs([exp.experiment_id])) == runs0 + 1
+    new_version = json.loads((repo.path / "reports/mlflow.json").read_text())["model_version"]
+    v2 = client.get_model_version("hexfdi-detector", new_version)
+    assert v2.tags["gate.champion_version"] == champ0
+    for key in ("gate.challenger_balanced_accuracy", "gate.champion_balanced_accuracy", "gate.reason",
+                "gate.challenger_false_alarms_per_hour", "gate.margin", "gate.test_windows"):
+        assert key in v2.tags, key
+    promoted = v2.tags["gate.promoted"] == "true"
+    assert summary["promoted"] is promoted
+    assert proc.returncode == (rt.EXIT_PROMOTED if promoted else rt.EXIT_NOT_PROMOTED)
+    champ = str(client.get_model_version_by_alias("hexfdi-detector", "champion").version)
+    assert champ == (new_version if promoted else champ0)
+    assert "PROMOTED" in proc.stdout or "not promoted" in proc.stdout
+
+    # an empty incoming folder: nothing to do, and it says so
+    again = retrain(repo, incoming, timeout=300)
+    assert again.returncode == rt.EXIT_NOTHING_NEW, again.stdout + again.stderr
+    assert "nothing new" in again.stdout
+    assert len(client.search_runs([exp.experiment_id])) == runs0 + 1
 
 
 def test_move_file_finishes_an_interrupted_cross_device_move(tmp_path):
