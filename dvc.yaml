@@ -227,6 +227,8 @@ stages:
       - data/processed/windows.npz
       - data/processed/norm.json
       - tests/data/ulog
+      - pipeline/sources
+      - pipeline/ingest.py
       - pipeline/generalization.py
       - pipeline/runtime.py
       - pipeline/sim

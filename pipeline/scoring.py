@@ -14,7 +14,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import math
 import os
 import time
 from pathlib import Path
@@ -25,19 +24,11 @@ import pandas as pd
 
 from pipeline.ingest import ingest_paths
 from pipeline.runtime import Detector
-from pipeline.sources.table import SIGNALS
+from pipeline.sources.table import SIGNALS, finite_or_none
 
 SAMPLE_RATE_HZ = 50.0
 FIELDS = ["file", "flight_id", "status", "verdict", "alarm_motor", "alarm_t_s", "alarm_probability", "true_motor",
           "onset_s", "delay_s", "delay_steps", "outcome", "windows", "duration_s", "error"]
-
-
-def _num(x) -> float | None:
-    try:
-        f = float(x)
-    except (TypeError, ValueError):
-        return None
-    return f if math.isfinite(f) else None
 
 
 def default_workers() -> int:
@@ -53,7 +44,7 @@ def score_flight(det: Detector, rows: pd.DataFrame, meta: Mapping[str, Any], wor
     signals = rows[SIGNALS].to_numpy(dtype=np.float64)
     out = {"file": str(meta.get("file", "")), "flight_id": str(meta.get("flight_id", "")), "status": "scored",
            "windows": max(len(t) - det.P, 0), "duration_s": float(t[-1] - t[0]) if len(t) else 0.0, "error": ""}
-    n_motors = _num(meta.get("n_motors"))
+    n_motors = finite_or_none(meta.get("n_motors"))
     if n_motors is not None and int(n_motors) != det.n_motors:
         return {**out, "status": "refused", "windows": 0,
                 "error": f"the detector is for {det.n_motors} motors ({det.airframe}); this log's airframe has "
@@ -69,8 +60,8 @@ def score_flight(det: Detector, rows: pd.DataFrame, meta: Mapping[str, Any], wor
                    alarm_probability=float(scan.probability[scan.alarm_step - det.P]))
     else:
         out.update(verdict="healthy", alarm_motor=0, alarm_t_s=None, alarm_probability=None)
-    true_motor = _num(meta.get("fault_motor"))
-    onset = _num(meta.get("fault_onset_s"))
+    true_motor = finite_or_none(meta.get("fault_motor"))
+    onset = finite_or_none(meta.get("fault_onset_s"))
     out.update(true_motor=None if true_motor is None or true_motor < 0 else int(true_motor), onset_s=onset,
                delay_s=None, delay_steps=None)
     alarm_t = out["alarm_t_s"]

@@ -22,7 +22,7 @@ import pandas as pd
 
 from pipeline.parallel import ParallelConfig, in_root, map_tasks
 from pipeline.sources.table import (META_COLUMNS, SIGNALS, UNKNOWN_LABEL, IngestResult, as_table, concat,
-                                    onset_index)
+                                    finite_or_none, onset_index)
 
 MANIFEST = "manifest.csv"
 LABELS = "labels.csv"
@@ -74,14 +74,6 @@ def _read_csv_fast(path) -> pd.DataFrame:
         return pd.read_csv(path)
 
 
-def _finite(x) -> float | None:
-    try:
-        v = float(x)
-    except (TypeError, ValueError):
-        return None
-    return v if math.isfinite(v) else None
-
-
 def airborne_rows(df: pd.DataFrame, t: np.ndarray, meta: dict) -> tuple[np.ndarray | None, str]:
     """Which rows of a flight CSV are airborne, and from what: a column ``airborne`` (1/true in the
     air) or ``on_ground`` (1/true on the ground), else the metadata's ``liftoff_s`` (and
@@ -97,7 +89,7 @@ def airborne_rows(df: pd.DataFrame, t: np.ndarray, meta: dict) -> tuple[np.ndarr
                 raise ValueError(f"column {col} must hold 0/1 or true/false (row {int(np.argmax(v.isna().to_numpy())) + 2})")
             flag = v.to_numpy() != 0
             return (flag if air_when else ~flag), f"column {col}"
-    lift, land = _finite(meta.get("liftoff_s")), _finite(meta.get("landing_s"))
+    lift, land = finite_or_none(meta.get("liftoff_s")), finite_or_none(meta.get("landing_s"))
     if lift is None and land is None:
         return None, ""
     air = np.ones(len(t), bool)

@@ -15,6 +15,7 @@ reason, never silently dropped.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -47,6 +48,15 @@ class IngestResult:
     @staticmethod
     def empty() -> "IngestResult":
         return IngestResult(empty_table(), pd.DataFrame(columns=META_COLUMNS))
+
+
+def finite_or_none(x) -> float | None:
+    """A metadata value as a finite float, or None (missing, NaN, inf or not a number)."""
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
 
 
 def empty_table() -> pd.DataFrame:
