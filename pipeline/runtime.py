@@ -283,13 +283,15 @@ def _tuple_forest(feat: list, thr: list, left: list, right: list, offsets: list,
 
 
 def _tree_leaves(tree: tuple, flat: np.ndarray, base: np.ndarray, node: np.ndarray) -> np.ndarray:
-    """Leaf rows (into forest_leaf_value) that one tree sends each window to.
+    """Leaf rows (into forest_leaf_value) that one tree sends each window to, level by level.
 
     tree: (child, feature, threshold, leaf_row) in the breadth-first layout of :class:`Detector`
     (siblings adjacent, a leaf points to itself with threshold +inf); flat: the features of all
     windows, flattened; base (m,): where each window's features start in flat; node (m,): scratch.
     All windows descend one level per step (``child = left + (x > threshold)``); every 4 levels the
-    ones that reached a leaf drop out, so the work follows the mean leaf depth."""
+    ones that reached a leaf drop out, so the work follows the mean leaf depth. Few numpy calls
+    per level: the walk for batches of up to a few thousand windows (:func:`_tree_leaves_split`
+    for more)."""
     child, feat, thr, leaf_row = tree
     node.fill(0)
     rows, cur = np.arange(len(base), dtype=np.intp), node[:]
@@ -303,6 +305,37 @@ def _tree_leaves(tree: tuple, flat: np.ndarray, base: np.ndarray, node: np.ndarr
             keep = thr[cur] != np.inf
             rows, base, cur = rows[keep], base[keep], cur[keep]
     return leaf_row[node]
+
+
+def _tree_leaves_split(tree: tuple, FT: np.ndarray, rows: np.ndarray, out: np.ndarray) -> None:
+    """Leaf rows of one tree for the windows ``rows`` (sorted), node by node: ``out[rows]`` is set.
+
+    tree: (child, feature, threshold, leaf_row) as Python lists (the layout of
+    :func:`_tree_leaves`); FT (H + d, n): the features transposed, one contiguous row per feature.
+    Each internal node splits the (sorted) windows that reached it into its two children with one
+    gather and two ``np.compress`` (about 3 ns a window each), so a window costs its path's length
+    and no per-level index arithmetic; the per-node overhead (a few microseconds, some 250 nodes a
+    tree) is why this walk is for tens of thousands of windows and :func:`_tree_leaves` for fewer."""
+    child, feat, thr, leaf_row = tree
+    take, compress, inf = np.take, np.compress, math.inf
+    stack = [(0, rows)]
+    pop, push = stack.pop, stack.append
+    while stack:
+        node, ix = pop()
+        t = thr[node]
+        if t == inf:
+            out[ix] = leaf_row[node]
+            continue
+        right = take(FT[feat[node]], ix) > t
+        c = child[node]
+        left = compress(~right, ix)
+        if left.size:
+            push((c, left))
+        if left.size < ix.size:
+            push((c + 1, compress(right, ix)))
+
+
+_SPLIT_WALK_MIN = 16384     # from this many windows a tree is walked node by node (_tree_leaves_split)
 
 
 # ---------------------------------------------------------------------------------------- loading
@@ -503,6 +536,7 @@ class Detector:
         self._Wih = np.ascontiguousarray(wih)          # (4H, d)   for one sample: W x
         self._WihT = np.ascontiguousarray(wih.T)       # (d, 4H)   for batches: X W^T
         self._WhhT = np.ascontiguousarray(whh.T)       # (H, 4H)
+        self._Whh = np.ascontiguousarray(whh)          # (4H, H)   for batches, windows as columns
         self._bias = np.ascontiguousarray(bias)        # (4H,)
 
         # ---- forest for batches: each tree renumbered breadth-first so that the children of a node
@@ -521,6 +555,7 @@ class Detector:
         leaf_row = np.cumsum(is_leaf) - 1                          # node -> its row in forest_leaf_value
         thr32 = _round_down_f32(np.where(is_leaf, 0.0, thr))
         self._leaf_value = np.ascontiguousarray(a["forest_leaf_value"], dtype=np.float64)
+        self._leaf_value_T = np.ascontiguousarray(self._leaf_value.T)     # (C, leaves), for _forest_settle
         # early settling needs every leaf to add at most 1 to a class (scikit-learn's are fractions)
         self._votes_bounded = bool(np.all(self._leaf_value <= 1.0 + 1e-12))
         self._trees = []
@@ -549,6 +584,7 @@ class Detector:
             children = np.concatenate([g_left[frontier], g_right[frontier]])
             depth[children] = level
             frontier = children[~is_leaf[children]]
+        self._tree_lists = None                       # the trees as Python lists, for _tree_leaves_split
         self.tree_max_depth = np.maximum.reduceat(depth, no[:-1]).astype(np.int64)
         self.tree_mean_depth = (a["forest_mean_depth"].astype(np.float64) if "forest_mean_depth" in a
                                 and a["forest_mean_depth"].shape == (T,) else None)
@@ -659,72 +695,107 @@ class Detector:
             raise ValueError("windows hold non-finite values (NaN or inf)")
         return np.asarray(X, dtype=np.float32) if normalized else self.normalize(X)
 
-    def _encode(self, Xn: np.ndarray) -> np.ndarray:
-        """Final hidden state of each normalised window (n, L, d) float32, from a zero state."""
-        xp = np.matmul(Xn, self._WihT)                     # (n, L, 4H): every step's input projection
-        xp += self._bias
-        return self._recur([xp[:, t] for t in range(self.window_length)])
+    def _project(self, X: np.ndarray) -> np.ndarray:
+        """Input projection of samples X (m, d) float32, C-contiguous: W_ih X^T + b, (4H, m), one
+        sample per column (the one routine for windows and sequences, so both round alike)."""
+        out = np.matmul(self._Wih, X.T)
+        out += self._bias[:, None]
+        return out
+
+    def _features_T(self, Xn: np.ndarray, piece: int = 1024) -> np.ndarray:
+        """The forest's input for normalised windows Xn (n, L, d) float32, transposed: (H + d, n)
+        float32, rows h_{P+1} (from a zero state) then X_T, one window per column."""
+        n, L, d = Xn.shape
+        H = self.hidden_size
+        FT = np.empty((H + d, n), np.float32)
+        for i in range(0, n, piece):                        # LSTM in cache-sized pieces
+            part = Xn[i:i + piece]
+            q = len(part)
+            xp = self._project(np.ascontiguousarray(part.transpose(1, 0, 2)).reshape(L * q, d))
+            FT[:H, i:i + q] = self._recur([xp[:, t * q:(t + 1) * q] for t in range(L)])
+        FT[H:] = Xn[:, -1].T
+        return FT
 
     def _recur(self, steps: list[np.ndarray]) -> np.ndarray:
-        """Run the LSTM from a zero state over L steps given as their input projections (each
-        (n, 4H) float32, bias included, gates ordered i, f, o, g and pre-scaled); h_L (n, H)."""
-        n, H = len(steps[0]), self.hidden_size
+        """Run the LSTM from a zero state over L steps given as their input projections, transposed:
+        each (4H, n) float32, one window per column, bias included, gate rows ordered i, f, o, g and
+        pre-scaled; returns h_L transposed, (H, n).
+
+        Column-major windows keep every gate a contiguous block of rows, so the element-wise work
+        runs on contiguous memory (measured 1.7x faster than windows as rows, whose three sigmoid
+        gates are a strided slice)."""
+        n, H = steps[0].shape[1], self.hidden_size
         H3 = 3 * H
-        G = np.empty((n, 4 * H), np.float32)
-        tmp = np.empty((n, H), np.float32)
-        c = np.empty((n, H), np.float32)
-        h = np.empty((n, H), np.float32)
+        G = np.empty((4 * H, n), np.float32)
+        tmp = np.empty((H, n), np.float32)
+        c = np.empty((H, n), np.float32)
+        h = np.empty((H, n), np.float32)
         for t, xp_t in enumerate(steps):
             if t == 0:
                 G[...] = xp_t
             else:
-                np.matmul(h, self._WhhT, out=G)
+                np.matmul(self._Whh, h, out=G)
                 G += xp_t
             np.tanh(G, out=G)
-            s = G[:, :H3]
+            s = G[:H3]
             s *= 0.5
             s += 0.5
             if t == 0:
-                np.multiply(G[:, :H], G[:, H3:], out=c)            # c = i g
+                np.multiply(G[:H], G[H3:], out=c)                  # c = i g
             else:
-                np.multiply(G[:, H:2 * H], c, out=c)               # c = f c + i g
-                np.multiply(G[:, :H], G[:, H3:], out=tmp)
+                np.multiply(G[H:2 * H], c, out=c)                  # c = f c + i g
+                np.multiply(G[:H], G[H3:], out=tmp)
                 c += tmp
             np.tanh(c, out=tmp)
-            np.multiply(G[:, 2 * H:H3], tmp, out=h)                # h = o tanh(c)
+            np.multiply(G[2 * H:H3], tmp, out=h)                   # h = o tanh(c)
         return h
 
-    def features(self, windows: np.ndarray, normalized: bool = False, chunk: int = 1024) -> np.ndarray:
+    def features(self, windows: np.ndarray, normalized: bool = False) -> np.ndarray:
         """[h_{P+1} | X_T] (n, H + d) float32, the forest's input; windows raw rad/s unless ``normalized``."""
-        Xn = self._as_windows(windows, normalized)
-        out = np.empty((len(Xn), self.hidden_size + self.n_inputs), np.float32)
-        for i in range(0, len(Xn), chunk):
-            out[i:i + chunk, :self.hidden_size] = self._encode(Xn[i:i + chunk])
-        out[:, self.hidden_size:] = Xn[:, -1]
-        return out
+        return np.ascontiguousarray(self._features_T(self._as_windows(windows, normalized)).T)
 
-    def _forest_proba(self, F: np.ndarray, small: bool = True) -> np.ndarray:
-        """Mean leaf distribution (n, C) of the features F (n, H + d) float32.
+    def _leaf_walk(self, FT: np.ndarray):
+        """``leaves(t, rows)``: the leaf rows that tree t sends the windows ``rows`` (sorted column
+        indices into the features FT (H + d, n) float32) to: node by node
+        (:func:`_tree_leaves_split`) for tens of thousands of windows, level by level
+        (:func:`_tree_leaves`, on a row-major copy made once) for fewer. Both give the same leaves."""
+        nf, n = FT.shape
+        rowmajor: list = []                               # [flat features, scratch], made on first use
+        out = np.empty(n, np.intp)
 
-        Tree by tree, all windows descend one level per step (``child = left + (x > threshold)``);
-        every 4 levels the windows that reached a leaf (threshold +inf) drop out, so the work follows
-        the mean leaf depth rather than the deepest leaf. Leaf values are summed in tree order, as
-        scikit-learn does, then divided by the number of trees."""
-        n, nf = F.shape
+        def leaves(t: int, rows: np.ndarray) -> np.ndarray:
+            if len(rows) >= _SPLIT_WALK_MIN:
+                if self._tree_lists is None:
+                    self._tree_lists = [tuple(a.tolist() for a in tree) for tree in self._trees]
+                _tree_leaves_split(self._tree_lists[t], FT, rows, out)
+                return out if len(rows) == n else out[rows]
+            if not rowmajor:
+                rowmajor.extend([np.ascontiguousarray(FT.T).ravel(), np.empty(n, np.intp)])
+            flat, node = rowmajor
+            return _tree_leaves(self._trees[t], flat, rows * nf, node[:len(rows)])
+
+        return leaves
+
+    def _forest_proba(self, FT: np.ndarray, small: bool = True) -> np.ndarray:
+        """Mean leaf distribution (n, C) of the features FT (H + d, n) float32 (one window a column).
+
+        Tree by tree (:meth:`_leaf_walk`), each window's leaf is found and its class values added;
+        leaf values are summed in tree order, as scikit-learn does, then divided by the number of
+        trees. Up to ``_SMALL_BATCH`` windows (with ``small``) the generated one-window forest
+        does the same sums."""
+        n = FT.shape[1]
         if small and n <= _SMALL_BATCH:  # a few windows: the generated Python forest, same sums
-            return np.array([self._forest_one(f) for f in F.tolist()], np.float64).reshape(n, self.n_classes) \
+            return np.array([self._forest_one(f) for f in FT.T.tolist()], np.float64).reshape(n, self.n_classes) \
                 / self.n_trees
-        flat = np.ascontiguousarray(F).ravel()
-        base = np.arange(n, dtype=np.intp) * nf
+        leaves, rows = self._leaf_walk(FT), np.arange(n, dtype=np.intp)
         proba = np.zeros((n, self.n_classes), np.float64)
-        node = np.empty(n, np.intp)
-        for tree in self._trees:
-            proba += self._leaf_value[_tree_leaves(tree, flat, base, node)]
+        for t in range(self.n_trees):
+            proba += np.take(self._leaf_value, leaves(t, rows), axis=0)
         proba /= self.n_trees
         return proba
 
-    def _forest_settle(self, F: np.ndarray, min_probability: float) -> tuple[np.ndarray, np.ndarray]:
-        """The forest's class for each window of F (n, H + d), stopping early for the windows
+    def _forest_settle(self, FT: np.ndarray, min_probability: float) -> tuple[np.ndarray, np.ndarray]:
+        """The forest's class for each window of FT (H + d, n), stopping early for the windows
         whose class can no longer change: (column index (n,), probability (n,)).
 
         A leaf adds at most 1 to a class's vote, so after t of T trees a window whose leading class
@@ -733,32 +804,42 @@ class Detector:
         lower bound, (votes + T - t) / T an upper one). The class is the exact argmax of the full
         forest; the probability is exact for windows that went through all trees and a lower
         bound (on the same side of ``min_probability``) for the others."""
-        n, nf = F.shape
+        n = FT.shape[1]
         T, C = self.n_trees, self.n_classes
-        flat = np.ascontiguousarray(F).ravel()
-        acc = np.zeros((n, C), np.float64)
-        active = np.arange(n, dtype=np.intp)
-        every = active                                   # while nothing has settled: all rows, no scatter
-        node = np.empty(n, np.intp)
-        for t, tree in enumerate(self._trees):
-            values = self._leaf_value[_tree_leaves(tree, flat, active * nf, node[:len(active)])]
-            if active is every:
-                acc += values
-            else:
-                acc[active] += values
+        leaves = self._leaf_walk(FT)
+        k_out, p_out = np.empty(n, np.intp), np.empty(n, np.float64)
+        rows = np.arange(n, dtype=np.intp)               # the windows still unsettled
+        acc = np.zeros((C, n), np.float64)               # their votes, class-major (contiguous rows)
+        top, nxt, scratch = np.empty(n), np.empty(n), np.empty(n)
+
+        def finish(sel: np.ndarray, votes: np.ndarray) -> None:   # votes (C, len(sel)) -> outputs
+            k = np.argmax(votes, axis=0)
+            k_out[sel] = k
+            p_out[sel] = np.take_along_axis(votes, k[None], axis=0)[0] / T
+
+        for t in range(T):
+            acc += np.take(self._leaf_value_T, leaves(t, rows), axis=1)
             left = T - t - 1
             if left and C > 1 and self._votes_bounded and 2 * (t + 1) > T:
-                top2 = np.partition(acc if active is every else acc[active], C - 2, axis=1)
-                first, second = top2[:, -1], top2[:, -2]
-                settled = first - second > left + 1e-9
+                m = len(rows)
+                a, b, s = top[:m], nxt[:m], scratch[:m]              # the two largest votes
+                np.maximum(acc[0], acc[1], out=a)
+                np.minimum(acc[0], acc[1], out=b)
+                for row in acc[2:]:
+                    np.maximum(b, np.minimum(a, row, out=s), out=b)
+                    np.maximum(a, row, out=a)
+                settled = a - b > left + 1e-9
                 if min_probability > 0.0:
-                    settled &= (first / T >= min_probability) | ((first + left) / T < min_probability - 1e-12)
+                    settled &= (a / T >= min_probability) | ((a + left) / T < min_probability - 1e-12)
                 if settled.any():
-                    active = active[~settled]
-                if not active.size:
-                    break
-        k = np.argmax(acc, axis=1)
-        return k, acc[np.arange(n), k] / T
+                    finish(rows[settled], acc[:, settled])
+                    keep = ~settled
+                    rows, acc = np.compress(keep, rows), np.compress(keep, acc, axis=1)
+                    if not rows.size:
+                        break
+        if rows.size:
+            finish(rows, acc)
+        return k_out, p_out
 
     def predict_proba(self, windows: np.ndarray, normalized: bool = False, chunk: int = 8192,
                       threads: int | None = None) -> np.ndarray:
@@ -773,16 +854,10 @@ class Detector:
         Xn = self._as_windows(windows, normalized)
         n = len(Xn)
         out = np.empty((n, self.n_classes), np.float64)
-        H = self.hidden_size
         starts = range(0, n, chunk)
 
         def block(i: int) -> None:
-            part = Xn[i:i + chunk]
-            F = np.empty((len(part), H + self.n_inputs), np.float32)
-            for j in range(0, len(part), 1024):                    # LSTM in cache-sized pieces
-                F[j:j + 1024, :H] = self._encode(part[j:j + 1024])
-            F[:, H:] = part[:, -1]
-            out[i:i + chunk] = self._forest_proba(F)
+            out[i:i + chunk] = self._forest_proba(self._features_T(Xn[i:i + chunk]))
 
         if threads is None:
             threads = min(os.cpu_count() or 1, 4)
@@ -800,7 +875,7 @@ class Detector:
         """Class of each window (n,): 0 healthy, i motor i."""
         return self.classes_[np.argmax(self.predict_proba(windows, normalized), axis=1)]
 
-    def _scan_windows(self, signals: np.ndarray, exact_probability: bool, chunk: int = 8192
+    def _scan_windows(self, signals: np.ndarray, exact_probability: bool, chunk: int = 1 << 18
                       ) -> tuple[np.ndarray, np.ndarray]:
         """(column index, probability) of every window of a raw sequence (n, d), n >= P + 1.
 
@@ -809,24 +884,23 @@ class Detector:
         the recurrence and the forest (all trees, or :meth:`_forest_settle`)."""
         L, H, P = self.window_length, self.hidden_size, self.P
         xn = ((np.asarray(signals, np.float64) - self._mean) / self._std).astype(np.float32)
-        proj = xn @ self._WihT
-        proj += self._bias
         n = len(xn) - P
         k = np.empty(n, np.intp)
         prob = np.empty(n, np.float64)
         for i in range(0, n, chunk):
             m = min(chunk, n - i)
-            F = np.empty((m, H + self.n_inputs), np.float32)
+            proj = self._project(xn[i:i + m + P])                  # (4H, m + P): sample j is column j
+            FT = np.empty((H + self.n_inputs, m), np.float32)
             for j in range(0, m, 1024):                            # LSTM in cache-sized pieces
                 q = min(1024, m - j)
-                F[j:j + q, :H] = self._recur([proj[i + j + t:i + j + t + q] for t in range(L)])
-            F[:, H:] = xn[i + P:i + P + m]
+                FT[:H, j:j + q] = self._recur([proj[:, j + t:j + t + q] for t in range(L)])
+            FT[H:] = xn[i + P:i + P + m].T
             if exact_probability:
-                pr = self._forest_proba(F)
+                pr = self._forest_proba(FT)
                 kk = np.argmax(pr, axis=1)
                 k[i:i + m], prob[i:i + m] = kk, pr[np.arange(m), kk]
             else:
-                k[i:i + m], prob[i:i + m] = self._forest_settle(F, self.alarm_config["min_probability"])
+                k[i:i + m], prob[i:i + m] = self._forest_settle(FT, self.alarm_config["min_probability"])
         return k, prob
 
     def scan_arrays(self, signals: np.ndarray, exact_probability: bool = True, workers: int = 1) -> "Scan":
@@ -854,9 +928,9 @@ class Detector:
         cls = self.classes_[k]
         run, alarm_j = alarm_runs(cls, prob, self.alarm_config["k"], self.alarm_config["min_probability"])
         if alarm_j >= 0 and not exact_probability:  # the alarm window's exact probability
-            F = self.features(signals[alarm_j:alarm_j + self.window_length][None])
+            FT = self._features_T(self.normalize(signals[alarm_j:alarm_j + self.window_length][None]))
             prob = prob.copy()
-            prob[alarm_j] = self._forest_proba(F, small=False)[0, k[alarm_j]]
+            prob[alarm_j] = self._forest_proba(FT, small=False)[0, k[alarm_j]]
         alarm_step = -1 if alarm_j < 0 else self.P + alarm_j
         return Scan(P=self.P, n_samples=len(signals), cls=cls, probability=prob, run=run, alarm_step=alarm_step,
                     alarm_motor=int(cls[alarm_j]) if alarm_j >= 0 else 0)
@@ -871,34 +945,26 @@ class Detector:
         """Buffers for :meth:`update`, allocated once.
 
         Streaming keeps the LSTM chains in flight: the chain started j samples ago has seen j
-        samples. Each new sample advances the P chains and starts a new one from the zero state in
-        one product per gate, (P + 1) x H @ H x H (the new chain is a zero row: one weight pass
-        serves all rows); the oldest chain has then seen P + 1 samples and its hidden state is the
-        window's h_{P+1} -- the numbers of running the window from a zero state. Gates are stored
-        gate-major, (4, P + 1, H), so every element-wise operation runs on contiguous memory (one
-        (P + 1) x H @ H x 4H product measured 3x slower at H 256 with this OpenBLAS). Two state
-        buffers
-        of P + 2 rows alternate: rows 1..P + 1 of the previous one are the GEMM's input (the last
-        row always zero), rows 0..P of the next one its output, row 0 the finished window."""
+        samples. The P + 1 chains live in the columns of a ring, ``_aug`` = [h; x; 1] (H + d + 1,
+        P + 1) and ``_c`` (H, P + 1): each sample zeroes the oldest column (a new chain from the
+        zero state), writes the normalised sample into every column's x rows, and advances all
+        chains with one product, [W_hh | W_ih | b] (4H, H + d + 1) @ ``_aug``, whose gates are
+        contiguous blocks of rows. The chain then in the column after the new one has seen P + 1
+        samples: its h is the window's h_{P+1} -- the numbers of running the window from a zero
+        state. Every buffer is contiguous and nothing shifts (measured 3x faster than four
+        per-gate products on shifted row-major states)."""
         H, P, d = self.hidden_size, self.P, self.n_inputs
+        L = P + 1
         self._mean_list, self._std_list = self._mean.tolist(), self._std.tolist()
-        self._xn = np.empty(d, np.float32)
-        self._xp4 = np.empty((4, 1, H), np.float32)
-        self._xp_flat = self._xp4.reshape(4 * H)
-        self._G4 = np.zeros((4, P + 1, H), np.float32)
-        self._tmp = np.empty((P + 1, H), np.float32)
-        self._hb = [np.zeros((P + 2, H), np.float32) for _ in range(2)]
-        self._cb = [np.zeros((P + 2, H), np.float32) for _ in range(2)]
-        whhT = self._WhhT
-        self._Whh4 = [np.ascontiguousarray(whhT[:, k * H:(k + 1) * H]) for k in range(4)]   # (H, H) per gate
-        G4 = self._G4
-        self._g_views = (G4[:3], G4[0], G4[1], G4[2], G4[3])
-        self._gemm = [(self._Whh4[k], G4[k]) for k in range(4)]
-        self._s_views = []
-        for p in (0, 1):
-            q = 1 - p
-            self._s_views.append((self._hb[p][1:P + 2], self._cb[p][1:P + 2],
-                                  self._cb[q][:P + 1], self._hb[q][:P + 1], self._hb[q][0]))
+        self._W_aug = np.ascontiguousarray(np.hstack([self._Whh, self._Wih, self._bias[:, None]]))
+        aug = self._aug = np.zeros((H + d + 1, L), np.float32)
+        self._c = np.zeros((H, L), np.float32)
+        self._x_col = np.empty((d, 1), np.float32)         # the normalised sample, float32
+        self._x_rows = aug[H:H + d]
+        self._h = aug[:H]
+        G = self._G = np.zeros((4 * H, L), np.float32)
+        self._tmp = np.empty((H, L), np.float32)
+        self._g_views = (G[:3 * H], G[:H], G[H:2 * H], G[2 * H:3 * H], G[3 * H:])
         self._labels = self.classes_.tolist()
         self._class_range = range(self.n_classes)
         self._alarm = _Alarm(self.alarm_config["k"], self.alarm_config["min_probability"])
@@ -906,10 +972,10 @@ class Detector:
 
     def reset(self) -> None:
         """Forget the stream (samples, chains, alarm): call between flights."""
-        for b in self._hb + self._cb:
-            b.fill(0.0)
+        self._h.fill(0.0)
+        self._c.fill(0.0)
+        self._aug[-1] = 1.0
         self._proba = [0.0] * self.n_classes
-        self._parity = 0
         self._step = -1
         self._alarm.reset()
 
@@ -932,35 +998,31 @@ class Detector:
         x = [(v - m) / s for v, m, s in zip(sample, self._mean_list, self._std_list)]
         if not math.isfinite(sum(x)):
             raise ValueError(f"sample {list(sample)} holds non-finite values")
-        xn = self._xn
-        xn[:] = x
-        xp = self._xp_flat
-        np.dot(self._Wih, xn, out=xp)
-        np.add(xp, self._bias, out=xp)
-        # advance the P chains in flight and start a new one (the zero last row)
-        h_prev, c_prev, c_next, h_next, h_done = self._s_views[self._parity]
-        G4 = self._G4
-        for w, out in self._gemm:
-            np.dot(h_prev, w, out=out)
-        np.add(G4, self._xp4, out=G4)
-        np.tanh(G4, out=G4)
+        self._step += 1
+        L = self.window_length
+        slot = self._step % L
+        h, c, G, tmp = self._h, self._c, self._G, self._tmp
+        h[:, slot] = 0.0                                   # a new chain in the oldest column
+        c[:, slot] = 0.0
+        x_col = self._x_col
+        x_col[:, 0] = x
+        self._x_rows[...] = x_col
+        np.matmul(self._W_aug, self._aug, out=G)           # all chains, all gates, input and bias
+        np.tanh(G, out=G)
         g_sig, g_i, g_f, g_o, g_g = self._g_views
         np.multiply(g_sig, 0.5, out=g_sig)
         np.add(g_sig, 0.5, out=g_sig)
-        tmp = self._tmp
-        np.multiply(g_f, c_prev, out=c_next)
+        np.multiply(g_f, c, out=c)                         # c = f c + i g
         np.multiply(g_i, g_g, out=tmp)
-        np.add(c_next, tmp, out=c_next)
-        np.tanh(c_next, out=tmp)
-        np.multiply(g_o, tmp, out=h_next)
-        self._parity ^= 1
-        self._step += 1
+        np.add(c, tmp, out=c)
+        np.tanh(c, out=tmp)
+        np.multiply(g_o, tmp, out=h)                       # h = o tanh(c)
         step = self._step
         if step < self.P:
             return self._alarm.warming(step)
         # forest on [h_{P+1} | X_T]: sum the leaves' class values in tree order, then / T
-        f = h_done.tolist()
-        f.extend(xn.tolist())
+        f = h[:, (slot + 1) % L].tolist()                 # the chain that has seen P + 1 samples
+        f.extend(x_col[:, 0].tolist())
         T = self.n_trees
         p = self._proba = [v / T for v in self._forest_one(f)]
         k = max(self._class_range, key=p.__getitem__)

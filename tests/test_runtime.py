@@ -163,13 +163,38 @@ def test_generated_forest_source_matches_the_tuple_walk(trained, monkeypatch):
     the batch path's exact sums on the same features."""
     rt, Xt = trained["rt"], trained["Xt"]
     F = rt.features(Xt[:300])
-    batch = rt._forest_proba(F) * rt.n_trees
+    batch = rt._forest_proba(np.ascontiguousarray(F.T)) * rt.n_trees
     monkeypatch.setattr(runtime, "_MAX_SOURCE_DEPTH", 1)
     walked = Detector.load(trained["path"])
     for f, ref in zip(F, batch):
         row = f.tolist()
         assert rt._forest_one(row) == ref.tolist()
         assert walked._forest_one(row) == ref.tolist()
+
+
+def test_node_by_node_walk_gives_the_level_walks_leaves(trained, monkeypatch):
+    """Big batches walk each tree node by node (runtime._tree_leaves_split), small ones level by
+    level (runtime._tree_leaves): the same leaf for every window and tree, so the same sums."""
+    rt, Xt = trained["rt"], trained["Xt"]
+    FT = np.ascontiguousarray(rt.features(Xt[:2000]).T)
+    n = FT.shape[1]
+    flat, rows = np.ascontiguousarray(FT.T).ravel(), np.arange(n)
+    lists = [tuple(a.tolist() for a in tree) for tree in rt._trees]
+    for tree, as_lists in zip(rt._trees, lists):
+        by_level = runtime._tree_leaves(tree, flat, rows * FT.shape[0], np.empty(n, np.intp))
+        by_node = np.full(n, -1, np.intp)
+        runtime._tree_leaves_split(as_lists, FT, rows, by_node)
+        np.testing.assert_array_equal(by_node, by_level)
+        some = rows[::3]                                   # a sorted subset, the rest untouched
+        part = np.full(n, -1, np.intp)
+        runtime._tree_leaves_split(as_lists, FT, some, part)
+        np.testing.assert_array_equal(part[some], by_level[some])
+        assert np.all(part[np.setdiff1d(rows, some)] == -1)
+    level = rt._forest_proba(FT)
+    monkeypatch.setattr(runtime, "_SPLIT_WALK_MIN", 1)
+    np.testing.assert_array_equal(rt._forest_proba(FT), level)
+    k, p = rt._forest_settle(FT, 0.0)
+    np.testing.assert_array_equal(k, level.argmax(1))
 
 
 def test_fast_scan_settles_classes_exactly_and_splits_between_processes(trained):
