@@ -145,6 +145,8 @@ window:
   P: 3                            # windows of P + 1 steps (thesis: P = 3)
   test_fraction: 0.3              # 70/30 split by flight, stratified by fault motor
   seed: 2024
+  inputs: rates_and_setpoints     # the model's channels: rates_and_setpoints (thesis) or rate_errors
+                                  # (rates and rate - setpoint); the study compares them
 
 augment:
   seed: 2024

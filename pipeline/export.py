@@ -118,6 +118,7 @@ def detector_arrays(detector: LstmForestDetector, normalizer: Normalizer, P: int
         "channels": np.array(SIGNALS[:d] if d == len(SIGNALS) else [f"x{i}" for i in range(d)]),
         "class_labels": labels.astype(np.int64),
         "class_names": np.array(class_names(labels)),
+        "input_transform": np.array(str(getattr(normalizer, "inputs", "rates_and_setpoints"))),
         "norm_mean": mean,
         "norm_std": std,
         "lstm_weight_ih": np.ascontiguousarray(sd["weight_ih_l0"], np.float32),

@@ -29,7 +29,10 @@ P                       (), int64         windows are P + 1 steps
 channels                (d,), <U          input signal names, in order (rad/s)
 class_labels            (C,), int64       class of each probability column: 0 healthy, i motor i
 class_names             (C,), <U          "healthy", "motor_1", ...
-norm_mean, norm_std     (d,), float64     per-channel normaliser (rad/s)
+input_transform         (), <U            optional: the model's channels from the samples:
+                                          "rates_and_setpoints" (default) or "rate_errors"
+                                          (channels 3..5 become rate - setpoint)
+norm_mean, norm_std     (d,), float64     per-channel normaliser of those channels (rad/s)
 lstm_weight_ih          (4H, d), float32  PyTorch layout, gate order i, f, g, o
 lstm_weight_hh          (4H, H), float32
 lstm_bias_ih            (4H,), float32
@@ -352,6 +355,9 @@ _REQUIRED = {
 }
 
 
+INPUT_TRANSFORMS = ("rates_and_setpoints", "rate_errors")   # as pipeline.windowing.INPUTS
+
+
 def _read_npz(path: Path) -> dict[str, np.ndarray]:
     """Every array of the archive, read eagerly (so a truncated member fails here, not later)."""
     try:
@@ -416,6 +422,12 @@ def _check_arrays(a: dict[str, np.ndarray], src: str) -> None:
             bad(f"{key} has shape {a[key].shape}, expected ({d},)")
     if not np.all(a["norm_std"] > 0):
         bad("norm_std must be > 0")
+    if "input_transform" in a:
+        tr = a["input_transform"]
+        if tr.dtype.kind != "U" or tr.ndim != 0 or str(tr) not in INPUT_TRANSFORMS:
+            bad(f"input_transform must be one of {list(INPUT_TRANSFORMS)}, got {tr!r}")
+        if str(tr) == "rate_errors" and d != 6:
+            bad(f"input_transform 'rate_errors' needs the 6 channels (3 rates, 3 setpoints), got {d}")
     labels, names = a["class_labels"], a["class_names"]
     C = len(labels)
     n_motors = int(a["n_motors"])
@@ -519,7 +531,9 @@ class Detector:
             cfg.update(_check_alarm(alarm))
         self.alarm_config = {"rule": cfg["rule"], "k": int(cfg["k"]), "min_probability": float(cfg["min_probability"])}
 
-        # ---- normaliser (float64, as Normalizer.transform)
+        # ---- inputs and normaliser (float64, as Normalizer.transform)
+        self.input_transform = str(a["input_transform"]) if "input_transform" in a else "rates_and_setpoints"
+        self._rate_errors = self.input_transform == "rate_errors"
         self._mean = a["norm_mean"].astype(np.float64)
         self._std = a["norm_std"].astype(np.float64)
 
@@ -670,8 +684,8 @@ class Detector:
     def summary(self) -> dict:
         """Sizes and settings, JSON-ready."""
         return {"source": self.source, "format_version": self.format_version, "airframe": self.airframe,
-                "n_motors": self.n_motors, "P": self.P, "hidden_size": self.hidden_size,
-                "n_trees": self.n_trees, "n_tree_nodes": self.n_tree_nodes, "n_leaves": self.n_leaves,
+                "n_motors": self.n_motors, "P": self.P, "input_transform": self.input_transform,
+                "hidden_size": self.hidden_size, "n_trees": self.n_trees, "n_tree_nodes": self.n_tree_nodes, "n_leaves": self.n_leaves,
                 "max_depth": int(self.tree_max_depth.max()), "classes": self.classes_.tolist(),
                 "n_parameters": self.n_parameters, "n_lstm_parameters": self.n_lstm_parameters,
                 "nbytes": self.nbytes, "file_bytes": self.file_bytes,
@@ -682,9 +696,17 @@ class Detector:
                 f"nodes={self.n_tree_nodes}, classes={self.classes_.tolist()})")
 
     # ------------------------------------------------------------------ batch inference
+    def _inputs(self, raw: np.ndarray) -> np.ndarray:
+        """The model's channels (float64 copy) of raw samples (..., d): with ``rate_errors``
+        channels 3..5 become rate - setpoint."""
+        x = np.array(raw, dtype=np.float64)
+        if self._rate_errors:
+            x[..., 3:] = x[..., :3] - x[..., 3:]
+        return x
+
     def normalize(self, windows_raw: np.ndarray) -> np.ndarray:
-        """(x - mean) / std per channel, float64 then float32 (as ``Normalizer.transform``)."""
-        return ((np.asarray(windows_raw, dtype=np.float64) - self._mean) / self._std).astype(np.float32)
+        """The model's channels, (x - mean) / std each, float64 then float32 (as ``Normalizer.transform``)."""
+        return ((self._inputs(windows_raw) - self._mean) / self._std).astype(np.float32)
 
     def _as_windows(self, windows: np.ndarray, normalized: bool) -> np.ndarray:
         X = np.asarray(windows)
@@ -883,7 +905,7 @@ class Detector:
         step t is the projection of sample j + t, a view); then blocks of ``chunk`` windows run
         the recurrence and the forest (all trees, or :meth:`_forest_settle`)."""
         L, H, P = self.window_length, self.hidden_size, self.P
-        xn = ((np.asarray(signals, np.float64) - self._mean) / self._std).astype(np.float32)
+        xn = self.normalize(signals)
         n = len(xn) - P
         k = np.empty(n, np.intp)
         prob = np.empty(n, np.float64)
@@ -995,6 +1017,9 @@ class Detector:
         if len(sample) != self.n_inputs:
             raise ValueError(f"a sample holds {self.n_inputs} values {self.channels}, got {len(sample)}")
         # (x - mean) / std in float64 (Python floats are IEEE doubles), then rounded to float32
+        if self._rate_errors:
+            r0, r1, r2, s0, s1, s2 = sample
+            sample = (r0, r1, r2, r0 - s0, r1 - s1, r2 - s2)
         x = [(v - m) / s for v, m, s in zip(sample, self._mean_list, self._std_list)]
         if not math.isfinite(sum(x)):
             raise ValueError(f"sample {list(sample)} holds non-finite values")

@@ -1,7 +1,7 @@
 """The robustness study: which detector choices hold up out of distribution.
 
 Each variant changes one choice of the default pipeline (params ``study.variants``: dotted
-overrides of ``window.P``, ``pretrain.hidden_size``, ``augment.train_level`` / ``train_copies``,
+overrides of ``window.P``, ``window.inputs``, ``pretrain.hidden_size``, ``augment.train_level`` / ``train_copies``,
 ``alarm.k``, ...), is trained on the pipeline's validated flights with the pipeline's split, and is
 scored on the in-distribution test flights and on every ood set of ``generalize.sets`` (simulated
 once per window length). The table it writes (reports/study.md, reports/study.json) is the
@@ -22,7 +22,7 @@ from pipeline.errors import ParamError
 from pipeline.generalization import evaluate_windows, flights_table, resolve_set
 from pipeline.windowing import Normalizer, make_windows
 
-STUDY_KEYS = {"window.P", "pretrain.hidden_size", "pretrain.max_epochs", "augment.train_level",
+STUDY_KEYS = {"window.P", "window.inputs", "alarm.min_probability", "pretrain.hidden_size", "pretrain.max_epochs", "augment.train_level",
               "augment.train_copies", "alarm.k", "fit.max_depth", "fit.min_samples_leaf"}
 
 
@@ -46,7 +46,7 @@ def train_variant(params: Mapping[str, Any], table: pd.DataFrame, train_ids: lis
     w = make_windows(table, train_ids, P)
     keep = w.y >= 0
     w = w.subset(keep)
-    norm = Normalizer.fit(w.X)
+    norm = Normalizer.fit(w.X, inputs=str(params["window"].get("inputs", "rates_and_setpoints")))
     X, Xn, y, groups, has = norm.transform(w.X), norm.transform(w.X_next), w.y, w.flight, w.has_next
     aug = params.get("augment", {})
     copies, level = int(aug.get("train_copies", 0)), float(aug.get("train_level", 0.0))

@@ -114,32 +114,73 @@ def make_windows(table: pd.DataFrame, flight_ids, P: int = 3) -> Windows:
     return Windows(**cat)
 
 
+INPUTS = ("rates_and_setpoints", "rate_errors")
+"""What the model sees of the six signals [roll, pitch, yaw rate, their setpoints] (rad/s):
+``rates_and_setpoints`` as logged (the thesis), or ``rate_errors``: the three rates and the three
+tracking errors rate - setpoint (a failed motor shows as an error the controller cannot remove,
+whatever the manoeuvre that set the setpoint)."""
+
+
+def check_inputs(inputs: str, where: str = "window.inputs") -> str:
+    if inputs not in INPUTS:
+        raise ParamError(where, f"must be one of {list(INPUTS)}, got {inputs!r}")
+    return inputs
+
+
+def input_channels(inputs: str) -> list[str]:
+    """Names of the model's six input channels for ``inputs``."""
+    check_inputs(inputs)
+    return list(SIGNALS) if inputs == "rates_and_setpoints" else SIGNALS[:3] + [f"{c}_error" for c in SIGNALS[:3]]
+
+
+def to_inputs(X: np.ndarray, inputs: str) -> np.ndarray:
+    """The model's channels from raw signals X (..., 6) rad/s, float64: a copy."""
+    out = np.array(X, dtype=np.float64)
+    if check_inputs(inputs) == "rate_errors":
+        out[..., 3:] = out[..., :3] - out[..., 3:]
+    return out
+
+
+def from_inputs(X: np.ndarray, inputs: str) -> np.ndarray:
+    """Raw signals (..., 6) rad/s, float64, from the model's channels (the inverse of :func:`to_inputs`)."""
+    out = np.array(X, dtype=np.float64)
+    if check_inputs(inputs) == "rate_errors":
+        out[..., 3:] = out[..., :3] - out[..., 3:]
+    return out
+
+
 @dataclass
 class Normalizer:
-    """Per-channel standardisation x' = (x - mean) / std, fitted on training windows (rad/s)."""
+    """The model's input channels (:data:`INPUTS`) from raw signals, then per-channel
+    standardisation x' = (x - mean) / std fitted on the training windows (rad/s)."""
 
     mean: np.ndarray
     std: np.ndarray
+    inputs: str = "rates_and_setpoints"
 
     @staticmethod
-    def fit(X: np.ndarray, eps: float = 1e-6) -> "Normalizer":
-        flat = np.asarray(X, dtype=np.float64).reshape(-1, X.shape[-1])
+    def fit(X: np.ndarray, eps: float = 1e-6, inputs: str = "rates_and_setpoints") -> "Normalizer":
+        flat = to_inputs(X, inputs).reshape(-1, X.shape[-1])
         if len(flat) == 0:
             raise ValueError("cannot fit the normaliser on zero training windows")
-        return Normalizer(flat.mean(axis=0), np.maximum(flat.std(axis=0), eps))
+        return Normalizer(flat.mean(axis=0), np.maximum(flat.std(axis=0), eps), inputs)
 
     def transform(self, X: np.ndarray) -> np.ndarray:
-        return ((np.asarray(X, dtype=np.float64) - self.mean) / self.std).astype(np.float32)
+        """Raw windows (..., 6) rad/s -> normalised model inputs, float32 (computed in float64)."""
+        return ((to_inputs(X, self.inputs) - self.mean) / self.std).astype(np.float32)
 
     def inverse(self, X: np.ndarray) -> np.ndarray:
-        return (np.asarray(X, dtype=np.float64) * self.std + self.mean).astype(np.float32)
+        """Normalised model inputs -> raw signals (..., 6) rad/s, float32."""
+        return from_inputs(np.asarray(X, dtype=np.float64) * self.std + self.mean, self.inputs).astype(np.float32)
 
     def to_dict(self) -> dict:
-        return {"channels": SIGNALS, "mean": self.mean.tolist(), "std": self.std.tolist()}
+        return {"channels": input_channels(self.inputs), "signals": list(SIGNALS), "inputs": self.inputs,
+                "mean": self.mean.tolist(), "std": self.std.tolist()}
 
     @staticmethod
     def from_dict(d: dict) -> "Normalizer":
-        return Normalizer(np.asarray(d["mean"], dtype=np.float64), np.asarray(d["std"], dtype=np.float64))
+        return Normalizer(np.asarray(d["mean"], dtype=np.float64), np.asarray(d["std"], dtype=np.float64),
+                          check_inputs(str(d.get("inputs", "rates_and_setpoints")), "norm.json inputs"))
 
 
 def normalize_windows(w: Windows, norm: Normalizer) -> Windows:

@@ -243,6 +243,22 @@ def test_rate_residual_names_the_stopped_motor(airframe):
     assert proba.shape == (10, af.n_motors + 1) and np.all(proba.sum(axis=1) == 1)
 
 
+def test_rate_residual_reads_rate_error_inputs():
+    """With window.inputs rate_errors the windows hold rate - setpoint: the physics baseline takes
+    its tracking error from them directly, the same numbers as from rates and setpoints."""
+    from pipeline.windowing import Normalizer
+
+    rng = np.random.default_rng(3)
+    X = rng.normal(0, 0.4, (50, 4, 6))
+    raw, err = Normalizer.fit(X), Normalizer.fit(X, inputs="rate_errors")
+    kw = dict(airframe="typhoon_h480")
+    a = make_baseline("rate_residual", {}, norm_mean=raw.mean, norm_std=raw.std, **kw)
+    b = make_baseline("rate_residual", {}, norm_mean=err.mean, norm_std=err.std, inputs="rate_errors", **kw)
+    np.testing.assert_allclose(b.tracking_error(err.transform(X)), a.tracking_error(raw.transform(X)), atol=1e-5)
+    with pytest.raises(ParamError, match="inputs"):
+        make_baseline("rate_residual", {}, norm_mean=raw.mean, norm_std=raw.std, inputs="errors", **kw)
+
+
 def test_rate_residual_requires_healthy_windows_and_valid_geometry():
     m = make_baseline("rate_residual", {}, norm_mean=[0] * 6, norm_std=[1] * 6, airframe="typhoon_h480")
     with pytest.raises(ValueError, match="healthy"):

@@ -280,6 +280,53 @@ def test_alarm_override_at_load(tmp_path):
         Detector.load(path, alarm={"window": 3})
 
 
+def test_rate_error_inputs_in_batch_stream_and_scan(tmp_path):
+    """input_transform "rate_errors": channels 3..5 are rate - setpoint before normalising. The toy
+    tree reads X_T[roll_rate_error]: a roll rate of 1 rad/s is a fault when its setpoint is 0 and
+    healthy when the setpoint is 1 rad/s too."""
+    arrays = toy_arrays(alarm_k=2)
+    arrays["input_transform"] = np.array("rate_errors")
+    arrays["forest_feature"] = np.array([2 + 3, -2, 2 + 3, -2, -2], np.int32)   # H + 3: roll error
+    path = tmp_path / "errors.npz"
+    write_npz(path, arrays)
+    rt = Detector.load(path)
+    assert rt.input_transform == "rate_errors" and rt.summary()["input_transform"] == "rate_errors"
+    tracking, failing = [1.0, 0.0, 0.0, 1.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    w = np.array([[tracking] * (P + 1), [tracking] * P + [failing]])
+    assert rt.predict(w).tolist() == [0, 2]
+    seq = np.array([tracking] * 6 + [failing] * 3)
+    v = [rt.update(x) for x in seq]
+    assert [x.cls for x in v[P:]] == [0, 0, 0, 2, 2, 2] and v[-2].alarm and v[-2].alarm_step == 7
+    scan = rt.scan_arrays(seq)
+    assert scan.cls.tolist() == [0, 0, 0, 2, 2, 2] and scan.alarm_step == 7
+    # the same file without the transform reads the setpoint itself as channel 3
+    del arrays["input_transform"]
+    write_npz(tmp_path / "raw.npz", arrays)
+    assert Detector.load(tmp_path / "raw.npz").predict(w).tolist() == [2, 0]
+
+
+def test_rate_error_detector_keeps_parity_with_the_reference(tmp_path):
+    """A detector trained on rate-error inputs: the runtime (given raw samples) reproduces the
+    torch + sklearn model on the Normalizer's inputs."""
+    X, X_next, y = synthetic_windows(3000, seed=5)
+    Xt, _, _ = synthetic_windows(600, seed=6)
+    norm = Normalizer.fit(X, inputs="rate_errors")
+    fc = LstmForecaster(hidden_size=8, max_epochs=1, batch_size=64, seed=0, threads=1)
+    fc.fit(norm.transform(X), norm.transform(X_next), progress=False)
+    det = LstmForestDetector(fc, n_estimators=5, seed=0, n_jobs=1).fit(norm.transform(X), y)
+    path = tmp_path / "detector.npz"
+    export_detector(det, norm, P, "typhoon_h480", 6, path, check_windows=norm.transform(Xt[:100]))
+    rt = Detector.load(path)
+    ref = det.predict_proba(norm.transform(Xt))
+    got = rt.predict_proba(Xt)
+    assert np.mean(got.argmax(1) == ref.argmax(1)) >= 0.999
+    assert np.mean(np.abs(got - ref).max(1) <= 1e-5) >= 0.999
+    seq = synthetic_flight(200, motor=2, onset=100, seed=9)
+    rt.reset()
+    stream = [rt.update(x).cls for x in seq][P:]
+    assert np.mean(np.array(stream) == rt.predict(sliding_windows(seq, P))) >= 0.99
+
+
 # --------------------------------------------------------------------------------- bad inputs
 def test_bad_files_raise_value_error_naming_the_file(tmp_path, trained):
     good = trained["path"].read_bytes()
@@ -299,6 +346,9 @@ def test_bad_files_raise_value_error_naming_the_file(tmp_path, trained):
     foreign = toy_arrays()
     foreign["format"] = np.array("something-else")
     cases["foreign.npz"] = (foreign, "format is")
+    transform = toy_arrays()
+    transform["input_transform"] = np.array("rate_ratios")
+    cases["transform.npz"] = (transform, "input_transform must be one of")
     for name, (arrays, message) in cases.items():
         write_npz(tmp_path / name, arrays)
         with pytest.raises(DetectorFileError, match=message) as e:

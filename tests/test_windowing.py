@@ -9,7 +9,8 @@ import pytest
 from pipeline.augment import add_noise, channel_sigma, class_weights, noise_levels, sample_weights
 from pipeline.errors import ParamError
 from pipeline.sources.table import SIGNALS
-from pipeline.windowing import Normalizer, make_windows, normalize_windows, split_flights
+from pipeline.windowing import Normalizer, from_inputs, input_channels, make_windows, normalize_windows, split_flights, \
+    to_inputs
 
 
 def _flight(fid: str, n: int, motor: int = 0, onset_step: int | None = None, offset: float = 0.0) -> pd.DataFrame:
@@ -65,6 +66,30 @@ def test_normaliser_is_fitted_on_train_only():
     nt = normalize_windows(test, norm)
     assert nt.X.mean() > 10  # the test flight's offset is not normalised away
     np.testing.assert_allclose(norm.inverse(norm.transform(test.X)), test.X, rtol=1e-5, atol=1e-4)
+
+
+def test_rate_error_inputs_round_trip_and_are_stored():
+    rng = np.random.default_rng(0)
+    X = rng.normal(0, 0.5, (40, 4, 6)).astype(np.float32)
+    E = to_inputs(X, "rate_errors")
+    np.testing.assert_array_equal(E[..., :3], X[..., :3])
+    np.testing.assert_allclose(E[..., 3:], X[..., :3].astype(np.float64) - X[..., 3:])
+    np.testing.assert_allclose(from_inputs(E, "rate_errors"), X, atol=1e-6)
+    np.testing.assert_array_equal(to_inputs(X, "rates_and_setpoints"), X)
+    norm = Normalizer.fit(X, inputs="rate_errors")
+    np.testing.assert_allclose(norm.mean, E.reshape(-1, 6).mean(0))
+    np.testing.assert_allclose(norm.inverse(norm.transform(X)), X, atol=1e-5)
+    d = norm.to_dict()
+    assert d["inputs"] == "rate_errors" and d["channels"] == input_channels("rate_errors")
+    assert d["channels"][3:] == ["roll_rate_error", "pitch_rate_error", "yaw_rate_error"]
+    back = Normalizer.from_dict(d)
+    np.testing.assert_array_equal(back.transform(X), norm.transform(X))
+    old = {k: v for k, v in d.items() if k != "inputs"}          # a norm.json from before the option
+    assert Normalizer.from_dict(old).inputs == "rates_and_setpoints"
+    with pytest.raises(ParamError, match="window.inputs"):
+        Normalizer.fit(X, inputs="rate_ratio")
+    with pytest.raises(ParamError, match="norm.json inputs"):
+        Normalizer.from_dict({**d, "inputs": "bogus"})
 
 
 def test_class_weights_follow_eq_2_13():

@@ -662,9 +662,11 @@ class RateResidualBaseline(_Baseline):
     def __init__(self, mean: Sequence[float] | None = None, std: Sequence[float] | None = None,
                  rotor_xy_m: Sequence[Sequence[float]] | None = None, spin: Sequence[float] | None = None,
                  k_moment: float = 0.06, inertia_kgm2: Sequence[float] | None = None,
-                 threshold_quantile: float = 0.999, threshold_scale: float = 1.5, score_on: str = "latest"):
+                 threshold_quantile: float = 0.999, threshold_scale: float = 1.5, score_on: str = "latest",
+                 inputs: str = "rates_and_setpoints"):
         self.mean = mean
         self.std = std
+        self.inputs = inputs
         self.rotor_xy_m = rotor_xy_m
         self.spin = spin
         self.k_moment = k_moment
@@ -703,17 +705,23 @@ class RateResidualBaseline(_Baseline):
         _positive(p, "threshold_scale", self.threshold_scale)
         if self.score_on not in ("latest", "change"):
             raise ParamError(f"{p}.score_on", f"must be 'latest' or 'change', got {self.score_on!r}")
+        if self.inputs not in ("rates_and_setpoints", "rate_errors"):
+            raise ParamError(f"{p}.inputs", f"must be 'rates_and_setpoints' or 'rate_errors' (window.inputs), "
+                                            f"got {self.inputs!r}")
 
     @property
     def n_motors(self) -> int:
         return len(self.spin)
 
     def tracking_error(self, X) -> np.ndarray:
-        """e = rate - setpoint in rad/s, (n, L, 3)."""
+        """e = rate - setpoint in rad/s, (n, L, 3), from normalised windows of the model's channels
+        (``inputs``: rates and setpoints, or rates and their errors)."""
         X = as_windows(X)
         if X.shape[2] != N_CHANNELS:
             raise ValueError(f"rate_residual needs the {N_CHANNELS} channels, got {X.shape[2]}")
         raw = X.astype(np.float64) * np.asarray(self.std, dtype=np.float64) + np.asarray(self.mean, dtype=np.float64)
+        if self.inputs == "rate_errors":
+            return raw[:, :, 3:]
         return raw[:, :, :3] - raw[:, :, 3:]
 
     def fit(self, X, y, sample_weight=None):
@@ -780,13 +788,15 @@ def baseline_settings(name: str) -> list[str]:
 
 
 def make_baseline(name: str, settings: Mapping[str, Any] | None = None, *, forecaster=None, norm_mean=None,
-                  norm_std=None, airframe=None, airframes: Mapping[str, Any] | None = None, seed: int = 0) -> _Baseline:
+                  norm_std=None, airframe=None, airframes: Mapping[str, Any] | None = None, seed: int = 0,
+                  inputs: str = "rates_and_setpoints") -> _Baseline:
     """Build baseline ``name`` from its params.yaml entry ``settings`` (a mapping of constructor
     arguments; ``seed``, where the model has one, defaults to the ``seed`` given here).
 
     lstm_classifier needs ``forecaster`` (a fitted LstmForecaster); rate_residual needs
     ``norm_mean``/``norm_std`` (6,) and ``airframe`` (an Airframe, or a name resolved with
-    ``airframe_from_params(airframe, airframes)``). Raises ParamError("baselines.<name>...", ...)
+    ``airframe_from_params(airframe, airframes)``) and the windows' channels ``inputs``
+    (window.inputs). Raises ParamError("baselines.<name>...", ...)
     for an unknown name, an unknown setting key (naming it) or an invalid value.
     """
     if name not in BASELINES:
@@ -815,7 +825,7 @@ def make_baseline(name: str, settings: Mapping[str, Any] | None = None, *, forec
             from pipeline.sim.airframes import airframe_from_params
 
             airframe = airframe_from_params(airframe, airframes)
-        model = RateResidualBaseline.from_airframe(airframe, norm_mean, norm_std, **kwargs)
+        model = RateResidualBaseline.from_airframe(airframe, norm_mean, norm_std, inputs=inputs, **kwargs)
     else:
         model = BASELINES[name](**kwargs)
     model.check_params()

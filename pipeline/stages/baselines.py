@@ -89,7 +89,7 @@ def main() -> int:
         preds, report = run_baselines(
             entries(params), tr["X"], tr["y"], w, d["test_X"], [s[f"X_{i}"] for i in range(len(levels))],
             models_dir=MODELS, forecaster=forecaster, norm_mean=norm["mean"], norm_std=norm["std"],
-            airframe=airframe, airframes=block(params, "airframes"), seed=seed)
+            inputs=norm.get("inputs", "rates_and_setpoints"), airframe=airframe, airframes=block(params, "airframes"), seed=seed)
         save_npz(PREDICTIONS, **preds)
         write_json(REPORT, report)
     return 0

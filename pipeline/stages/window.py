@@ -1,4 +1,5 @@
-"""DVC stage ``window``: split by flight, cut windows of P+1 steps, normalise (train-fitted)."""
+"""DVC stage ``window``: split by flight, cut windows of P+1 steps, make the model's input channels
+(``window.inputs``) and normalise them (train-fitted)."""
 
 from __future__ import annotations
 
@@ -10,15 +11,16 @@ import pandas as pd
 from pipeline.errors import HexfdiError
 from pipeline.io import run_stage, save_npz, stage_timer, write_json
 from pipeline.params import block, check_keys, load_params
-from pipeline.windowing import Normalizer, make_windows, normalize_windows, split_flights
+from pipeline.windowing import Normalizer, check_inputs, make_windows, normalize_windows, split_flights
 
 TABLE, META = "data/interim/valid.parquet", "data/interim/valid_meta.parquet"
 WINDOWS, NORM, SPLITS = "data/processed/windows.npz", "data/processed/norm.json", "data/processed/splits.csv"
 
 
 def main() -> int:
-    p = check_keys(block(load_params(), "window"), ["P", "test_fraction", "seed"], "window")
+    p = check_keys(block(load_params(), "window"), ["P", "test_fraction", "seed", "inputs"], "window")
     P = int(p.get("P", 3))
+    inputs = check_inputs(str(p.get("inputs", "rates_and_setpoints")))
     with stage_timer("window"):
         table, meta = pd.read_parquet(TABLE), pd.read_parquet(META)
         splits = split_flights(meta, float(p.get("test_fraction", 0.3)), int(p.get("seed", 0)))
@@ -26,7 +28,7 @@ def main() -> int:
         raw = {s: make_windows(table, ids[s], P) for s in ids}
         if len(raw["train"]) == 0:
             raise HexfdiError("window: no training windows (too few labelled flights with P + 1 steps?)")
-        norm = Normalizer.fit(raw["train"].X)
+        norm = Normalizer.fit(raw["train"].X, inputs=inputs)
         arrays = {}
         for s, w in raw.items():
             arrays.update(normalize_windows(w, norm).to_npz_dict(s))
