@@ -87,6 +87,8 @@ simulate:
     gust_scale: [0.5, 1.3]
     control_latency_s: [0.0, 0.008]   # 0..2 rate-loop steps of motor command delay
     log_latency_s: [0.0, 0.008]       # logged rate up to 2 steps older than the logged setpoint
+    topic_rate_hz: [20.0, 60.0]       # rate and setpoint topics published at 20..60 Hz, held on the 50 Hz
+                                      # grid (real PX4 logs in data/real: 20-31 Hz attitude, 47-55 Hz rates)
 
 # Airframes (REFERENCE.md sections 3-4). A new planar layout: give `rotors: [{x, y, spin}, ...]`
 # in PX4 motor order (m, spin +1 = CW seen from above) instead of `layout` and `arm_m`.
@@ -240,6 +242,7 @@ generalize:
                          simulate.wind.turbulence_std_ms: 1.5}}
     soft_rate_gains: {scale: {simulate.control.rate_p: 0.6, simulate.control.rate_i: 0.6,
                               simulate.control.rate_d: 0.6}}
+    slow_topics:  {set: {simulate.domain.topic_rate_hz: [12.0, 16.0]}}
 
 # The robustness study (python -m pipeline.stages.study; not part of dvc repro): each variant
 # changes one choice; reports/study.md is the comparison that decided the defaults above.

@@ -232,7 +232,7 @@ DOMAIN = {"mass_scale": [0.85, 1.15], "inertia_scale": [0.8, 1.2], "k_thrust_sca
           "k_moment_scale": [0.9, 1.1], "motor_tau_scale": [0.8, 1.5], "rotor_spread": 0.05,
           "gyro_noise_scale": [0.5, 1.5], "gyro_bias_scale": [0.0001, 1.5], "gyro_cutoff_scale": [0.7, 1.3],
           "rate_gain_scale": [0.8, 1.2], "wind_scale": [0.5, 1.3], "gust_scale": [0.5, 1.3],
-          "control_latency_s": [0.0, 0.008], "log_latency_s": [0.0, 0.008]}
+          "control_latency_s": [0.0, 0.008], "log_latency_s": [0.0, 0.008], "topic_rate_hz": [20.0, 60.0]}
 
 
 def test_domain_draws_honour_their_ranges_and_spread_over_them():
@@ -242,7 +242,8 @@ def test_domain_draws_honour_their_ranges_and_spread_over_them():
     cfg = sim_config_from_params({"domain": DOMAIN})
     draws = [draw_domain(7, i, 6, cfg) for i in range(400)]
     for name in ("mass_scale", "k_thrust_scale", "k_moment_scale", "motor_tau_scale", "gyro_noise_scale",
-                 "gyro_bias_scale", "gyro_cutoff_scale", "rate_gain_scale", "wind_scale", "gust_scale"):
+                 "gyro_bias_scale", "gyro_cutoff_scale", "rate_gain_scale", "wind_scale", "gust_scale",
+                 "topic_rate_hz"):
         lo, hi = DOMAIN[name]
         v = np.array([getattr(d, name) for d in draws])
         assert v.min() >= lo and v.max() <= hi, name
@@ -256,6 +257,8 @@ def test_domain_draws_honour_their_ranges_and_spread_over_them():
     lat = np.array([d.control_latency_steps for d in draws])
     assert set(lat) == {0, 1, 2}                                              # 0..8 ms at 250 Hz
     assert set(d.log_latency_steps for d in draws) == {0, 1, 2}
+    phases = np.array([d.topic_phase for d in draws])
+    assert phases.min() >= 0.0 and phases.max() < 1.0 and np.corrcoef(phases.T)[0, 1] < 0.2
     # same seed, same draws; another seed, others
     assert draws[:5] == [draw_domain(7, i, 6, cfg) for i in range(5)]
     assert draws[0] != draw_domain(8, 0, 6, cfg)
@@ -278,8 +281,31 @@ def test_randomised_flights_are_reproducible_and_differ_from_the_nominal(quick_s
         assert x.manifest_row()["domain_mass_scale"] == x.spec.domain.mass_scale
 
 
+def test_slow_topics_are_held_on_the_log_grid(quick_sim):
+    """A topic published below the 50 Hz log rate repeats its samples on the grid, the share of fresh
+    rows is its rate / 50 Hz, and every held value is an earlier row's (nothing from the future)."""
+    from pipeline.sim.dataset import simulate_dataset
+    from pipeline.sim.simulator import topic_hold
+
+    x = np.arange(500, dtype=float)[:, None]
+    for rate, phase in ((31.25, 0.3), (20.0, 0.0), (49.0, 0.9)):
+        held = topic_hold(x, 50.0, rate, phase)[:, 0]
+        assert np.all(held <= x[:, 0]) and np.all(np.diff(held) >= 0)
+        assert abs(len(np.unique(held)) / 500 - rate / 50.0) < 0.01
+    assert topic_hold(x, 50.0, 60.0, 0.5) is x
+    sim = merged(quick_sim, {"domain": {"topic_rate_hz": [25.0, 25.0]}})
+    r = simulate_dataset(sim, None, flights=1, progress=False)[0]
+    nominal = simulate_dataset(quick_sim, None, flights=1, progress=False)[0]
+    for got in (r.rates_rad_s, r.rates_sp_rad_s):
+        fresh = np.mean(np.any(np.diff(got, axis=0) != 0, axis=1))
+        assert 0.45 < fresh < 0.55                      # 25 Hz on the 50 Hz grid: every other row new
+    assert r.manifest_row()["domain_topic_rate_hz"] == 25.0
+    assert np.isin(r.rates_rad_s, nominal.rates_rad_s).all()     # the same flight, only held
+
+
 @pytest.mark.parametrize("key, value", [("mass_scale", [1.2, 1.1]), ("mass_scale", [0.0, 1.0]),
                                         ("rotor_spread", 1.0), ("control_latency_s", [0.0, 0.5]),
+                                        ("topic_rate_hz", [0.5, 30.0]), ("topic_rate_hz", [40.0, 20.0]),
                                         ("nonsense", [1, 1])])
 def test_bad_domain_params_name_the_key(key, value):
     from pipeline.sim.config import sim_config_from_params

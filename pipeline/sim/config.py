@@ -110,6 +110,9 @@ class Domain:
     gust_scale: tuple = (1.0, 1.0)         # gust peak
     control_latency_s: tuple = (0.0, 0.0)  # motor command delay, whole rate-loop steps (4 ms at 250 Hz)
     log_latency_s: tuple = (0.0, 0.0)      # logged rate older than the logged setpoint, whole rate-loop steps
+    topic_rate_hz: tuple = (0.0, 0.0)      # rate of the logged rate and setpoint topics; below the log rate
+                                           # the 50 Hz table holds each sample (zero-order, as ingest does);
+                                           # [0, 0] or a draw >= the log rate: every log step is fresh
 
     SCALES = ("mass_scale", "inertia_scale", "k_thrust_scale", "k_moment_scale", "motor_tau_scale",
               "gyro_noise_scale", "gyro_bias_scale", "gyro_cutoff_scale", "rate_gain_scale", "wind_scale",
@@ -225,3 +228,7 @@ def _check(cfg: SimConfig, path: str) -> None:
         lo, hi = getattr(d, name)
         if not 0.0 <= lo <= hi <= 0.1:
             raise ParamError(f"{path}.domain.{name}", f"must be [low, high] within [0, 0.1] s, got {[lo, hi]}")
+    lo, hi = d.topic_rate_hz
+    if not ((lo, hi) == (0.0, 0.0) or 1.0 <= lo <= hi):
+        raise ParamError(f"{path}.domain.topic_rate_hz", f"must be [low, high] Hz with 1 <= low <= high, or [0, 0] "
+                                                         f"(off), got {[lo, hi]}")

@@ -69,6 +69,8 @@ class DomainDraw:
     gust_scale: float = 1.0
     control_latency_steps: int = 0
     log_latency_steps: int = 0
+    topic_rate_hz: float = 0.0          # 0: every log step fresh; else the topics' rate (Hz) ...
+    topic_phase: tuple = (0.0, 0.0)     # ... and where in its period each topic (rate, setpoint) starts, [0, 1)
 
     def as_dict(self) -> dict:
         """Flat JSON-ready values for the manifest (``domain_<name>``)."""
@@ -96,7 +98,15 @@ def draw_domain(seed: int, index: int, n_motors: int, cfg: SimConfig) -> DomainD
         gyro_noise_scale=u(d.gyro_noise_scale), gyro_bias_scale=u(d.gyro_bias_scale),
         gyro_cutoff_scale=u(d.gyro_cutoff_scale), rate_gain_scale=u(d.rate_gain_scale),
         wind_scale=u(d.wind_scale), gust_scale=u(d.gust_scale),
-        control_latency_steps=steps(d.control_latency_s), log_latency_steps=steps(d.log_latency_s))
+        control_latency_steps=steps(d.control_latency_s), log_latency_steps=steps(d.log_latency_s),
+        **_topic_rate(rng, d.topic_rate_hz))
+
+
+def _topic_rate(rng: np.random.Generator, lohi) -> dict:
+    """The topics' rate and phases (drawn last, so switching it on leaves the other draws alone)."""
+    if tuple(lohi) == (0.0, 0.0):
+        return {}
+    return {"topic_rate_hz": _u(rng, lohi), "topic_phase": (float(rng.random()), float(rng.random()))}
 
 
 @dataclass

@@ -220,12 +220,32 @@ def _simulate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
         n = max(n, 1)
         tt = t_log[:n]
         label = np.where((s.fault_motor > 0) & (tt >= s.onset_s - 1e-9), s.fault_motor, 0).astype(np.int8)
+        rate, rate_sp = L["rate"][:n, b], L["rate_sp"][:n, b]
+        if s.domain.topic_rate_hz:
+            rate = topic_hold(rate, tm.log_hz, s.domain.topic_rate_hz, s.domain.topic_phase[0])
+            rate_sp = topic_hold(rate_sp, tm.log_hz, s.domain.topic_rate_hz, s.domain.topic_phase[1])
         results.append(FlightResult(
             spec=s, airframe=af.name, n_motors=N, t_s=tt,
-            rates_rad_s=L["rate"][:n, b].astype(np.float32), rates_sp_rad_s=L["rate_sp"][:n, b].astype(np.float32),
+            rates_rad_s=rate.astype(np.float32), rates_sp_rad_s=rate_sp.astype(np.float32),
             label=label, pos_m=L["pos"][:n, b], vel_ms=L["vel"][:n, b], euler_rad=L["euler"][:n, b],
             rotor_w_rad_s=L["w"][:n, b], u=L["u"][:n, b], pos_sp_m=L["pos_sp"][:n, b], on_ground=L_ground[:n, b],
             end_reason="impact" if np.isfinite(impact_t[b]) and impact_t[b] <= s.end_s else "post_fault_elapsed",
             end_s=float(tt[-1]), liftoff_s=float(liftoff_t[b]),
         ))
     return results
+
+
+def topic_hold(x: np.ndarray, log_hz: float, rate_hz: float, phase: float) -> np.ndarray:
+    """x (T, k) on the log grid (t_i = i / log_hz), as a topic published at ``rate_hz`` below the log
+    rate and put back on the grid by zero-order hold (what ingest does with a PX4 log whose rate
+    topics come at 20-30 Hz): row i holds the latest sample published at or before t_i. The sample
+    published at s_j = (phase + j) / rate_hz carries x at the last grid step at or before s_j;
+    ``phase`` in [0, 1) of a period. Rows before the first sample keep their own value. A copy; x
+    itself when ``rate_hz`` is not below ``log_hz``."""
+    if not 0.0 < rate_hz < log_hz:
+        return x
+    T = len(x)
+    i = np.arange(T)
+    j = np.maximum(np.floor(i / log_hz * rate_hz - phase + 1e-9), 0.0)     # latest sample with s_j <= t_i
+    src = np.floor((phase + j) / rate_hz * log_hz + 1e-9).astype(np.int64)
+    return x[np.minimum(src, i)]
