@@ -232,7 +232,8 @@ DOMAIN = {"mass_scale": [0.85, 1.15], "inertia_scale": [0.8, 1.2], "k_thrust_sca
           "k_moment_scale": [0.9, 1.1], "motor_tau_scale": [0.8, 1.5], "rotor_spread": 0.05,
           "gyro_noise_scale": [0.5, 1.5], "gyro_bias_scale": [0.0001, 1.5], "gyro_cutoff_scale": [0.7, 1.3],
           "rate_gain_scale": [0.8, 1.2], "wind_scale": [0.5, 1.3], "gust_scale": [0.5, 1.3],
-          "control_latency_s": [0.0, 0.008], "log_latency_s": [0.0, 0.008], "topic_rate_hz": [20.0, 60.0]}
+          "control_latency_s": [0.0, 0.008], "log_latency_s": [0.0, 0.008], "topic_rate_hz": [20.0, 60.0],
+          "log_noise_rad_s": [0.0, 0.6]}
 
 
 def test_domain_draws_honour_their_ranges_and_spread_over_them():
@@ -243,7 +244,7 @@ def test_domain_draws_honour_their_ranges_and_spread_over_them():
     draws = [draw_domain(7, i, 6, cfg) for i in range(400)]
     for name in ("mass_scale", "k_thrust_scale", "k_moment_scale", "motor_tau_scale", "gyro_noise_scale",
                  "gyro_bias_scale", "gyro_cutoff_scale", "rate_gain_scale", "wind_scale", "gust_scale",
-                 "topic_rate_hz"):
+                 "topic_rate_hz", "log_noise_rad_s"):
         lo, hi = DOMAIN[name]
         v = np.array([getattr(d, name) for d in draws])
         assert v.min() >= lo and v.max() <= hi, name
@@ -303,9 +304,26 @@ def test_slow_topics_are_held_on_the_log_grid(quick_sim):
     assert np.isin(r.rates_rad_s, nominal.rates_rad_s).all()     # the same flight, only held
 
 
+def test_logged_rate_noise_is_white_with_the_drawn_std_and_spares_the_setpoints(quick_sim):
+    from pipeline.sim.dataset import simulate_dataset
+
+    nominal = simulate_dataset(quick_sim, None, flights=1, progress=False)[0]
+    noisy = simulate_dataset(merged(quick_sim, {"domain": {"log_noise_rad_s": [0.3, 0.3]}}), None, flights=1,
+                             progress=False)[0]
+    added = noisy.rates_rad_s.astype(np.float64) - nominal.rates_rad_s
+    assert abs(added.std() - 0.3) < 0.02 and abs(added.mean()) < 0.03
+    assert abs(np.corrcoef(added[1:, 0], added[:-1, 0])[0, 1]) < 0.1              # white
+    np.testing.assert_array_equal(noisy.rates_sp_rad_s, nominal.rates_sp_rad_s)   # the setpoint topic is clean
+    assert noisy.manifest_row()["domain_log_noise_rad_s"] == 0.3
+    again = simulate_dataset(merged(quick_sim, {"domain": {"log_noise_rad_s": [0.3, 0.3]}}), None, flights=1,
+                             progress=False)[0]
+    np.testing.assert_array_equal(again.rates_rad_s, noisy.rates_rad_s)
+
+
 @pytest.mark.parametrize("key, value", [("mass_scale", [1.2, 1.1]), ("mass_scale", [0.0, 1.0]),
                                         ("rotor_spread", 1.0), ("control_latency_s", [0.0, 0.5]),
                                         ("topic_rate_hz", [0.5, 30.0]), ("topic_rate_hz", [40.0, 20.0]),
+                                        ("log_noise_rad_s", [-0.1, 0.2]),
                                         ("nonsense", [1, 1])])
 def test_bad_domain_params_name_the_key(key, value):
     from pipeline.sim.config import sim_config_from_params

@@ -113,6 +113,8 @@ class Domain:
     topic_rate_hz: tuple = (0.0, 0.0)      # rate of the logged rate and setpoint topics; below the log rate
                                            # the 50 Hz table holds each sample (zero-order, as ingest does);
                                            # [0, 0] or a draw >= the log rate: every log step is fresh
+    log_noise_rad_s: tuple = (0.0, 0.0)    # white noise (std, rad/s) on the logged rates, per flight: vibration
+                                           # that the rate filter lets through into the estimator's topic
 
     SCALES = ("mass_scale", "inertia_scale", "k_thrust_scale", "k_moment_scale", "motor_tau_scale",
               "gyro_noise_scale", "gyro_bias_scale", "gyro_cutoff_scale", "rate_gain_scale", "wind_scale",
@@ -228,6 +230,9 @@ def _check(cfg: SimConfig, path: str) -> None:
         lo, hi = getattr(d, name)
         if not 0.0 <= lo <= hi <= 0.1:
             raise ParamError(f"{path}.domain.{name}", f"must be [low, high] within [0, 0.1] s, got {[lo, hi]}")
+    lo, hi = d.log_noise_rad_s
+    if not 0.0 <= lo <= hi <= 5.0:
+        raise ParamError(f"{path}.domain.log_noise_rad_s", f"must be [low, high] within [0, 5] rad/s, got {[lo, hi]}")
     lo, hi = d.topic_rate_hz
     if not ((lo, hi) == (0.0, 0.0) or 1.0 <= lo <= hi):
         raise ParamError(f"{path}.domain.topic_rate_hz", f"must be [low, high] Hz with 1 <= low <= high, or [0, 0] "

@@ -71,6 +71,7 @@ class DomainDraw:
     log_latency_steps: int = 0
     topic_rate_hz: float = 0.0          # 0: every log step fresh; else the topics' rate (Hz) ...
     topic_phase: tuple = (0.0, 0.0)     # ... and where in its period each topic (rate, setpoint) starts, [0, 1)
+    log_noise_rad_s: float = 0.0        # white noise std on the logged rates (rad/s)
 
     def as_dict(self) -> dict:
         """Flat JSON-ready values for the manifest (``domain_<name>``)."""
@@ -99,7 +100,8 @@ def draw_domain(seed: int, index: int, n_motors: int, cfg: SimConfig) -> DomainD
         gyro_cutoff_scale=u(d.gyro_cutoff_scale), rate_gain_scale=u(d.rate_gain_scale),
         wind_scale=u(d.wind_scale), gust_scale=u(d.gust_scale),
         control_latency_steps=steps(d.control_latency_s), log_latency_steps=steps(d.log_latency_s),
-        **_topic_rate(rng, d.topic_rate_hz))
+        **_topic_rate(rng, d.topic_rate_hz),
+        **({"log_noise_rad_s": _u(rng, d.log_noise_rad_s)} if tuple(d.log_noise_rad_s) != (0.0, 0.0) else {}))
 
 
 def _topic_rate(rng: np.random.Generator, lohi) -> dict:
@@ -127,7 +129,7 @@ class Tracks:
 
 
 def flight_rng(seed: int, index: int, stream: int) -> np.random.Generator:
-    """The generator of one flight's stream (0: scenario draw, 1: tracks)."""
+    """The generator of one flight's stream (0: scenario draw, 1: tracks, 2: domain draw, 3: logged-rate noise)."""
     return np.random.default_rng([int(seed), int(index), int(stream)])
 
 

@@ -23,7 +23,7 @@ from pipeline.sim.airframes import Airframe
 from pipeline.sim.config import SimConfig
 from pipeline.sim.control import Px4LikeController
 from pipeline.sim.dynamics import Physics
-from pipeline.sim.scenario import FlightSpec, make_tracks
+from pipeline.sim.scenario import FlightSpec, flight_rng, make_tracks
 
 RATE_COLUMNS = ("roll_rate", "pitch_rate", "yaw_rate")
 SP_COLUMNS = ("roll_rate_sp", "pitch_rate_sp", "yaw_rate_sp")
@@ -221,6 +221,8 @@ def _simulate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
         tt = t_log[:n]
         label = np.where((s.fault_motor > 0) & (tt >= s.onset_s - 1e-9), s.fault_motor, 0).astype(np.int8)
         rate, rate_sp = L["rate"][:n, b], L["rate_sp"][:n, b]
+        if s.domain.log_noise_rad_s:
+            rate = rate + flight_rng(s.seed, s.index, 3).normal(0.0, s.domain.log_noise_rad_s, rate.shape)
         if s.domain.topic_rate_hz:
             rate = topic_hold(rate, tm.log_hz, s.domain.topic_rate_hz, s.domain.topic_phase[0])
             rate_sp = topic_hold(rate_sp, tm.log_hz, s.domain.topic_rate_hz, s.domain.topic_phase[1])
