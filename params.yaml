@@ -152,8 +152,8 @@ window:
   test_fraction: 0.3              # 70/30 split by flight, stratified by fault motor
   seed: 2024
   inputs: rate_errors             # the model's channels: rates_and_setpoints (thesis) or rate_errors (rates
-                                  # and rate - setpoint): partial-loss windows 0.77 -> 0.86 right, stops equal
-                                  # (session 3); reports/study.md compares them on the default data
+                                  # and rate - setpoint). reports/study.md: per-window ood 0.922 vs 0.929 for
+                                  # raw, but ood right-motor flights 0.98 vs 0.95 and false alarms 9.6 vs 24/h
 
 augment:
   seed: 2024
@@ -219,8 +219,8 @@ alarm:
   rule: consecutive
   k: 5                            # the study (reports/study.md): k 5 vs 3 cut ood false alarms 34 -> 6 per hour
                                   # and raised right-motor flights 0.96 -> 0.99, for 2 more steps (40 ms) of delay
-  min_probability: 0.7            # session 3, default data with logged-rate noise: 0.0 left one false alarm on the
-                                  # 28 test flights, 0.7 none, for 0.7 steps more delay; study variant alarm_p0
+  min_probability: 0.7            # reports/study.md: 0.0 (alarm_p0) gave ood false alarms 67/h and right-motor
+                                  # flights 0.86; 0.7 gives 9.6/h and 0.98, for 0.7 steps more delay
 
 export:
   parity_windows: 5000            # test windows the exported file is checked on against torch + sklearn

@@ -291,6 +291,8 @@ def test_rate_error_inputs_in_batch_stream_and_scan(tmp_path):
     write_npz(path, arrays)
     rt = Detector.load(path)
     assert rt.input_transform == "rate_errors" and rt.summary()["input_transform"] == "rate_errors"
+    from pipeline.windowing import INPUTS
+    assert runtime.INPUT_TRANSFORMS == INPUTS          # the runtime's copy (it imports numpy only)
     tracking, failing = [1.0, 0.0, 0.0, 1.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0, 0.0, 0.0]
     w = np.array([[tracking] * (P + 1), [tracking] * P + [failing]])
     assert rt.predict(w).tolist() == [0, 2]
