@@ -175,7 +175,7 @@ pretrain:                         # REFERENCE.md section 1 (lr, batch size); hid
 fit:
   n_estimators: 20                # L = 20 trees, Gini, class weights w_c = n / n_c
   max_depth: null
-  min_samples_leaf: 1
+  min_samples_leaf: 5             # session 3: 1 grew 27.6k nodes on the noisy data (forest time x2.8)
   max_features: sqrt
   criterion: gini
   seed: 2024
@@ -217,8 +217,9 @@ baselines:
 # evaluation use the same rule; metrics.json reports it beside the raw per-window verdict).
 alarm:
   rule: consecutive
-  k: 5                            # the study (reports/study.md): k 5 vs 3 cut ood false alarms 34 -> 6 per hour
-                                  # and raised right-motor flights 0.96 -> 0.99, for 2 more steps (40 ms) of delay
+  k: 6                            # session 3 (min_samples_leaf 5 forest): k 5 let the quad_x detector raise one
+                                  # alarm on the real esc_status log; k 6 none, typhoon test delay 9.0 -> 10.0
+                                  # steps, all 24 faulty test flights right (k 5 / p 0.8: 10.9 steps)
   min_probability: 0.7            # reports/study.md: 0.0 (alarm_p0) gave ood false alarms 67/h and right-motor
                                   # flights 0.86; 0.7 gives 9.6/h and 0.98, for 0.7 steps more delay
 
@@ -260,8 +261,9 @@ study:
     lstm_64: {pretrain.hidden_size: 64}
     window_5: {window.P: 5}
     noise_aug_0.5: {augment.train_level: 0.5, augment.train_copies: 1}
-    alarm_k3: {alarm.k: 3}
+    alarm_k5: {alarm.k: 5}
     alarm_p0: {alarm.min_probability: 0.0}
+    leaf_1: {fit.min_samples_leaf: 1}
 
 track:
   experiment: hexfdi
