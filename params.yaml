@@ -152,8 +152,11 @@ window:
   test_fraction: 0.3              # 70/30 split by flight, stratified by fault motor
   seed: 2024
   inputs: rate_errors             # the model's channels: rates_and_setpoints (thesis) or rate_errors (rates
-                                  # and rate - setpoint). reports/study.md: per-window ood 0.922 vs 0.929 for
-                                  # raw, but ood right-motor flights 0.98 vs 0.95 and false alarms 9.6 vs 24/h
+                                  # and rate - setpoint). Chosen on session 3's data runs (partial-loss windows
+                                  # 0.77 -> 0.86 right); the final reports/study.md has raw inputs ahead per
+                                  # window (in-dist 0.971 vs 0.962, ood 0.928 vs 0.918), equal on right-motor
+                                  # flights (0.98), one ood false alarm more (14.4 vs 9.6/h): to re-decide, with
+                                  # the quad_x real-log check (only rate_errors was run on it with log noise)
 
 augment:
   seed: 2024
@@ -220,8 +223,8 @@ alarm:
   k: 6                            # session 3 (min_samples_leaf 5 forest): k 5 let the quad_x detector raise one
                                   # alarm on the real esc_status log; k 6 none, typhoon test delay 9.0 -> 10.0
                                   # steps, all 24 faulty test flights right (k 5 / p 0.8: 10.9 steps)
-  min_probability: 0.7            # reports/study.md: 0.0 (alarm_p0) gave ood false alarms 67/h and right-motor
-                                  # flights 0.86; 0.7 gives 9.6/h and 0.98, for 0.7 steps more delay
+  min_probability: 0.7            # reports/study.md: 0.0 (alarm_p0) gives ood false alarms 96/h and right-motor
+                                  # flights 0.81; 0.7 gives 9.6/h and 0.98, for 1 step more delay
 
 export:
   parity_windows: 5000            # test windows the exported file is checked on against torch + sklearn
