@@ -547,10 +547,8 @@ class Detector:
         wih = a["lstm_weight_ih"].astype(np.float32)[perm] * scale
         whh = a["lstm_weight_hh"].astype(np.float32)[perm] * scale
         bias = (a["lstm_bias_ih"].astype(np.float32) + a["lstm_bias_hh"].astype(np.float32))[perm] * scale[:, 0]
-        self._Wih = np.ascontiguousarray(wih)          # (4H, d)   for one sample: W x
-        self._WihT = np.ascontiguousarray(wih.T)       # (d, 4H)   for batches: X W^T
-        self._WhhT = np.ascontiguousarray(whh.T)       # (H, 4H)
-        self._Whh = np.ascontiguousarray(whh)          # (4H, H)   for batches, windows as columns
+        self._Wih = np.ascontiguousarray(wih)          # (4H, d)   input projection, samples as columns
+        self._Whh = np.ascontiguousarray(whh)          # (4H, H)   recurrence, windows as columns
         self._bias = np.ascontiguousarray(bias)        # (4H,)
 
         # ---- forest for batches: each tree renumbered breadth-first so that the children of a node

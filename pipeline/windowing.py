@@ -142,11 +142,9 @@ def to_inputs(X: np.ndarray, inputs: str) -> np.ndarray:
 
 
 def from_inputs(X: np.ndarray, inputs: str) -> np.ndarray:
-    """Raw signals (..., 6) rad/s, float64, from the model's channels (the inverse of :func:`to_inputs`)."""
-    out = np.array(X, dtype=np.float64)
-    if check_inputs(inputs) == "rate_errors":
-        out[..., 3:] = out[..., :3] - out[..., 3:]
-    return out
+    """Raw signals (..., 6) rad/s, float64, from the model's channels: the inverse of
+    :func:`to_inputs`, which is its own inverse (r - (r - sp) = sp)."""
+    return to_inputs(X, inputs)
 
 
 @dataclass
