@@ -51,6 +51,7 @@ stages:
       - data/interim/valid.parquet
       - data/interim/valid_meta.parquet
       - pipeline/windowing.py
+      - pipeline/runtime.py
       - pipeline/stages/window.py
     params:
       - window
@@ -73,6 +74,7 @@ stages:
     cmd: python -m pipeline.stages.augment
     deps:
       - data/processed/windows.npz
+      - data/processed/norm.json
       - pipeline/augment.py
       - pipeline/stages/augment.py
     params:

@@ -157,6 +157,10 @@ window:
                                   # window (in-dist 0.971 vs 0.962, ood 0.928 vs 0.918), equal on right-motor
                                   # flights (0.98), one ood false alarm more (14.4 vs 9.6/h): to re-decide, with
                                   # the quad_x real-log check (only rate_errors was run on it with log noise)
+  context:                        # the flight context beside [h | X_T] (beyond the thesis): causal averages over
+    error_tau_s: [0.1, 0.5, 2.0]  # the flight of rate - setpoint (rad/s), one per time constant (s), and the
+    noise_tau_s: [1.0]            # rates' noise level; [] and []: the thesis's features. Session 4, offline on
+                                  # session 3's detector: fresh 84-flight in-dist set 0.923 -> 0.974 (reports/study.md)
 
 augment:
   seed: 2024
@@ -259,6 +263,9 @@ generalize:
 study:
   variants:
     default: {}
+    no_context: {window.context: {error_tau_s: [], noise_tau_s: []}}
+    context_errors_only: {window.context: {error_tau_s: [0.1, 0.5, 2.0], noise_tau_s: []}}
+    context_1s: {window.context: {error_tau_s: [1.0], noise_tau_s: []}}
     inputs_raw: {window.inputs: rates_and_setpoints}
     lstm_16: {pretrain.hidden_size: 16}
     lstm_64: {pretrain.hidden_size: 64}

@@ -76,21 +76,25 @@ def _hour_log_flights(path: Path) -> None:
     _write_hour(path, np.vstack(parts).astype(np.float64))
 
 
-def bench_detector(npz: Path, windows: np.ndarray, reference=None, label: str = "") -> dict:
+def bench_detector(npz: Path, windows: np.ndarray, reference=None, label: str = "",
+                   context: np.ndarray | None = None) -> dict:
+    """Latencies and one-hour scoring times of one detector file; ``reference(w, c)`` the torch +
+    sklearn path; ``context``: the windows' flight context (for a detector that reads one)."""
     from pipeline.runtime import Detector
     from pipeline.scoring import score_paths
 
     det = Detector.load(npz)
+    context = context if det.n_context else None
     out = {"detector": label or str(npz), "hidden_size": det.hidden_size, "trees": det.n_trees,
            "tree_nodes": det.n_tree_nodes, "file_mb": round(npz.stat().st_size / 2**20, 3),
            "flops_per_window": det.flops_per_window()}
     st = latency_stats(stream_latency(det, windows))
     out["runtime_streaming_p50_us"] = round(st["p50_ms"] * 1e3, 1)
     out["runtime_streaming_p99_us"] = round(st["p99_ms"] * 1e3, 1)
-    b1 = latency_stats(time_per_window(det.predict_proba, windows))
+    b1 = latency_stats(time_per_window(lambda w, c=None: det.predict_proba(w, context=c), windows, context=context))
     out["runtime_batch_of_one_p50_us"] = round(b1["p50_ms"] * 1e3, 1)
     if reference is not None:
-        ref = latency_stats(time_per_window(reference, windows))
+        ref = latency_stats(time_per_window(reference, windows, context=context))
         out["reference_p50_us"] = round(ref["p50_ms"] * 1e3, 1)
         out["speedup_p50_streaming"] = round(ref["p50_ms"] / st["p50_ms"], 1)
     with tempfile.TemporaryDirectory() as tmp:
@@ -158,14 +162,16 @@ def main() -> None:
     torch.set_num_threads(1)
     s = np.load("models/profile_windows.npz")
     windows = s["windows"][:1000]
+    context = s["context"][:1000] if "context" in s.files else None
     norm = Normalizer.from_dict(read_json("data/processed/norm.json"))
     ref = LstmForestDetector.load("models/detector", LstmForecaster.load("models/forecaster"))
     ref.forest_.n_jobs = 1
     H = read_json("models/forecaster/forecaster.json")["params"]["hidden_size"]
-    rows = [bench_detector(npz, windows, lambda w: ref.predict_proba(norm.transform(w)), f"pipeline (H={H})")]
+    rows = [bench_detector(npz, windows, lambda w, c=None: ref.predict_proba(norm.transform(w), c),
+                           f"pipeline (H={H})", context=context)]
     for H, path, det in small_detectors():
         det.forest_.n_jobs = 1
-        rows.append(bench_detector(path, windows, lambda w, det=det: det.predict_proba(norm.transform(w)),
+        rows.append(bench_detector(path, windows, lambda w, c=None, det=det: det.predict_proba(norm.transform(w)),
                                    f"bench-trained H={H}"))
     for r in rows:
         name = r.pop("detector")

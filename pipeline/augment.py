@@ -51,3 +51,38 @@ def noise_levels(start: float, stop: float, step: float) -> list[float]:
         raise ParamError("augment.sweep", f"needs step > 0 and stop >= start, got {start}, {stop}, {step}")
     n = int(round((stop - start) / step)) + 1
     return [round(start + i * step, 6) for i in range(n)]
+
+
+def flight_rows(w) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The rows behind stride-1 windows, one flight at a time: [(window indices (m,), rows
+    (m + P, d) or (m + P + 1, d) when the last window has a next step)]. Windows of a flight are
+    consecutive (as :func:`pipeline.windowing.make_windows` cuts them): window i is rows i..i+P."""
+    out = []
+    flight, step = np.asarray(w.flight), np.asarray(w.step)
+    starts = np.flatnonzero(np.r_[True, (flight[1:] != flight[:-1]) | (np.diff(step) != 1)])
+    for a, b in zip(starts, np.r_[starts[1:], len(flight)]):
+        rows = np.concatenate([w.X[a], w.X[a + 1:b, -1]], axis=0)
+        if w.has_next[b - 1]:
+            rows = np.concatenate([rows, w.X_next[b - 1][None]], axis=0)
+        out.append((np.arange(a, b), rows))
+    return out
+
+
+def noisy_windows(w, level: float, sigma: np.ndarray, rng: np.random.Generator, norm=None, context=None):
+    """A copy of the (normalised) windows ``w`` with noise N(0, level * sigma) added to the rows
+    of each flight, so overlapping windows share a row's noise, as on a real sensor; X_next is
+    the next noisy row. With a ``context`` (:class:`pipeline.windowing.Context`) the windows'
+    C is recomputed from the noisy rows in rad/s (``norm``: the normaliser that made ``w``)."""
+    from pipeline.windowing import Windows
+
+    L = w.X.shape[1]
+    X, Xn, C = np.empty_like(w.X), np.zeros_like(w.X_next), np.array(w.C, np.float32, copy=True)
+    for idx, rows in flight_rows(w):
+        noisy = add_noise(rows, level, sigma, rng)
+        m = len(idx)
+        X[idx] = noisy[np.arange(m)[:, None] + np.arange(L)[None, :]]
+        nxt = noisy[L:L + m]
+        Xn[idx[:len(nxt)]] = nxt
+        if context is not None and context.n_features and level > 0:
+            C[idx] = context.features(norm.inverse(noisy[:m + L - 1]))[L - 1:]
+    return Windows(X, w.y, w.flight, w.t, w.step, Xn, w.has_next, C)

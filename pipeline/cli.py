@@ -129,12 +129,14 @@ def _cmd_profile(args: argparse.Namespace) -> int:
     if sample.exists():
         s = np.load(sample, allow_pickle=False)
         windows, labels = s["windows"][: args.windows], s["labels"][: args.windows]
+        context = s["context"][: args.windows] if "context" in s.files else None
         source = str(sample)
     else:  # no recorded windows: Gaussian samples with the training statistics
         rng = np.random.default_rng(0)
         sig = rng.standard_normal((args.windows + det.P, det.n_inputs)) * det._std + det._mean
         windows, labels, source = np.ascontiguousarray(sliding_windows(sig, det.P)), None, "synthetic"
-    report = profile(det, np.asarray(windows, dtype=np.float32), labels)
+        context = det.context(sig)[det.P:] if det.n_context else None
+    report = profile(det, np.asarray(windows, dtype=np.float32), labels, context=context)
     report["window_source"] = source
     text = json.dumps(report, indent=2, sort_keys=True, default=float) + "\n"
     if args.out:

@@ -10,13 +10,15 @@ from pipeline.metrics import alarm_rule_metrics, balanced_accuracy, classificati
 from pipeline.windowing import Windows
 
 
-def evaluate(model, test: Windows, n_classes: int, alarm: dict | None = None) -> tuple[dict, np.ndarray]:
+def evaluate(model, test: Windows, n_classes: int, alarm: dict | None = None,
+             with_context: bool = False) -> tuple[dict, np.ndarray]:
     """Metrics of ``model`` on the labelled test windows, and its predictions (n,).
 
     With ``alarm`` ({"k", "min_probability"}), also the latched alarm rule's delay and false
-    alarms (key ``alarm_rule``), beside the raw per-window verdict's."""
+    alarms (key ``alarm_rule``), beside the raw per-window verdict's. ``with_context``: the
+    model reads the windows' flight context too (``predict_proba(X, C)``, the detector)."""
     t0 = time.perf_counter()
-    proba = np.asarray(model.predict_proba(test.X))
+    proba = np.asarray(model.predict_proba(test.X, test.C) if with_context else model.predict_proba(test.X))
     seconds = time.perf_counter() - t0
     k = np.argmax(proba, axis=1)
     pred = np.asarray(model.classes_)[k].astype(int)
@@ -31,10 +33,12 @@ def evaluate(model, test: Windows, n_classes: int, alarm: dict | None = None) ->
     return m, pred
 
 
-def noise_sweep(model, levels, noisy_X: list[np.ndarray], y: np.ndarray, n_classes: int) -> list[dict]:
-    """Balanced accuracy at each noise level; noisy_X[i] are the test windows at levels[i]."""
+def noise_sweep(model, levels, noisy_X: list[np.ndarray], y: np.ndarray, n_classes: int,
+                noisy_C: list[np.ndarray] | None = None) -> list[dict]:
+    """Balanced accuracy at each noise level; noisy_X[i] are the test windows at levels[i] (and
+    noisy_C[i] their flight context, for a model that reads one)."""
     out = []
-    for lv, X in zip(levels, noisy_X):
-        pred = np.asarray(model.predict(X)).astype(int)
+    for i, (lv, X) in enumerate(zip(levels, noisy_X)):
+        pred = np.asarray(model.predict(X) if noisy_C is None else model.predict(X, noisy_C[i])).astype(int)
         out.append({"level": float(lv), "balanced_accuracy": balanced_accuracy(confusion_matrix(y, pred, n_classes))})
     return out

@@ -26,7 +26,7 @@ from pipeline import __version__
 from pipeline.models.hybrid import LstmForestDetector
 from pipeline.runtime import DEFAULT_ALARM, FORMAT, FORMAT_VERSION, Detector, _check_alarm
 from pipeline.sources.table import SIGNALS
-from pipeline.windowing import Normalizer
+from pipeline.windowing import Context, Normalizer
 
 _ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)
 
@@ -86,8 +86,9 @@ def forest_arrays(forest) -> dict[str, np.ndarray]:
 
 
 def detector_arrays(detector: LstmForestDetector, normalizer: Normalizer, P: int, airframe: str, n_motors: int,
-                    alarm: dict | None = None) -> dict[str, np.ndarray]:
-    """Every entry of ``detector.npz`` as a plain array (no object arrays)."""
+                    alarm: dict | None = None, context: Context | None = None) -> dict[str, np.ndarray]:
+    """Every entry of ``detector.npz`` as a plain array (no object arrays); ``context``: the
+    flight context the forest was fitted with (None: none)."""
     if detector.forest_ is None:
         raise ValueError("the detector is not fitted")
     net = detector.forecaster._check()
@@ -97,8 +98,10 @@ def detector_arrays(detector: LstmForestDetector, normalizer: Normalizer, P: int
     sd = {k: v.detach().cpu().numpy() for k, v in lstm.state_dict().items()}
     H, d = lstm.hidden_size, lstm.input_size
     forest = detector.forest_
-    if forest.n_features_in_ != H + d:
-        raise ValueError(f"the forest takes {forest.n_features_in_} features, the LSTM gives H + d = {H + d}")
+    ctx = context or Context()
+    if forest.n_features_in_ != H + d + ctx.n_features:
+        raise ValueError(f"the forest takes {forest.n_features_in_} features, the LSTM and the context give "
+                         f"H + d + c = {H} + {d} + {ctx.n_features}")
     mean = np.asarray(normalizer.mean, np.float64)
     std = np.asarray(normalizer.std, np.float64)
     if mean.shape != (d,) or std.shape != (d,):
@@ -121,6 +124,8 @@ def detector_arrays(detector: LstmForestDetector, normalizer: Normalizer, P: int
         "input_transform": np.array(str(getattr(normalizer, "inputs", "rates_and_setpoints"))),
         "norm_mean": mean,
         "norm_std": std,
+        **({"context_error_tau_s": np.asarray(ctx.error_tau_s, np.float64),
+            "context_noise_tau_s": np.asarray(ctx.noise_tau_s, np.float64)} if ctx.n_features else {}),
         "lstm_weight_ih": np.ascontiguousarray(sd["weight_ih_l0"], np.float32),
         "lstm_weight_hh": np.ascontiguousarray(sd["weight_hh_l0"], np.float32),
         "lstm_bias_ih": np.ascontiguousarray(sd["bias_ih_l0"], np.float32),
@@ -161,19 +166,21 @@ def write_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray], compress: 
 
 def export_detector(detector: LstmForestDetector, normalizer: Normalizer, P: int, airframe: str, n_motors: int,
                     path: str | os.PathLike, alarm: dict | None = None, check_windows: np.ndarray | None = None,
-                    compress: bool = True) -> dict:
+                    compress: bool = True, context: Context | None = None,
+                    check_context: np.ndarray | None = None) -> dict:
     """Write ``detector.npz`` and return a summary.
 
     detector: the fitted LSTM + forest; normalizer: the training normaliser (rad/s); P: windows
     are P + 1 steps; airframe, n_motors: the vehicle; alarm: the streaming alarm rule
     (``{"rule": "consecutive", "k": 3, "min_probability": 0.0}`` by default; given keys override).
     check_windows: optional NORMALISED windows (n, P + 1, 6); the written file is then loaded with
-    the runtime and compared with ``detector.predict_proba`` on them (summary keys ``parity_*``).
+    the runtime and compared with ``detector.predict_proba`` on them (summary keys ``parity_*``);
+    with a ``context`` (the one the forest was fitted with), ``check_context`` is theirs (n, c).
 
     Summary: path, bytes (file size), nbytes (uncompressed), n_parameters (LSTM + forest, as
     :attr:`pipeline.runtime.Detector.n_parameters` counts them), n_lstm_parameters, n_trees,
     n_tree_nodes, n_leaves, max_depth, hidden_size, flops_per_window, format_version."""
-    arrays = detector_arrays(detector, normalizer, P, airframe, n_motors, alarm)
+    arrays = detector_arrays(detector, normalizer, P, airframe, n_motors, alarm, context)
     H = arrays["lstm_weight_hh"].shape[1]
     d = arrays["lstm_weight_ih"].shape[1]
     if detector.forecaster.hidden_size != H:
@@ -187,8 +194,9 @@ def export_detector(detector: LstmForestDetector, normalizer: Normalizer, P: int
            "n_inputs": d, "flops_per_window": det.flops_per_window(), "format_version": FORMAT_VERSION,
            "compressed": bool(compress)}
     if check_windows is not None and len(check_windows):
-        ref = detector.predict_proba(check_windows)
-        got = det.predict_proba(check_windows, normalized=True)
+        cc = check_context if det.n_context else None
+        ref = detector.predict_proba(check_windows, cc)
+        got = det.predict_proba(check_windows, normalized=True, context=cc)
         out["parity_windows"] = int(len(ref))
         out["parity_max_abs_proba_diff"] = float(np.abs(ref - got).max())
         out["parity_class_agreement"] = float(np.mean(ref.argmax(1) == got.argmax(1)))

@@ -27,16 +27,18 @@ def single_thread() -> None:
         pass
 
 
-def time_per_window(predict_one: Callable[[np.ndarray], object], windows: np.ndarray, warmup: int = 20) -> np.ndarray:
-    """Seconds per call of ``predict_one(window[None])`` for each window (n,), after a warm-up."""
-    for w in windows[:warmup]:
-        predict_one(w[None])
+def time_per_window(predict_one: Callable[..., object], windows: np.ndarray, warmup: int = 20,
+                    context: np.ndarray | None = None) -> np.ndarray:
+    """Seconds per call of ``predict_one(window[None])`` for each window (n,), after a warm-up;
+    with a ``context`` (n, c), ``predict_one(window[None], context_row[None])``."""
+    args = [(w[None],) if context is None else (w[None], context[i:i + 1]) for i, w in enumerate(windows)]
+    for a in args[:warmup]:
+        predict_one(*a)
     out = np.empty(len(windows))
     clock = time.perf_counter_ns
-    for i, w in enumerate(windows):
-        x = w[None]
+    for i, a in enumerate(args):
         t0 = clock()
-        predict_one(x)
+        predict_one(*a)
         out[i] = (clock() - t0) * 1e-9
     return out
 
@@ -92,22 +94,29 @@ def stream_latency(det, windows: np.ndarray) -> np.ndarray:
     return out
 
 
-def profile(det, windows: np.ndarray, labels: np.ndarray | None, others: dict | None = None) -> dict:
+def profile(det, windows: np.ndarray, labels: np.ndarray | None, others: dict | None = None,
+            context: np.ndarray | None = None) -> dict:
     """The latency report: the numpy runtime (batch-of-one predict and streaming update), and any
-    ``others`` ({name: predict_one(window[None])}, e.g. the torch + sklearn reference path and the
-    baselines), each over the same raw windows (n, P + 1, 6), single thread."""
+    ``others`` ({name: predict_one(window[None], context_row[None])}, e.g. the torch + sklearn
+    reference path and the baselines), each over the same raw windows (n, P + 1, 6), single
+    thread. ``context`` (n, c): the windows' flight context, for a detector that reads one
+    (synthetic rows are made from the windows themselves when it is not given)."""
     single_thread()
+    if det.n_context and context is None:
+        context = np.stack([det.context(w)[-1] for w in windows]) if len(windows) else np.zeros((0, det.n_context))
+    if not det.n_context:
+        context = None
     report = {"machine": machine(), "windows": int(len(windows)), "models": {}}
-    t_rt = time_per_window(det.predict_proba, windows)
+    t_rt = time_per_window(lambda w, c=None: det.predict_proba(w, context=c), windows, context=context)
     report["models"]["runtime"] = latency_stats(t_rt)
     report["models"]["runtime_streaming"] = latency_stats(stream_latency(det, windows))
     for name, fn in (others or {}).items():
         try:
-            report["models"][name] = latency_stats(time_per_window(fn, windows))
+            report["models"][name] = latency_stats(time_per_window(fn, windows, context=context))
         except Exception as exc:  # a model that cannot run here is reported, the rest go on
             report["models"][name] = {"error": f"{type(exc).__name__}: {exc}"}
     if labels is not None:
-        pred = det.predict(windows)
+        pred = det.predict(windows, context=context)
         report["by_class_ms"] = {"runtime": latency_by_class(t_rt, np.asarray(labels), pred, det.n_classes)}
     ref = report["models"].get("reference", {})
     if "p50_ms" in ref:

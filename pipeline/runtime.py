@@ -11,7 +11,9 @@ copied alone to a Raspberry Pi: ``python runtime.py detector.npz`` prints the la
 
 The model (REFERENCE.md section 1): a window is normalised per channel (x - mean) / std, run
 through one LSTM layer from a zero state; the features are the final hidden state h_{P+1} (H)
-followed by the normalised last step X_T (6); each tree of the forest sends the features to a
+followed by the normalised last step X_T (6) and, when the file has a context, the flight
+context c_T (:func:`context_features`: causal exponential averages of the rate tracking error
+over the flight so far, and of the rates' step-to-step change, in rad/s); each tree of the forest sends the features to a
 leaf (left when ``feature <= threshold``) holding a class distribution, and the forest's
 probability is the mean of its trees' leaf distributions.
 
@@ -40,7 +42,10 @@ lstm_bias_hh            (4H,), float32
 forest_node_offsets     (T+1,), int64     nodes of tree t are rows offsets[t]:offsets[t+1]
 forest_children_left    (N,), int32       tree-local child index, -1 at a leaf
 forest_children_right   (N,), int32
-forest_feature          (N,), int32       feature index in [h_1..h_H, X_T[0..d-1]], -2 at a leaf
+context_error_tau_s     (k,), float64     optional: time constants (s) of the error averages in c
+context_noise_tau_s     (m,), float64     optional: time constants (s) of the noise levels in c
+forest_feature          (N,), int32       feature index in [h_1..h_H, X_T[0..d-1], c[0..3(k+m)-1]],
+                                          -2 at a leaf
 forest_threshold        (N,), float64     go left when feature <= threshold
 forest_leaf_offsets     (T+1,), int64     leaves of tree t (in node order) are rows of ...
 forest_leaf_value       (L, C), float64   ... this: the leaf's class distribution
@@ -55,6 +60,7 @@ producer                (), <U            optional: versions that wrote the file
 from __future__ import annotations
 
 import math
+from array import array
 import os
 import sys
 import time
@@ -314,7 +320,7 @@ def _tree_leaves_split(tree: tuple, FT: np.ndarray, rows: np.ndarray, out: np.nd
     """Leaf rows of one tree for the windows ``rows`` (sorted), node by node: ``out[rows]`` is set.
 
     tree: (child, feature, threshold, leaf_row) as Python lists (the layout of
-    :func:`_tree_leaves`); FT (H + d, n): the features transposed, one contiguous row per feature.
+    :func:`_tree_leaves`); FT (H + d + c, n): the features transposed, one contiguous row per feature.
     Each internal node splits the (sorted) windows that reached it into its two children with one
     gather and two ``np.compress`` (about 3 ns a window each), so a window costs its path's length
     and no per-level index arithmetic; the per-node overhead (a few microseconds, some 250 nodes a
@@ -339,6 +345,77 @@ def _tree_leaves_split(tree: tuple, FT: np.ndarray, rows: np.ndarray, out: np.nd
 
 
 _SPLIT_WALK_MIN = 16384     # from this many windows a tree is walked node by node (_tree_leaves_split)
+
+
+# ------------------------------------------------------------------------------- flight context
+SAMPLE_DT_S = 0.02          # the 50 Hz grid of every flight table and stream
+_EMA_BLOCK = 128            # samples per block of the vectorised exponential average
+CONTEXT_AXES = ("roll", "pitch", "yaw")
+
+
+def ema_coefficient(tau_s: float, dt_s: float = SAMPLE_DT_S) -> float:
+    """a of the causal average y_t = y_{t-1} + a (x_t - y_{t-1}) with time constant tau_s (s):
+    a = 1 - exp(-dt / tau)."""
+    return 1.0 - math.exp(-dt_s / tau_s)
+
+
+def _ema(x: np.ndarray, a: float) -> np.ndarray:
+    """Causal exponential average along the rows of x (k, n) float64 (one channel per row) from a
+    zero state: y_t = y_{t-1} + a (x_t - y_{t-1}), y_{-1} = 0; returns (k, n). Vectorised in
+    blocks of B samples: inside a block y = M x + r^(j+1) y_carry with M[j, i] = a r^(j-i)
+    (i <= j), r = 1 - a, all blocks in one matrix product; the carries from block to block,
+    c_b = r^B c_{b-1} + (block b-1's end from zero), by a doubling scan (log2(n / B) steps)."""
+    k, n = x.shape
+    B = _EMA_BLOCK
+    r = 1.0 - a
+    j = np.arange(B)
+    lag = j[None, :] - j[:, None]                  # MT[i, j] = M[j, i]
+    MT = np.where(lag >= 0, a * r ** np.maximum(lag, 0), 0.0)
+    nb = -(-n // B)
+    if nb * B != n:
+        x = np.concatenate([x, np.zeros((k, nb * B - n))], axis=1)
+    y = (x.reshape(k * nb, B) @ MT).reshape(k, nb, B)   # y[c, b, j]: block b from a zero state
+    end = y[:, :, B - 1].copy()                    # (k, nb): block ends from zero -> true ends
+    f, shift = r ** B, 1
+    while shift < nb and f > 1e-300:
+        end[:, shift:] += f * end[:, :-shift].copy()
+        f, shift = f * f, 2 * shift
+    carry = np.zeros((k, nb))                      # the true average just before each block
+    carry[:, 1:] = end[:, :-1]
+    y += carry[:, :, None] * (r ** (j + 1))
+    return y.reshape(k, nb * B)[:, :n]
+
+
+def context_features(signals: np.ndarray, error_tau_s=(), noise_tau_s=(), dt_s: float = SAMPLE_DT_S) -> np.ndarray:
+    """The flight context after each sample of a flight, (n, 3 (k + m)) float64, rad/s.
+
+    signals: (n, 6) raw samples [roll, pitch, yaw rate, their setpoints] (rad/s) on the 50 Hz
+    grid, the flight from its first scored (airborne) sample. For each tau in ``error_tau_s``
+    (k values, s): the causal exponential average of the tracking error rate - setpoint, three
+    axes; for each tau in ``noise_tau_s`` (m values): the noise level sqrt(average of the squared
+    step-to-step change of the rates), three axes (the first sample's change is 0). Every
+    average starts from zero at the first sample. A failed motor leaves an error the controller
+    cannot remove; a window of P + 1 steps (80 ms) sees only the start of it, the averages carry
+    it for seconds. Row t depends on samples 0..t only, so streaming gives the same values."""
+    x = np.asarray(signals, dtype=np.float64)
+    if x.ndim != 2 or x.shape[1] != 6:
+        raise ValueError(f"context needs (n, 6) samples of rates and setpoints, got {x.shape}")
+    xt = x.T                                        # channel-major (6, n)
+    cols = []
+    if len(error_tau_s):
+        err = xt[:3] - xt[3:]
+        cols += [_ema(err, ema_coefficient(float(tau), dt_s)) for tau in error_tau_s]
+    if len(noise_tau_s):
+        step2 = np.zeros((3, len(x)))
+        step2[:, 1:] = np.diff(xt[:3], axis=1) ** 2
+        cols += [np.sqrt(_ema(step2, ema_coefficient(float(tau), dt_s))) for tau in noise_tau_s]
+    return np.vstack(cols).T if cols else np.zeros((len(x), 0))
+
+
+def context_names(error_tau_s=(), noise_tau_s=()) -> list[str]:
+    """Names of the context columns, in order (e.g. ``roll_error_ema_0.5s``, ``yaw_noise_1s``)."""
+    return ([f"{ax}_error_ema_{float(t):g}s" for t in error_tau_s for ax in CONTEXT_AXES]
+            + [f"{ax}_noise_{float(t):g}s" for t in noise_tau_s for ax in CONTEXT_AXES])
 
 
 # ---------------------------------------------------------------------------------------- loading
@@ -458,8 +535,17 @@ def _check_arrays(a: dict[str, np.ndarray], src: str) -> None:
     if np.any(right[leaf] != -1) or np.any((left[inner] <= local[inner]) | (left[inner] >= size[inner])) \
             or np.any((right[inner] <= local[inner]) | (right[inner] >= size[inner])):
         bad("forest children indices are out of range (each child must follow its parent in its tree)")
-    if np.any((feat[inner] < 0) | (feat[inner] >= H + d)):
-        bad(f"forest_feature must index the {H + d} features [h | X_T] at internal nodes")
+    n_ctx = 0
+    for key in ("context_error_tau_s", "context_noise_tau_s"):
+        if key in a:
+            tau = a[key]
+            if tau.dtype.kind != "f" or tau.ndim != 1 or not np.all(np.isfinite(tau)) or np.any(tau <= 0):
+                bad(f"{key} must be a 1-D array of time constants > 0 s, got {tau!r}")
+            if d != 6:
+                bad(f"{key} (a flight context) needs the 6 channels (3 rates, 3 setpoints), got {d}")
+            n_ctx += 3 * len(tau)
+    if np.any((feat[inner] < 0) | (feat[inner] >= H + d + n_ctx)):
+        bad(f"forest_feature must index the {H + d + n_ctx} features [h | X_T | context] at internal nodes")
     if not np.all(np.isfinite(a["forest_threshold"][inner])):
         bad("forest_threshold holds non-finite values at internal nodes")
     leaves_per_tree = np.add.reduceat(leaf.astype(np.int64), no[:-1])
@@ -536,6 +622,12 @@ class Detector:
         self._rate_errors = self.input_transform == "rate_errors"
         self._mean = a["norm_mean"].astype(np.float64)
         self._std = a["norm_std"].astype(np.float64)
+
+        # ---- flight context (optional): causal averages over the flight, after X_T in the features
+        self.context_error_tau_s = tuple(a["context_error_tau_s"].tolist()) if "context_error_tau_s" in a else ()
+        self.context_noise_tau_s = tuple(a["context_noise_tau_s"].tolist()) if "context_noise_tau_s" in a else ()
+        self.context_columns = context_names(self.context_error_tau_s, self.context_noise_tau_s)
+        self.n_context = len(self.context_columns)
 
         # ---- LSTM: gates reordered to [i, f, o, g]; the sigmoid gates' rows halved (exact), so that
         # one tanh over all gates gives sigmoid(z) = 0.5 + 0.5 tanh(z / 2) and tanh(g).
@@ -683,6 +775,8 @@ class Detector:
         """Sizes and settings, JSON-ready."""
         return {"source": self.source, "format_version": self.format_version, "airframe": self.airframe,
                 "n_motors": self.n_motors, "P": self.P, "input_transform": self.input_transform,
+                "context_error_tau_s": list(self.context_error_tau_s),
+                "context_noise_tau_s": list(self.context_noise_tau_s),
                 "hidden_size": self.hidden_size, "n_trees": self.n_trees, "n_tree_nodes": self.n_tree_nodes, "n_leaves": self.n_leaves,
                 "max_depth": int(self.tree_max_depth.max()), "classes": self.classes_.tolist(),
                 "n_parameters": self.n_parameters, "n_lstm_parameters": self.n_lstm_parameters,
@@ -722,18 +816,41 @@ class Detector:
         out += self._bias[:, None]
         return out
 
-    def _features_T(self, Xn: np.ndarray, piece: int = 1024) -> np.ndarray:
-        """The forest's input for normalised windows Xn (n, L, d) float32, transposed: (H + d, n)
-        float32, rows h_{P+1} (from a zero state) then X_T, one window per column."""
+    def context(self, signals: np.ndarray) -> np.ndarray:
+        """This detector's flight context (n, c) float32 after each raw sample of a flight (n, 6)
+        (:func:`context_features` with the file's time constants; (n, 0) without a context)."""
+        return context_features(signals, self.context_error_tau_s, self.context_noise_tau_s).astype(np.float32)
+
+    def _check_context(self, context, n: int) -> np.ndarray | None:
+        if not self.n_context:
+            return None
+        if context is None:
+            raise ValueError(f"{self.source}: this detector reads each window's flight context "
+                             f"({', '.join(self.context_columns[::3])}...); pass context= (n, {self.n_context}) "
+                             "rows of Detector.context(flight samples) at each window's last sample, or score "
+                             "whole flights with scan_arrays / update")
+        c = np.asarray(context, dtype=np.float32)
+        if c.shape != (n, self.n_context):
+            raise ValueError(f"context must be ({n}, {self.n_context}) {self.context_columns}, got {c.shape}")
+        if not np.all(np.isfinite(c)):
+            raise ValueError("context holds non-finite values (NaN or inf)")
+        return c
+
+    def _features_T(self, Xn: np.ndarray, context: np.ndarray | None = None, piece: int = 1024) -> np.ndarray:
+        """The forest's input for normalised windows Xn (n, L, d) float32, transposed: (H + d + c, n)
+        float32, rows h_{P+1} (from a zero state), X_T, then the context (n, c) given (float32), one
+        window per column."""
         n, L, d = Xn.shape
         H = self.hidden_size
-        FT = np.empty((H + d, n), np.float32)
+        FT = np.empty((H + d + self.n_context, n), np.float32)
         for i in range(0, n, piece):                        # LSTM in cache-sized pieces
             part = Xn[i:i + piece]
             q = len(part)
             xp = self._project(np.ascontiguousarray(part.transpose(1, 0, 2)).reshape(L * q, d))
             FT[:H, i:i + q] = self._recur([xp[:, t * q:(t + 1) * q] for t in range(L)])
-        FT[H:] = Xn[:, -1].T
+        FT[H:H + d] = Xn[:, -1].T
+        if self.n_context:
+            FT[H + d:] = context.T
         return FT
 
     def _recur(self, steps: list[np.ndarray]) -> np.ndarray:
@@ -770,13 +887,16 @@ class Detector:
             np.multiply(G[2 * H:H3], tmp, out=h)                   # h = o tanh(c)
         return h
 
-    def features(self, windows: np.ndarray, normalized: bool = False) -> np.ndarray:
-        """[h_{P+1} | X_T] (n, H + d) float32, the forest's input; windows raw rad/s unless ``normalized``."""
-        return np.ascontiguousarray(self._features_T(self._as_windows(windows, normalized)).T)
+    def features(self, windows: np.ndarray, normalized: bool = False, context: np.ndarray | None = None
+                 ) -> np.ndarray:
+        """[h_{P+1} | X_T | context] (n, H + d + c) float32, the forest's input; windows raw rad/s
+        unless ``normalized``; ``context`` as :meth:`predict_proba`."""
+        Xn = self._as_windows(windows, normalized)
+        return np.ascontiguousarray(self._features_T(Xn, self._check_context(context, len(Xn))).T)
 
     def _leaf_walk(self, FT: np.ndarray):
         """``leaves(t, rows)``: the leaf rows that tree t sends the windows ``rows`` (sorted column
-        indices into the features FT (H + d, n) float32) to: node by node
+        indices into the features FT (H + d + c, n) float32) to: node by node
         (:func:`_tree_leaves_split`) for tens of thousands of windows, level by level
         (:func:`_tree_leaves`, on a row-major copy made once) for fewer. Both give the same leaves."""
         nf, n = FT.shape
@@ -797,7 +917,7 @@ class Detector:
         return leaves
 
     def _forest_proba(self, FT: np.ndarray, small: bool = True) -> np.ndarray:
-        """Mean leaf distribution (n, C) of the features FT (H + d, n) float32 (one window a column).
+        """Mean leaf distribution (n, C) of the features FT (H + d + c, n) float32 (one window a column).
 
         Tree by tree (:meth:`_leaf_walk`), each window's leaf is found and its class values added;
         leaf values are summed in tree order, as scikit-learn does, then divided by the number of
@@ -815,7 +935,7 @@ class Detector:
         return proba
 
     def _forest_settle(self, FT: np.ndarray, min_probability: float) -> tuple[np.ndarray, np.ndarray]:
-        """The forest's class for each window of FT (H + d, n), stopping early for the windows
+        """The forest's class for each window of FT (H + d + c, n), stopping early for the windows
         whose class can no longer change: (column index (n,), probability (n,)).
 
         A leaf adds at most 1 to a class's vote, so after t of T trees a window whose leading class
@@ -862,22 +982,27 @@ class Detector:
         return k_out, p_out
 
     def predict_proba(self, windows: np.ndarray, normalized: bool = False, chunk: int = 8192,
-                      threads: int | None = None) -> np.ndarray:
+                      threads: int | None = None, context: np.ndarray | None = None) -> np.ndarray:
         """Class probabilities (n, C), columns :attr:`classes_`, of windows (n, P + 1, 6).
 
         Windows are raw rates in rad/s in the order of :attr:`channels`, normalised here; pass
         ``normalized=True`` for windows already normalised with this detector's normaliser.
+        A detector with a flight context (:attr:`n_context` > 0) needs ``context``: (n, c), the
+        rows of :meth:`context` of each window's flight at the window's last sample (a window
+        alone does not hold its flight's past).
         Blocks of ``chunk`` windows are classified independently, on ``threads`` threads (numpy
         releases the GIL in its loops; default: the machine's CPUs, at most 4, and one thread
         for a single block). Every block does the same arithmetic whatever the thread count, so
         the result does not depend on it."""
         Xn = self._as_windows(windows, normalized)
         n = len(Xn)
+        ctx = self._check_context(context, n)
         out = np.empty((n, self.n_classes), np.float64)
         starts = range(0, n, chunk)
 
         def block(i: int) -> None:
-            out[i:i + chunk] = self._forest_proba(self._features_T(Xn[i:i + chunk]))
+            out[i:i + chunk] = self._forest_proba(self._features_T(
+                Xn[i:i + chunk], None if ctx is None else ctx[i:i + chunk]))
 
         if threads is None:
             threads = min(os.cpu_count() or 1, 4)
@@ -891,18 +1016,20 @@ class Detector:
                 list(pool.map(block, starts))
         return out
 
-    def predict(self, windows: np.ndarray, normalized: bool = False) -> np.ndarray:
-        """Class of each window (n,): 0 healthy, i motor i."""
-        return self.classes_[np.argmax(self.predict_proba(windows, normalized), axis=1)]
+    def predict(self, windows: np.ndarray, normalized: bool = False, context: np.ndarray | None = None
+                ) -> np.ndarray:
+        """Class of each window (n,): 0 healthy, i motor i (``context`` as :meth:`predict_proba`)."""
+        return self.classes_[np.argmax(self.predict_proba(windows, normalized, context=context), axis=1)]
 
-    def _scan_windows(self, signals: np.ndarray, exact_probability: bool, chunk: int = 1 << 18
-                      ) -> tuple[np.ndarray, np.ndarray]:
-        """(column index, probability) of every window of a raw sequence (n, d), n >= P + 1.
+    def _scan_windows(self, signals: np.ndarray, exact_probability: bool, context: np.ndarray | None,
+                      chunk: int = 1 << 18) -> tuple[np.ndarray, np.ndarray]:
+        """(column index, probability) of every window of a raw sequence (n, d), n >= P + 1;
+        ``context``: the sequence's :meth:`context` rows (n, c), None without one.
 
         Each sample is normalised and projected through the LSTM's input weights once (a window's
         step t is the projection of sample j + t, a view); then blocks of ``chunk`` windows run
         the recurrence and the forest (all trees, or :meth:`_forest_settle`)."""
-        L, H, P = self.window_length, self.hidden_size, self.P
+        L, H, P, d = self.window_length, self.hidden_size, self.P, self.n_inputs
         xn = self.normalize(signals)
         n = len(xn) - P
         k = np.empty(n, np.intp)
@@ -910,11 +1037,13 @@ class Detector:
         for i in range(0, n, chunk):
             m = min(chunk, n - i)
             proj = self._project(xn[i:i + m + P])                  # (4H, m + P): sample j is column j
-            FT = np.empty((H + self.n_inputs, m), np.float32)
+            FT = np.empty((H + d + self.n_context, m), np.float32)
             for j in range(0, m, 1024):                            # LSTM in cache-sized pieces
                 q = min(1024, m - j)
                 FT[:H, j:j + q] = self._recur([proj[:, j + t:j + t + q] for t in range(L)])
-            FT[H:] = xn[i + P:i + P + m].T
+            FT[H:H + d] = xn[i + P:i + P + m].T
+            if self.n_context:
+                FT[H + d:] = context[i + P:i + P + m].T
             if exact_probability:
                 pr = self._forest_proba(FT)
                 kk = np.argmax(pr, axis=1)
@@ -939,16 +1068,18 @@ class Detector:
         if not np.all(np.isfinite(signals)):
             raise ValueError("signals hold non-finite values (NaN or inf)")
         n = len(signals) - self.P
+        ctx = self.context(signals) if self.n_context and n > 0 else None   # the whole flight, once
         if n <= 0:
             k, prob = np.zeros(0, np.intp), np.zeros(0)
         elif workers > 1 and n >= 2 * _MIN_WINDOWS_PER_WORKER and _can_fork():
-            k, prob = _scan_forked(self, signals, exact_probability, workers)
+            k, prob = _scan_forked(self, signals, exact_probability, workers, ctx)
         else:
-            k, prob = self._scan_windows(signals, exact_probability)
+            k, prob = self._scan_windows(signals, exact_probability, ctx)
         cls = self.classes_[k]
         run, alarm_j = alarm_runs(cls, prob, self.alarm_config["k"], self.alarm_config["min_probability"])
         if alarm_j >= 0 and not exact_probability:  # the alarm window's exact probability
-            FT = self._features_T(self.normalize(signals[alarm_j:alarm_j + self.window_length][None]))
+            FT = self._features_T(self.normalize(signals[alarm_j:alarm_j + self.window_length][None]),
+                                  None if ctx is None else ctx[self.P + alarm_j][None])
             prob = prob.copy()
             prob[alarm_j] = self._forest_proba(FT, small=False)[0, k[alarm_j]]
         alarm_step = -1 if alarm_j < 0 else self.P + alarm_j
@@ -987,6 +1118,9 @@ class Detector:
         self._g_views = (G[:3 * H], G[:H], G[H:2 * H], G[2 * H:3 * H], G[3 * H:])
         self._labels = self.classes_.tolist()
         self._class_range = range(self.n_classes)
+        # flight context: one coefficient per context column (three axes per time constant)
+        self._ctx_err_a = [ema_coefficient(t) for t in self.context_error_tau_s for _ in CONTEXT_AXES]
+        self._ctx_noise_a = [ema_coefficient(t) for t in self.context_noise_tau_s for _ in CONTEXT_AXES]
         self._alarm = _Alarm(self.alarm_config["k"], self.alarm_config["min_probability"])
         self.reset()
 
@@ -998,6 +1132,9 @@ class Detector:
         self._proba = [0.0] * self.n_classes
         self._step = -1
         self._alarm.reset()
+        self._ctx_err = [0.0] * len(self._ctx_err_a)         # the error averages (rad/s)
+        self._ctx_sq = [0.0] * len(self._ctx_noise_a)        # the averaged squared rate changes
+        self._prev_rates = None
 
     @property
     def last_proba(self) -> np.ndarray:
@@ -1015,6 +1152,7 @@ class Detector:
         if len(sample) != self.n_inputs:
             raise ValueError(f"a sample holds {self.n_inputs} values {self.channels}, got {len(sample)}")
         # (x - mean) / std in float64 (Python floats are IEEE doubles), then rounded to float32
+        raw = sample
         if self._rate_errors:
             r0, r1, r2, s0, s1, s2 = sample
             sample = (r0, r1, r2, r0 - s0, r1 - s1, r2 - s2)
@@ -1022,6 +1160,8 @@ class Detector:
         if not math.isfinite(sum(x)):
             raise ValueError(f"sample {list(sample)} holds non-finite values")
         self._step += 1
+        if self.n_context:
+            self._update_context(raw)
         L = self.window_length
         slot = self._step % L
         h, c, G, tmp = self._h, self._c, self._G, self._tmp
@@ -1046,10 +1186,27 @@ class Detector:
         # forest on [h_{P+1} | X_T]: sum the leaves' class values in tree order, then / T
         f = h[:, (slot + 1) % L].tolist()                 # the chain that has seen P + 1 samples
         f.extend(x_col[:, 0].tolist())
+        if self.n_context:                                 # rounded to float32 as the batch features
+            f.extend(array("f", self._ctx_err + [math.sqrt(v) for v in self._ctx_sq]).tolist())
         T = self.n_trees
         p = self._proba = [v / T for v in self._forest_one(f)]
         k = max(self._class_range, key=p.__getitem__)
         return self._alarm.verdict(step, self._labels[k], p[k])
+
+    def _update_context(self, raw) -> None:
+        """Advance the flight context by one raw sample (as :func:`context_features`, in Python floats)."""
+        r0, r1, r2 = float(raw[0]), float(raw[1]), float(raw[2])
+        err = (r0 - float(raw[3]), r1 - float(raw[4]), r2 - float(raw[5]))
+        ce = self._ctx_err
+        for j, a in enumerate(self._ctx_err_a):
+            ce[j] += a * (err[j % 3] - ce[j])
+        if self._ctx_noise_a:
+            prev = self._prev_rates
+            sq = (0.0, 0.0, 0.0) if prev is None else ((r0 - prev[0]) ** 2, (r1 - prev[1]) ** 2, (r2 - prev[2]) ** 2)
+            cs = self._ctx_sq
+            for j, a in enumerate(self._ctx_noise_a):
+                cs[j] += a * (sq[j % 3] - cs[j])
+            self._prev_rates = (r0, r1, r2)
 
 
 # ------------------------------------------------------------------------------ forked workers
@@ -1064,21 +1221,23 @@ def _can_fork() -> bool:
 
 
 def _scan_part(bounds: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    det, signals, exact = _FORK_JOB
+    det, signals, exact, ctx = _FORK_JOB
     a, b = bounds
-    return det._scan_windows(signals[a:b + det.P], exact)
+    return det._scan_windows(signals[a:b + det.P], exact, None if ctx is None else ctx[a:b + det.P])
 
 
-def _scan_forked(det: "Detector", signals: np.ndarray, exact: bool, workers: int) -> tuple[np.ndarray, np.ndarray]:
+def _scan_forked(det: "Detector", signals: np.ndarray, exact: bool, workers: int,
+                 context: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """:meth:`Detector._scan_windows` over contiguous parts of the windows in forked processes
-    (each part gets its P samples of overlap; the children inherit detector and samples)."""
+    (each part gets its P samples of overlap; the children inherit detector, samples and the
+    flight context, computed once over the whole sequence)."""
     import multiprocessing
 
     global _FORK_JOB
     n = len(signals) - det.P
     workers = max(1, min(int(workers), n // _MIN_WINDOWS_PER_WORKER))
     cuts = np.linspace(0, n, workers + 1).astype(int)
-    _FORK_JOB = (det, signals, exact)
+    _FORK_JOB = (det, signals, exact, context)
     try:
         with multiprocessing.get_context("fork").Pool(workers) as pool:
             parts = pool.map(_scan_part, list(zip(cuts[:-1], cuts[1:])))
@@ -1113,11 +1272,14 @@ def profile_latency(det: Detector, n_windows: int = 1000, batch_size: int = 1000
     det.reset()
     us = np.asarray(times, np.float64) / 1e3
     W = sliding_windows(samples, det.P)[:batch_size]
+    C = det.context(samples)[det.P:det.P + len(W)] if det.n_context else None
     W = np.ascontiguousarray(np.resize(W, (batch_size,) + W.shape[1:]))
+    if C is not None:
+        C = np.ascontiguousarray(np.resize(C, (batch_size, det.n_context)))
     best = math.inf
     for _ in range(repeats):
         t0 = time.perf_counter()
-        det.predict_proba(W)
+        det.predict_proba(W, context=C)
         best = min(best, time.perf_counter() - t0)
     return {"streaming_us": {"mean": float(us.mean()), "p50": float(np.percentile(us, 50)),
                              "p90": float(np.percentile(us, 90)), "p99": float(np.percentile(us, 99)),

@@ -1,7 +1,7 @@
 """The robustness study: which detector choices hold up out of distribution.
 
 Each variant changes one choice of the default pipeline (params ``study.variants``: dotted
-overrides of ``window.P``, ``window.inputs``, ``pretrain.hidden_size``, ``augment.train_level`` / ``train_copies``,
+overrides of ``window.P``, ``window.inputs``, ``window.context``, ``pretrain.hidden_size``, ``augment.train_level`` / ``train_copies``,
 ``alarm.k``, ...), is trained on the pipeline's validated flights with the pipeline's split, and is
 scored on the in-distribution test flights and on every ood set of ``generalize.sets`` (simulated
 once per window length). The table it writes (reports/study.md, reports/study.json) is the
@@ -17,12 +17,12 @@ from typing import Any, Callable, Mapping
 import numpy as np
 import pandas as pd
 
-from pipeline.augment import add_noise, channel_sigma, class_weights, sample_weights
+from pipeline.augment import channel_sigma, class_weights, noisy_windows, sample_weights
 from pipeline.errors import ParamError
 from pipeline.generalization import evaluate_windows, flights_table, resolve_set
-from pipeline.windowing import Normalizer, make_windows
+from pipeline.windowing import Context, Normalizer, make_windows, normalize_windows
 
-STUDY_KEYS = {"window.P", "window.inputs", "alarm.min_probability", "pretrain.hidden_size", "pretrain.max_epochs", "augment.train_level",
+STUDY_KEYS = {"window.P", "window.inputs", "window.context", "alarm.min_probability", "pretrain.hidden_size", "pretrain.max_epochs", "augment.train_level",
               "augment.train_copies", "alarm.k", "fit.max_depth", "fit.min_samples_leaf"}
 
 
@@ -38,42 +38,44 @@ def apply_overrides(params: Mapping[str, Any], overrides: Mapping[str, Any], nam
 
 
 def train_variant(params: Mapping[str, Any], table: pd.DataFrame, train_ids: list[str], seed: int = 0):
-    """Window, normalise, augment, pretrain and fit one variant: (detector, normaliser, P)."""
+    """Window, normalise, augment, pretrain and fit one variant: (detector, normaliser, P, context)."""
     from pipeline.models.hybrid import LstmForestDetector
     from pipeline.models.lstm import LstmForecaster
 
     P = int(params["window"]["P"])
-    w = make_windows(table, train_ids, P)
-    keep = w.y >= 0
-    w = w.subset(keep)
-    norm = Normalizer.fit(w.X, inputs=str(params["window"].get("inputs", "rates_and_setpoints")))
-    X, Xn, y, groups, has = norm.transform(w.X), norm.transform(w.X_next), w.y, w.flight, w.has_next
+    ctx = Context.from_params(params["window"].get("context"))
+    w = make_windows(table, train_ids, P, ctx)
+    norm = Normalizer.fit(w.X[w.y >= 0], inputs=str(params["window"].get("inputs", "rates_and_setpoints")))
+    wn = normalize_windows(w, norm)
+    parts = [wn]
     aug = params.get("augment", {})
     copies, level = int(aug.get("train_copies", 0)), float(aug.get("train_level", 0.0))
     if copies and level > 0:
         rng = np.random.default_rng(int(aug.get("seed", seed)))
-        sigma = channel_sigma(X)
-        X = np.concatenate([X] + [add_noise(X, level, sigma, rng) for _ in range(copies)])
-        Xn, y = np.concatenate([Xn] * (copies + 1)), np.concatenate([y] * (copies + 1))
-        groups, has = np.concatenate([groups] * (copies + 1)), np.concatenate([has] * (copies + 1))
+        sigma = channel_sigma(wn.X[wn.y >= 0])
+        parts += [noisy_windows(wn, level, sigma, rng, norm, ctx) for _ in range(copies)]
+    parts = [p.subset(p.y >= 0) for p in parts]
+    cat = lambda k: np.concatenate([getattr(p, k) for p in parts])
+    X, Xn, y, groups, has, C = cat("X"), cat("X_next"), cat("y"), cat("flight"), cat("has_next"), cat("C")
     pre = {k: v for k, v in params["pretrain"].items()}
     f = LstmForecaster(**pre).fit(X[has], Xn[has], groups=groups[has], progress=False)
     fit = {k: v for k, v in params["fit"].items()}
     fit["n_jobs"] = int(fit.get("n_jobs", 1))
     det = LstmForestDetector(f, **fit)
     n_classes = int(table["label"].max()) + 1
-    det.fit(X, y, sample_weight=sample_weights(y, class_weights(y, n_classes)))
-    return det, norm, P
+    det.fit(X, y, sample_weight=sample_weights(y, class_weights(y, n_classes)), context=C)
+    return det, norm, P, ctx
 
 
 def score_variant(det, norm: Normalizer, P: int, sets: Mapping[str, pd.DataFrame], n_classes: int,
-                  alarm: Mapping[str, Any]) -> dict:
-    """{set name: metrics} of one trained variant; ``sets`` maps names to flight tables."""
+                  alarm: Mapping[str, Any], context: Context | None = None) -> dict:
+    """{set name: metrics} of one trained variant (with the flight ``context`` it was trained
+    with); ``sets`` maps names to flight tables."""
     out = {}
     for name, table in sets.items():
-        w = make_windows(table, sorted(table["flight_id"].astype(str).unique()), P)
+        w = make_windows(table, sorted(table["flight_id"].astype(str).unique()), P, context)
         w = w.subset(w.y >= 0)
-        proba = det.predict_proba(norm.transform(w.X))
+        proba = det.predict_proba(norm.transform(w.X), w.C)
         k = np.argmax(proba, axis=1)
         out[name] = evaluate_windows(w.y, np.asarray(det.classes_)[k], proba[np.arange(len(k)), k], w.flight, w.step,
                                      n_classes, alarm)

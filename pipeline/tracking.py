@@ -161,7 +161,7 @@ def gate_scores(model, windows, n_classes: int, alarm: Mapping[str, Any]) -> dic
     from pipeline.metrics import alarm_rule_metrics
 
     inner = model.unwrap_python_model()
-    proba = np.asarray(inner.predict_proba(windows.X))
+    proba = np.asarray(inner.predict_proba({"windows": windows.X, "context": windows.C}))
     classes = np.asarray(inner.detector.classes_)
     k = np.argmax(proba, axis=1)
     pred = classes[k].astype(int)
@@ -197,8 +197,9 @@ def track_run(*, root: str | os.PathLike, params: Mapping[str, Any], metrics: Ma
     """Log one run and gate the champion.
 
     ``log_detector()`` logs and registers the model inside the active run and returns its
-    ModelInfo; ``windows_of(L, flight_ids)`` gives the labelled raw windows (length L) of those
-    flights from the current flight table. The gate compares challenger and champion on the same
+    ModelInfo; ``windows_of(L, flight_ids, context)`` gives the labelled raw windows (length L)
+    of those flights from the current flight table, with the flight context a model reads
+    (:class:`pipeline.windowing.Context`). The gate compares challenger and champion on the same
     windows: the union of the champion's test flights (logged with its run) and the challenger's
     ``test_flights``, as far as they are in the table. The comparison goes to the new model
     version's tags (``gate.*``)."""
@@ -246,7 +247,8 @@ def track_run(*, root: str | os.PathLike, params: Mapping[str, Any], metrics: Ma
                 note = "champion run has no test flight list: challenger's test flights only"
             else:
                 flights = sorted(set(flights) | set(old))
-        W = windows_of(L, flights)  # the same windows for both (each model uses its last L steps)
+        # the same windows for both (each model uses its last L steps and its own flight context)
+        W = windows_of(L, flights, new_model.unwrap_python_model().context)
         new_scores = gate_scores(new_model, W, n_classes, alarm)
         new_scores["latency_p50_ms"] = latency_p50_ms
         new_classes = list(new_model.unwrap_python_model().detector.classes_)
@@ -258,7 +260,8 @@ def track_run(*, root: str | os.PathLike, params: Mapping[str, Any], metrics: Ma
                                       f"this model {new_classes} (another airframe); register it under its own "
                                       f"track.model_name")
         else:
-            champ_scores = None if champ_model is None else gate_scores(champ_model, W, n_classes, alarm)
+            champ_scores = None if champ_model is None else gate_scores(
+                champ_model, windows_of(L, flights, champ_model.unwrap_python_model().context), n_classes, alarm)
             promote, reason = champion_gate(new_scores, champ_scores, gate)
         if promote:
             client.set_registered_model_alias(model_name, alias, version)

@@ -3,18 +3,67 @@
 A window is P + 1 consecutive 50 Hz steps ``X_{T-P} .. X_T`` of the six signals; its label is
 the label of its last step ``Y_T`` (REFERENCE.md section 1). Splits are by flight, never by
 window, stratified by fault motor. The normaliser (per-channel mean and std, rad/s) is fitted on
-the training flights only.
+the training flights only. A window can also carry its flight's context at its last step
+(:class:`Context`: causal averages over the flight so far, computed on the raw signals).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any, Mapping
 
 import numpy as np
 import pandas as pd
 
 from pipeline.errors import ParamError
+from pipeline.runtime import context_features, context_names
 from pipeline.sources.table import SIGNALS, UNKNOWN_LABEL
+
+
+@dataclass(frozen=True)
+class Context:
+    """The flight context a window carries (:func:`pipeline.runtime.context_features`): for each
+    time constant in ``error_tau_s`` (s) the causal exponential average of the rate tracking
+    error (rate - setpoint, rad/s, three axes), for each in ``noise_tau_s`` the rates' noise
+    level (rad/s, three axes). Both empty: no context, the thesis's features [h | X_T]."""
+
+    error_tau_s: tuple = ()
+    noise_tau_s: tuple = ()
+
+    @staticmethod
+    def from_params(p: Mapping[str, Any] | None, where: str = "window.context") -> "Context":
+        p = dict(p or {})
+        unknown = set(p) - {"error_tau_s", "noise_tau_s"}
+        if unknown:
+            raise ParamError(where, f"unknown keys {sorted(unknown)}; use error_tau_s, noise_tau_s")
+        out = {}
+        for key in ("error_tau_s", "noise_tau_s"):
+            v = p.get(key) or []
+            if not isinstance(v, (list, tuple)) or not all(
+                    isinstance(t, (int, float)) and not isinstance(t, bool) and np.isfinite(t) and t > 0 for t in v):
+                raise ParamError(f"{where}.{key}", f"must be a list of time constants > 0 s, got {v!r}")
+            out[key] = tuple(float(t) for t in v)
+        return Context(**out)
+
+    @property
+    def names(self) -> list[str]:
+        return context_names(self.error_tau_s, self.noise_tau_s)
+
+    @property
+    def n_features(self) -> int:
+        return len(self.names)
+
+    def features(self, signals: np.ndarray) -> np.ndarray:
+        """(n, n_features) float32 after each raw sample (n, 6) of one flight, rad/s."""
+        return context_features(signals, self.error_tau_s, self.noise_tau_s).astype(np.float32)
+
+    def to_dict(self) -> dict:
+        return {"error_tau_s": list(self.error_tau_s), "noise_tau_s": list(self.noise_tau_s)}
+
+    @staticmethod
+    def of_norm(info: Mapping[str, Any]) -> "Context":
+        """The context recorded in a norm.json (files from before contexts: none)."""
+        return Context.from_params(info.get("context"), "norm.json context")
 
 
 def split_flights(meta: pd.DataFrame, test_fraction: float = 0.3, seed: int = 0) -> dict[str, str]:
@@ -53,7 +102,8 @@ class Windows:
 
     X (n, P+1, 6) float32; y (n,) int8 label of the last step; flight (n,) flight ids;
     t (n,) float64 time of the last step (s); step (n,) index of the last step in its flight;
-    X_next (n, 6) the step after the window (zeros where none); has_next (n,) bool.
+    X_next (n, 6) the step after the window (zeros where none); has_next (n,) bool;
+    C (n, c) float32 the flight context at the last step (:class:`Context`; (n, 0) without one).
     """
 
     X: np.ndarray
@@ -63,29 +113,41 @@ class Windows:
     step: np.ndarray
     X_next: np.ndarray
     has_next: np.ndarray
+    C: np.ndarray = field(default=None)
+
+    def __post_init__(self):
+        if self.C is None:
+            self.C = np.zeros((len(self.y), 0), np.float32)
 
     def __len__(self) -> int:
         return len(self.y)
 
     def to_npz_dict(self, prefix: str) -> dict[str, np.ndarray]:
-        return {f"{prefix}_{k}": getattr(self, k) for k in ("X", "y", "flight", "t", "step", "X_next", "has_next")}
+        return {f"{prefix}_{k}": getattr(self, k) for k in _FIELDS}
 
     @staticmethod
     def from_npz(data, prefix: str) -> "Windows":
-        return Windows(*(data[f"{prefix}_{k}"] for k in ("X", "y", "flight", "t", "step", "X_next", "has_next")))
+        """Windows saved by :meth:`to_npz_dict` (files without a context get C of shape (n, 0))."""
+        return Windows(*(data[f"{prefix}_{k}"] for k in _FIELDS[:-1]),
+                       C=data[f"{prefix}_C"] if f"{prefix}_C" in data else None)
 
     def subset(self, mask: np.ndarray) -> "Windows":
-        return Windows(self.X[mask], self.y[mask], self.flight[mask], self.t[mask], self.step[mask],
-                       self.X_next[mask], self.has_next[mask])
+        return Windows(*(getattr(self, k)[mask] for k in _FIELDS))
 
 
-def make_windows(table: pd.DataFrame, flight_ids, P: int = 3) -> Windows:
-    """All windows (stride 1) of the given flights, in flight-id then time order."""
+_FIELDS = ("X", "y", "flight", "t", "step", "X_next", "has_next", "C")
+
+
+def make_windows(table: pd.DataFrame, flight_ids, P: int = 3, context: Context | None = None) -> Windows:
+    """All windows (stride 1) of the given flights, in flight-id then time order; with a
+    ``context``, each window's C is its flight's context (from the flight's first row) at its
+    last step."""
     if P < 0:
         raise ParamError("window.P", f"must be >= 0, got {P}")
     L = P + 1
+    ctx = context or Context()
     wanted = sorted(set(map(str, flight_ids)))
-    parts = {k: [] for k in ("X", "y", "flight", "t", "step", "X_next", "has_next")}
+    parts = {k: [] for k in _FIELDS}
     grouped = {str(k): g for k, g in table.groupby("flight_id", sort=False)}
     for fid in wanted:
         g = grouped.get(fid)
@@ -106,9 +168,11 @@ def make_windows(table: pd.DataFrame, flight_ids, P: int = 3) -> Windows:
         has[-1] = False
         parts["X_next"].append(nxt)
         parts["has_next"].append(has)
+        parts["C"].append(ctx.features(sig)[L - 1:])
     if not parts["X"]:
         return Windows(np.zeros((0, L, len(SIGNALS)), np.float32), np.zeros(0, np.int8), np.zeros(0, "<U1"),
-                       np.zeros(0), np.zeros(0, np.int64), np.zeros((0, len(SIGNALS)), np.float32), np.zeros(0, bool))
+                       np.zeros(0), np.zeros(0, np.int64), np.zeros((0, len(SIGNALS)), np.float32), np.zeros(0, bool),
+                       np.zeros((0, ctx.n_features), np.float32))
     cat = {k: np.concatenate(v) for k, v in parts.items()}
     cat["flight"] = cat["flight"].astype(str)
     return Windows(**cat)
@@ -182,4 +246,5 @@ class Normalizer:
 
 
 def normalize_windows(w: Windows, norm: Normalizer) -> Windows:
-    return Windows(norm.transform(w.X), w.y, w.flight, w.t, w.step, norm.transform(w.X_next), w.has_next)
+    """The windows with normalised X and X_next (the context stays in rad/s: the forest is scale-free)."""
+    return Windows(norm.transform(w.X), w.y, w.flight, w.t, w.step, norm.transform(w.X_next), w.has_next, w.C)

@@ -34,6 +34,13 @@ def test_dvc_repro_end_to_end(pipeline_repo):
         assert key in metrics, key
     assert len(metrics["per_class_accuracy"]) == 7
     assert 0.0 <= metrics["balanced_accuracy"] <= 1.0
+    # The detector reads the flight context of params (window.context) in the exported file too.
+    from pipeline.runtime import Detector
+
+    ctx = yaml.safe_load((project / "params.yaml").read_text())["window"]["context"]
+    det = Detector.load(project / "models/detector.npz")
+    assert det.n_context == 3 * (len(ctx["error_tau_s"]) + len(ctx["noise_tau_s"])) > 0
+    assert json.loads((project / "reports/fit.json").read_text())["n_context"] == det.n_context
     noise = json.loads((project / "reports/noise.json").read_text())["lstm_rf"]
     assert [p["level"] for p in noise] == pytest.approx([0.2 * i for i in range(10)])
     assert (project / "reports/figures/confusion_lstm_rf.png").stat().st_size > 1000

@@ -27,9 +27,9 @@ def test_a_tiny_variant_trains_scores_and_summarizes(quick_sim):
     shifted, _ = flights_table(simulate_dataset(quick_sim, None, flights=7, seed=3, progress=False))
     for P in (3, 5):
         p = apply_overrides(BASE, {"window.P": P, "augment.train_level": 0.3, "augment.train_copies": 1}, "v")
-        det, norm, got_P = train_variant(p, train, sorted(train["flight_id"].unique()))
+        det, norm, got_P, ctx = train_variant(p, train, sorted(train["flight_id"].unique()))
         assert got_P == P
-        scores = score_variant(det, norm, P, {"in_distribution": test, "ood": shifted}, 7, {"k": 3})
+        scores = score_variant(det, norm, P, {"in_distribution": test, "ood": shifted}, 7, {"k": 3}, ctx)
         assert set(scores) == {"in_distribution", "ood"}
         assert 0.0 <= scores["ood"]["balanced_accuracy"] <= 1.0 and scores["ood"]["faulty_flights"] == 6
     row = summarize({"v": scores})["v"]

@@ -2,7 +2,9 @@
 forest (REFERENCE.md section 1: L = 20 trees, Gini, weights w_c = n / n_c, majority vote).
 
 Estimator interface as scikit-learn: ``fit(X, y, sample_weight)``, ``predict(X)``,
-``predict_proba(X)``; X is (n, P + 1, 6) normalised windows, y (n,) classes 0..N.
+``predict_proba(X)``; X is (n, P + 1, 6) normalised windows, y (n,) classes 0..N. Beyond the
+thesis, the forest can also read each window's flight context (``context=``, (n, c) rad/s,
+:class:`pipeline.windowing.Context`): [h_{P+1} | X_T | c_T].
 """
 
 from __future__ import annotations
@@ -32,10 +34,16 @@ def tree_nodes(trees) -> int:
     return int(sum(t.tree_.node_count for t in trees))
 
 
-def hybrid_features(forecaster: LstmForecaster, X: np.ndarray) -> np.ndarray:
-    """[h_{P+1} | X_T]: (n, hidden_size + 6) float32."""
+def hybrid_features(forecaster: LstmForecaster, X: np.ndarray, context: np.ndarray | None = None) -> np.ndarray:
+    """[h_{P+1} | X_T | context]: (n, hidden_size + 6 + c) float32 (context (n, c), or None)."""
     X = np.asarray(X, dtype=np.float32)
-    return np.concatenate([forecaster.encode(X), X[:, -1, :]], axis=1)
+    parts = [forecaster.encode(X), X[:, -1, :]]
+    if context is not None:
+        context = np.asarray(context, dtype=np.float32)
+        if context.shape[0] != len(X) or context.ndim != 2:
+            raise ValueError(f"context must be ({len(X)}, c), got {context.shape}")
+        parts.append(context)
+    return np.concatenate(parts, axis=1)
 
 
 class LstmForestDetector:
@@ -59,21 +67,34 @@ class LstmForestDetector:
         self.n_jobs = n_jobs
         self.forest_: RandomForestClassifier | None = None
 
-    def features(self, X: np.ndarray) -> np.ndarray:
-        return hybrid_features(self.forecaster, X)
+    def features(self, X: np.ndarray, context: np.ndarray | None = None) -> np.ndarray:
+        return hybrid_features(self.forecaster, X, context)
 
-    def fit(self, X: np.ndarray, y: np.ndarray, sample_weight: np.ndarray | None = None) -> "LstmForestDetector":
+    @property
+    def n_context_(self) -> int:
+        """Context columns the fitted forest reads after [h | X_T]."""
+        return int(self.forest_.n_features_in_) - self.forecaster.hidden_size - self.forecaster._check().head.out_features
+
+    def _context(self, X: np.ndarray, context: np.ndarray | None) -> np.ndarray | None:
+        c = 0 if context is None else np.shape(context)[1]
+        if c != self.n_context_:
+            raise ValueError(f"the forest was fitted with {self.n_context_} context columns, got {c}")
+        return context if c else None
+
+    def fit(self, X: np.ndarray, y: np.ndarray, sample_weight: np.ndarray | None = None,
+            context: np.ndarray | None = None) -> "LstmForestDetector":
         self.forest_ = make_forest(self.n_estimators, self.max_depth, self.min_samples_leaf, self.max_features,
                                    self.criterion, self.seed, self.n_jobs)
-        self.forest_.fit(self.features(X), np.asarray(y), sample_weight=sample_weight)
+        ctx = None if context is None or np.shape(context)[1] == 0 else context
+        self.forest_.fit(self.features(X, ctx), np.asarray(y), sample_weight=sample_weight)
         self.classes_ = self.forest_.classes_
         return self
 
-    def predict_proba(self, X: np.ndarray) -> np.ndarray:
-        return self.forest_.predict_proba(self.features(X))
+    def predict_proba(self, X: np.ndarray, context: np.ndarray | None = None) -> np.ndarray:
+        return self.forest_.predict_proba(self.features(X, self._context(X, context)))
 
-    def predict(self, X: np.ndarray) -> np.ndarray:
-        return self.classes_[np.argmax(self.predict_proba(X), axis=1)]
+    def predict(self, X: np.ndarray, context: np.ndarray | None = None) -> np.ndarray:
+        return self.classes_[np.argmax(self.predict_proba(X, context), axis=1)]
 
     def n_parameters(self) -> int:
         """LSTM weights (its projection head included) plus forest tree nodes."""

@@ -1,6 +1,8 @@
 """DVC stage ``augment``: training noise augmentation and the evaluation noise sweep.
 
-Noise N(0, level * sigma_channel) with sigma from the (normalised) training windows.
+Noise N(0, level * sigma_channel) with sigma from the (normalised) training windows, added to
+each flight's rows (overlapping windows share a row's noise); the flight context is recomputed
+from the noisy rows.
 """
 
 from __future__ import annotations
@@ -9,11 +11,13 @@ import sys
 
 import numpy as np
 
-from pipeline.augment import add_noise, channel_sigma, noise_levels
-from pipeline.io import run_stage, save_npz, stage_timer, write_json
+from pipeline.augment import channel_sigma, noise_levels, noisy_windows
+from pipeline.io import read_json, run_stage, save_npz, stage_timer, write_json
 from pipeline.params import block, check_keys, load_params
 
-WINDOWS = "data/processed/windows.npz"
+from pipeline.windowing import Context, Normalizer, Windows
+
+WINDOWS, NORM = "data/processed/windows.npz", "data/processed/norm.json"
 TRAIN, SWEEP, INFO = "data/processed/train_aug.npz", "data/processed/noise_sweep.npz", "data/processed/noise.json"
 
 
@@ -24,20 +28,23 @@ def main() -> int:
     levels = noise_levels(float(sweep.get("start", 0.0)), float(sweep.get("stop", 1.8)), float(sweep.get("step", 0.2)))
     with stage_timer("augment"):
         d = np.load(WINDOWS)
+        info = read_json(NORM)
+        norm, ctx = Normalizer.from_dict(info), Context.of_norm(info)
         rng = np.random.default_rng(int(p.get("seed", 0)))
-        X, Xn = d["train_X"], d["train_X_next"]
-        sigma = channel_sigma(X)
-        parts_X, parts_N = [X], [Xn]
-        for _ in range(copies):
-            parts_X.append(add_noise(X, level, sigma, rng))
-            parts_N.append(add_noise(Xn[:, None, :], level, sigma, rng)[:, 0])
-        rep = lambda k: np.concatenate([d[f"train_{k}"]] * (copies + 1))
-        save_npz(TRAIN, X=np.concatenate(parts_X), X_next=np.concatenate(parts_N), y=rep("y"), flight=rep("flight"),
-                 has_next=rep("has_next"))
-        noisy = {f"X_{i}": add_noise(d["test_X"], lv, sigma, rng) for i, lv in enumerate(levels)}
+        train = Windows.from_npz(d, "train")
+        sigma = channel_sigma(train.X)
+        parts = [train] + [noisy_windows(train, level, sigma, rng, norm, ctx) for _ in range(copies)]
+        cat = lambda k: np.concatenate([getattr(w, k) for w in parts])
+        save_npz(TRAIN, X=cat("X"), X_next=cat("X_next"), y=cat("y"), flight=cat("flight"), has_next=cat("has_next"),
+                 C=cat("C"))
+        test = Windows.from_npz(d, "test")
+        noisy = {}
+        for i, lv in enumerate(levels):
+            w = noisy_windows(test, lv, sigma, rng, norm, ctx)
+            noisy[f"X_{i}"], noisy[f"C_{i}"] = w.X, w.C
         save_npz(SWEEP, levels=np.asarray(levels), **noisy)
         write_json(INFO, {"sigma": sigma, "levels": levels, "train_level": level, "train_copies": copies})
-        print(f"augment: train {len(X) * (copies + 1)} windows, sweep {len(levels)} levels", file=sys.stderr)
+        print(f"augment: train {len(train) * (copies + 1)} windows, sweep {len(levels)} levels", file=sys.stderr)
     return 0
 
 

@@ -60,14 +60,16 @@ def main() -> int:
         s = np.load(SWEEP)
         levels = s["levels"].tolist()
         det = LstmForestDetector.load("models/detector", LstmForecaster.load("models/forecaster"))
-        m, pred = evaluate(det, test, n_classes, alarm=check_keys(block(load_params(), "alarm"), ["rule", "k", "min_probability"], "alarm"))
+        m, pred = evaluate(det, test, n_classes, with_context=True,
+                           alarm=check_keys(block(load_params(), "alarm"), ["rule", "k", "min_probability"], "alarm"))
         fit_cost, pre_cost = _cost("reports/fit.json"), _cost("reports/pretrain.json")
         m.update(status="ok", n_parameters=det.n_parameters(), note="fit time includes LSTM pretraining",
                  fit_seconds=fit_cost.get("fit_seconds", 0.0) + pre_cost.get("seconds", 0.0),
                  fit_peak_rss_increase_mb=max(fit_cost.get("fit_peak_rss_increase_mb", 0.0),
                                               pre_cost.get("peak_rss_increase_mb", 0.0)))
         metrics = {NAME: m}
-        noise = {NAME: noise_sweep(det, levels, [s[f"X_{i}"] for i in range(len(levels))], test.y, n_classes)}
+        noise = {NAME: noise_sweep(det, levels, [s[f"X_{i}"] for i in range(len(levels))], test.y, n_classes,
+                                   [s[f"C_{i}"] for i in range(len(levels))] if "C_0" in s.files else None)}
         preds = {NAME: pred}
         # Baselines: their predictions came from the baselines stage, the metrics are computed here alike.
         report = _cost(BASELINE_REPORT)

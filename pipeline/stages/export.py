@@ -11,7 +11,7 @@ from pipeline.io import run_stage, read_json, save_npz, stage_timer, write_json
 from pipeline.models.hybrid import LstmForestDetector
 from pipeline.models.lstm import LstmForecaster
 from pipeline.params import block, check_keys, load_params
-from pipeline.windowing import Normalizer
+from pipeline.windowing import Context, Normalizer
 
 WINDOWS, NORM = "data/processed/windows.npz", "data/processed/norm.json"
 OUT, SAMPLE, REPORT = "models/detector.npz", "models/profile_windows.npz", "reports/export.json"
@@ -23,18 +23,21 @@ def main() -> int:
     with stage_timer("export"):
         norm_info = read_json(NORM)
         norm = Normalizer.from_dict(norm_info)
+        ctx = Context.of_norm(norm_info)
         d = np.load(WINDOWS)
         det = LstmForestDetector.load("models/detector", LstmForecaster.load("models/forecaster"))
         airframe = block(params, "simulate").get("airframe", "typhoon_h480")
         n = int(p.get("parity_windows", 5000))
         summary = export_detector(det, norm, int(norm_info["P"]), str(airframe), int(norm_info["n_classes"]) - 1, OUT,
                                   alarm=block(params, "alarm") or None, check_windows=d["test_X"][:n],
-                                  compress=bool(p.get("compress", True)))
+                                  compress=bool(p.get("compress", True)), context=ctx,
+                                  check_context=d["test_C"][:n] if "test_C" in d else None)
         # Labelled raw test windows for `hexfdi profile` (the latency by class heatmap).
         m = int(p.get("profile_windows", 1000))
         rng = np.random.default_rng(int(p.get("seed", 0)))
         idx = np.sort(rng.choice(len(d["test_y"]), size=min(m, len(d["test_y"])), replace=False))
-        save_npz(SAMPLE, windows=norm.inverse(d["test_X"][idx]), labels=d["test_y"][idx])
+        extra = {"context": d["test_C"][idx]} if ctx.n_features else {}
+        save_npz(SAMPLE, windows=norm.inverse(d["test_X"][idx]), labels=d["test_y"][idx], **extra)
         write_json(REPORT, summary)
         print(f"export: {OUT} {summary['bytes']} bytes, {summary['n_parameters']} parameters, parity on "
               f"{summary.get('parity_windows')} windows: max |dp| {summary.get('parity_max_abs_proba_diff')}, "

@@ -1,4 +1,4 @@
-"""DVC stage ``fit``: the class-weighted random forest on [h_{P+1} | X_T]."""
+"""DVC stage ``fit``: the class-weighted random forest on [h_{P+1} | X_T | flight context]."""
 
 from __future__ import annotations
 
@@ -23,10 +23,12 @@ def main() -> int:
         d = np.load(TRAIN)
         w = sample_weights(d["y"], read_json(WEIGHTS)["weights"])
         det = build(LstmForestDetector, p, "fit", forecaster=LstmForecaster.load(FORECASTER))
-        _, cost = measure(lambda: det.fit(d["X"], d["y"], sample_weight=w))
+        C = d["C"] if "C" in d.files else None
+        _, cost = measure(lambda: det.fit(d["X"], d["y"], sample_weight=w, context=C))
         det.save(OUT)
         write_json(REPORT, {"fit_seconds": cost.seconds, "fit_peak_rss_increase_mb": cost.peak_rss_increase_mb,
-                            "train_windows": int(len(d["y"])), "classes": det.classes_.tolist()})
+                            "train_windows": int(len(d["y"])), "classes": det.classes_.tolist(),
+                            "n_features": int(det.forest_.n_features_in_), "n_context": det.n_context_})
     return 0
 
 

@@ -20,17 +20,18 @@ from pipeline.errors import ParamError
 from pipeline.generalization import evaluate_windows, flights_table, real_log_false_alarms, resolve_set
 from pipeline.io import read_json, run_stage, stage_timer, write_json
 from pipeline.params import block, check_keys, load_params
-from pipeline.windowing import Normalizer, make_windows
+from pipeline.windowing import Context, Normalizer, Windows, make_windows
 
 WINDOWS, NORM, BASELINES = "data/processed/windows.npz", "data/processed/norm.json", "models/baselines"
 DETECTOR, REPORT, TABLE = "models/detector.npz", "reports/generalization.json", "reports/generalization.md"
 IN_DIST = "in_distribution"
 
 
-def _score_models(det, baselines: dict, X_raw: np.ndarray, norm: Normalizer, y, flight, step, n_classes, alarm):
-    """{model: metrics} on raw windows X_raw (n, L, 6) rad/s."""
+def _score_models(det, baselines: dict, X_raw: np.ndarray, C: np.ndarray, norm: Normalizer, y, flight, step,
+                  n_classes, alarm):
+    """{model: metrics} on raw windows X_raw (n, L, 6) rad/s with their flight context C (n, c)."""
     out = {}
-    proba = det.predict_proba(X_raw) if len(X_raw) else np.zeros((0, n_classes))
+    proba = det.predict_proba(X_raw, context=C if det.n_context else None) if len(X_raw) else np.zeros((0, n_classes))
     k = np.argmax(proba, axis=1)
     out["lstm_rf"] = evaluate_windows(y, det.classes_[k], proba[np.arange(len(k)), k], flight, step, n_classes, alarm)
     Xn = norm.transform(X_raw)
@@ -99,11 +100,12 @@ def main() -> int:
         det = Detector.load(DETECTOR)
         norm_info = read_json(NORM)
         norm, P, n_classes = Normalizer.from_dict(norm_info), int(norm_info["P"]), int(norm_info["n_classes"])
+        ctx = Context.of_norm(norm_info)
         baselines = {p.stem: joblib.load(p) for p in sorted(Path(BASELINES).glob("*.joblib"))}
         d = np.load(WINDOWS)
         report: dict = {"alarm": alarm, "P": P, "ood": {}}
-        report[IN_DIST] = _score_models(det, baselines, norm.inverse(d["test_X"]), norm, d["test_y"], d["test_flight"],
-                                        d["test_step"], n_classes, alarm)
+        report[IN_DIST] = _score_models(det, baselines, norm.inverse(d["test_X"]), Windows.from_npz(d, "test").C, norm,
+                                        d["test_y"], d["test_flight"], d["test_step"], n_classes, alarm)
         for name, shift in sets.items():
             s_sim, s_afs, changed = resolve_set(sim, afs, shift or {}, str(name))
             if not changed:
@@ -111,11 +113,11 @@ def main() -> int:
             n = int((shift or {}).get("flights", g.get("flights", 14)))
             results = simulate_dataset(s_sim, s_afs, flights=n, seed=int(g.get("seed", 0)), progress=False)
             table, meta = flights_table(results)
-            w = make_windows(table, meta["flight_id"].tolist(), P)
+            w = make_windows(table, meta["flight_id"].tolist(), P, ctx)
             report["ood"][str(name)] = {"changed": changed, "flights": n, "windows": int(len(w)),
                                         "note": str((shift or {}).get("note", "")),
-                                        "models": _score_models(det, baselines, w.X, norm, w.y, w.flight, w.step,
-                                                                n_classes, alarm)}
+                                        "models": _score_models(det, baselines, w.X, w.C, norm, w.y, w.flight,
+                                                                w.step, n_classes, alarm)}
             print(f"generalize: {name} ({', '.join(changed)}): lstm_rf balanced accuracy "
                   f"{report['ood'][str(name)]['models']['lstm_rf']['balanced_accuracy']:.4f}", file=sys.stderr)
         mean = {}

@@ -47,14 +47,15 @@ def main() -> int:
         s = np.load(SAMPLE)
         n = int(p.get("windows", 1000))
         windows, labels = s["windows"][:n], s["labels"][:n]
+        context = s["context"][:n] if "context" in s else None
         norm = Normalizer.from_dict(read_json(NORM))
         ref = one_thread(LstmForestDetector.load("models/detector", LstmForecaster.load("models/forecaster")))
         one_thread(ref.forest_)
-        others = {"reference": lambda w: ref.predict_proba(norm.transform(w))}
+        others = {"reference": lambda w, c=None: ref.predict_proba(norm.transform(w), c)}
         for path in sorted(Path("models/baselines").glob("*.joblib")) if p.get("baselines", True) else []:
             model = one_thread(joblib.load(path))
-            others[path.stem] = (lambda m: (lambda w: m.predict_proba(norm.transform(w))))(model)
-        report = profile(det, windows, labels, others)
+            others[path.stem] = (lambda m: (lambda w, c=None: m.predict_proba(norm.transform(w))))(model)
+        report = profile(det, windows, labels, others, context=context)
         write_json(OUT, report)
         Path(TABLE).write_text(latency_table(report))
         from pipeline.figures import latency_figure

@@ -63,8 +63,8 @@ def main() -> int:
         t1 = time.perf_counter()
         if key not in models:
             models[key] = train_variant(p, table, train_ids, seed=int(p["fit"].get("seed", 0)))
-        det, norm, P = models[key]
-        scores[str(name)] = score_variant(det, norm, P, sets, n_classes, p["alarm"])
+        det, norm, P, ctx = models[key]
+        scores[str(name)] = score_variant(det, norm, P, sets, n_classes, p["alarm"], ctx)
         s = summarize({name: scores[str(name)]})[name]
         print(f"study: {name}: in-dist {s['in_distribution_balanced_accuracy']:.4f}, ood mean "
               f"{s['ood_mean_balanced_accuracy']:.4f} ({time.perf_counter() - t1:.0f} s)", file=sys.stderr)

@@ -17,9 +17,10 @@ OUT = "reports/mlflow.json"
 PIP_REQUIREMENTS = ["numpy", "pandas", "scikit-learn", "torch", "joblib", "mlflow", "hexfdi"]
 
 
-def _windows_of(L: int, flight_ids: list[str]):
-    """Labelled raw windows (length L) of these flights from the validated flight table."""
-    w = make_windows(pd.read_parquet("data/interim/valid.parquet"), flight_ids, L - 1)
+def _windows_of(L: int, flight_ids: list[str], context=None):
+    """Labelled raw windows (length L) of these flights from the validated flight table, with
+    their flight ``context`` (a :class:`pipeline.windowing.Context`, None: none)."""
+    w = make_windows(pd.read_parquet("data/interim/valid.parquet"), flight_ids, L - 1, context)
     return w.subset(w.y >= 0)
 
 

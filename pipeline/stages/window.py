@@ -11,21 +11,22 @@ import pandas as pd
 from pipeline.errors import HexfdiError
 from pipeline.io import run_stage, save_npz, stage_timer, write_json
 from pipeline.params import block, check_keys, load_params
-from pipeline.windowing import Normalizer, check_inputs, make_windows, normalize_windows, split_flights
+from pipeline.windowing import Context, Normalizer, check_inputs, make_windows, normalize_windows, split_flights
 
 TABLE, META = "data/interim/valid.parquet", "data/interim/valid_meta.parquet"
 WINDOWS, NORM, SPLITS = "data/processed/windows.npz", "data/processed/norm.json", "data/processed/splits.csv"
 
 
 def main() -> int:
-    p = check_keys(block(load_params(), "window"), ["P", "test_fraction", "seed", "inputs"], "window")
+    p = check_keys(block(load_params(), "window"), ["P", "test_fraction", "seed", "inputs", "context"], "window")
     P = int(p.get("P", 3))
     inputs = check_inputs(str(p.get("inputs", "rates_and_setpoints")))
+    context = Context.from_params(p.get("context"))
     with stage_timer("window"):
         table, meta = pd.read_parquet(TABLE), pd.read_parquet(META)
         splits = split_flights(meta, float(p.get("test_fraction", 0.3)), int(p.get("seed", 0)))
         ids = {s: sorted(f for f, v in splits.items() if v == s) for s in ("train", "test", "unlabelled")}
-        raw = {s: make_windows(table, ids[s], P) for s in ids}
+        raw = {s: make_windows(table, ids[s], P, context) for s in ids}
         if len(raw["train"]) == 0:
             raise HexfdiError("window: no training windows (too few labelled flights with P + 1 steps?)")
         norm = Normalizer.fit(raw["train"].X, inputs=inputs)
@@ -36,7 +37,7 @@ def main() -> int:
         arrays["n_classes"] = np.array(n_motors + 1)
         arrays["P"] = np.array(P)
         save_npz(WINDOWS, **arrays)
-        write_json(NORM, {**norm.to_dict(), "P": P, "n_classes": n_motors + 1,
+        write_json(NORM, {**norm.to_dict(), "P": P, "n_classes": n_motors + 1, "context": context.to_dict(),
                           "airframe": sorted(set(meta["airframe"].astype(str)))})
         pd.DataFrame(sorted(splits.items()), columns=["flight_id", "split"]).to_csv(SPLITS, index=False)
         print("window: " + ", ".join(f"{s} {len(ids[s])} flights / {len(raw[s])} windows" for s in ids), file=sys.stderr)
