@@ -246,6 +246,8 @@ profile:
 generalize:
   seed: 4242                      # never the training seed
   flights: 14                     # per set, cycling healthy, motor 1, ..., N
+  in_distribution_flights: 56     # fresh flights of the training settings (0: none): the in-distribution
+                                  # figure without the +-0.02-0.04 of which flights fall in the test split
   real_logs: tests/data/ulog      # real healthy PX4 logs (airborne parts scored; every alarm is false)
   sets:                           # each beyond simulate.domain's training range of the same setting
     heavy:        {scale: {airframe.mass_kg: 1.4}}

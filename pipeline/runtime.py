@@ -412,6 +412,32 @@ def context_features(signals: np.ndarray, error_tau_s=(), noise_tau_s=(), dt_s: 
     return np.vstack(cols).T if cols else np.zeros((len(x), 0))
 
 
+def _compile_context(error_a: list, noise_a: list):
+    """``step(r0, r1, r2, s0, s1, s2, st) -> features``: one sample's update of the streaming
+    context state ``st`` (a list: the error averages, the averaged squared rate changes, the
+    previous rates and a has-previous flag) and the context (list of floats, rad/s), as
+    :func:`context_features`. Generated as straight-line Python from the coefficients (floats,
+    repr round-trips exactly) so a sample costs a few microseconds, not a loop."""
+    k, m = len(error_a), len(noise_a)
+    lines = ["def step(r0, r1, r2, s0, s1, s2, st):", "    e = (r0 - s0, r1 - s1, r2 - s2)"]
+    for j, a in enumerate(error_a):
+        lines.append(f"    st[{j}] += {float(a)!r} * (e[{j % 3}] - st[{j}])")
+    out = [f"st[{j}]" for j in range(k)]
+    if m:
+        p = k + m                                   # st[p:p+3] previous rates, st[p+3] has-previous
+        lines += [f"    if st[{p + 3}]:",
+                  f"        d = ((r0 - st[{p}]) ** 2, (r1 - st[{p + 1}]) ** 2, (r2 - st[{p + 2}]) ** 2)",
+                  "    else:", "        d = (0.0, 0.0, 0.0)"]
+        for j, a in enumerate(noise_a):
+            lines.append(f"    st[{k + j}] += {float(a)!r} * (d[{j % 3}] - st[{k + j}])")
+        lines.append(f"    st[{p}:{p + 4}] = (r0, r1, r2, 1.0)")
+        out += [f"sqrt(st[{k + j}])" for j in range(m)]
+    lines.append("    return [" + ", ".join(out) + "]")
+    env = {"sqrt": math.sqrt}
+    exec(compile("\n".join(lines) + "\n", "<hexfdi-context>", "exec"), env)
+    return env["step"]
+
+
 def context_names(error_tau_s=(), noise_tau_s=()) -> list[str]:
     """Names of the context columns, in order (e.g. ``roll_error_ema_0.5s``, ``yaw_noise_1s``)."""
     return ([f"{ax}_error_ema_{float(t):g}s" for t in error_tau_s for ax in CONTEXT_AXES]
@@ -583,9 +609,11 @@ def _round_down_f32(t: np.ndarray) -> np.ndarray:
 class Detector:
     """The exported LSTM + forest detector (numpy only). Build with :meth:`load`.
 
-    Batch: :meth:`predict_proba` / :meth:`predict` on raw windows (n, P + 1, 6) in rad/s.
+    Batch: :meth:`predict_proba` / :meth:`predict` on raw windows (n, P + 1, 6) in rad/s (with
+    their flight context, ``context=``, when the file has one: :attr:`n_context` > 0).
     Streaming: :meth:`update` with one 50 Hz sample (6,) at a time, :meth:`reset` between flights;
-    :meth:`scan` gives the same verdicts for a whole recorded sequence at batch speed.
+    :meth:`scan` / :meth:`scan_arrays` give the same verdicts for a whole recorded flight at batch
+    speed (the context computed over it).
 
     Arithmetic: the LSTM runs in float32 (as the float32 torch reference), normalisation in float64
     then rounded to float32 (as ``Normalizer.transform``), the forest compares the float32 features
@@ -1119,8 +1147,9 @@ class Detector:
         self._labels = self.classes_.tolist()
         self._class_range = range(self.n_classes)
         # flight context: one coefficient per context column (three axes per time constant)
-        self._ctx_err_a = [ema_coefficient(t) for t in self.context_error_tau_s for _ in CONTEXT_AXES]
-        self._ctx_noise_a = [ema_coefficient(t) for t in self.context_noise_tau_s for _ in CONTEXT_AXES]
+        self._ctx_step = _compile_context([ema_coefficient(t) for t in self.context_error_tau_s for _ in CONTEXT_AXES],
+                                          [ema_coefficient(t) for t in self.context_noise_tau_s for _ in CONTEXT_AXES])
+        self._ctx_state_len = self.n_context + (4 if self.context_noise_tau_s else 0)
         self._alarm = _Alarm(self.alarm_config["k"], self.alarm_config["min_probability"])
         self.reset()
 
@@ -1132,9 +1161,8 @@ class Detector:
         self._proba = [0.0] * self.n_classes
         self._step = -1
         self._alarm.reset()
-        self._ctx_err = [0.0] * len(self._ctx_err_a)         # the error averages (rad/s)
-        self._ctx_sq = [0.0] * len(self._ctx_noise_a)        # the averaged squared rate changes
-        self._prev_rates = None
+        self._ctx_state = [0.0] * self._ctx_state_len         # see _compile_context
+        self._ctx = []
 
     @property
     def last_proba(self) -> np.ndarray:
@@ -1161,7 +1189,9 @@ class Detector:
             raise ValueError(f"sample {list(sample)} holds non-finite values")
         self._step += 1
         if self.n_context:
-            self._update_context(raw)
+            r0, r1, r2, s0, s1, s2 = raw
+            self._ctx = self._ctx_step(float(r0), float(r1), float(r2), float(s0), float(s1), float(s2),
+                                       self._ctx_state)
         L = self.window_length
         slot = self._step % L
         h, c, G, tmp = self._h, self._c, self._G, self._tmp
@@ -1187,26 +1217,11 @@ class Detector:
         f = h[:, (slot + 1) % L].tolist()                 # the chain that has seen P + 1 samples
         f.extend(x_col[:, 0].tolist())
         if self.n_context:                                 # rounded to float32 as the batch features
-            f.extend(array("f", self._ctx_err + [math.sqrt(v) for v in self._ctx_sq]).tolist())
+            f.extend(array("f", self._ctx).tolist())
         T = self.n_trees
         p = self._proba = [v / T for v in self._forest_one(f)]
         k = max(self._class_range, key=p.__getitem__)
         return self._alarm.verdict(step, self._labels[k], p[k])
-
-    def _update_context(self, raw) -> None:
-        """Advance the flight context by one raw sample (as :func:`context_features`, in Python floats)."""
-        r0, r1, r2 = float(raw[0]), float(raw[1]), float(raw[2])
-        err = (r0 - float(raw[3]), r1 - float(raw[4]), r2 - float(raw[5]))
-        ce = self._ctx_err
-        for j, a in enumerate(self._ctx_err_a):
-            ce[j] += a * (err[j % 3] - ce[j])
-        if self._ctx_noise_a:
-            prev = self._prev_rates
-            sq = (0.0, 0.0, 0.0) if prev is None else ((r0 - prev[0]) ** 2, (r1 - prev[1]) ** 2, (r2 - prev[2]) ** 2)
-            cs = self._ctx_sq
-            for j, a in enumerate(self._ctx_noise_a):
-                cs[j] += a * (sq[j % 3] - cs[j])
-            self._prev_rates = (r0, r1, r2)
 
 
 # ------------------------------------------------------------------------------ forked workers

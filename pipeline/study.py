@@ -82,11 +82,18 @@ def score_variant(det, norm: Normalizer, P: int, sets: Mapping[str, pd.DataFrame
     return out
 
 
+FRESH = "in_distribution_fresh"
+
+
 def ood_tables(params: Mapping[str, Any], simulate: Callable) -> dict[str, pd.DataFrame]:
-    """The flight tables of every ood set of ``generalize.sets`` (``simulate(sim, airframes,
-    flights, seed)`` returns FlightResults)."""
+    """The flight tables of every ood set of ``generalize.sets``, after the fresh in-distribution
+    set (``generalize.in_distribution_flights`` flights of the training settings, when > 0) as
+    :data:`FRESH` (``simulate(sim, airframes, flights, seed)`` returns FlightResults)."""
     g = params["generalize"]
     out = {}
+    if int(g.get("in_distribution_flights") or 0) > 0:
+        res = simulate(params["simulate"], params["airframes"], int(g["in_distribution_flights"]), int(g["seed"]))
+        out[FRESH] = flights_table(res)[0]
     for name, shift in (g.get("sets") or {}).items():
         sim, afs, _ = resolve_set(params["simulate"], params["airframes"], shift or {}, name)
         res = simulate(sim, afs, int((shift or {}).get("flights", g.get("flights", 14))), int(g["seed"]))
@@ -95,15 +102,18 @@ def ood_tables(params: Mapping[str, Any], simulate: Callable) -> dict[str, pd.Da
 
 
 def summarize(scores: Mapping[str, Mapping[str, dict]], in_dist: str = "in_distribution") -> dict:
-    """Per variant: in-distribution and mean-ood balanced accuracy, their drop, mean right-motor
-    rate, mean delay and mean false alarms per hour over the ood sets."""
+    """Per variant: in-distribution (test split, and the fresh set when scored) and mean-ood
+    balanced accuracy, their drop, mean right-motor rate, mean delay and mean false alarms per
+    hour over the ood sets (every set but those two)."""
     rows = {}
     for variant, per_set in scores.items():
-        ood = [m for s, m in per_set.items() if s != in_dist]
+        ood = [m for s, m in per_set.items() if s not in (in_dist, FRESH)]
         mean = lambda key: (float(np.mean([m[key] for m in ood if m.get(key) is not None]))
                             if any(m.get(key) is not None for m in ood) else None)
         ind = per_set[in_dist]["balanced_accuracy"]
-        rows[variant] = {"in_distribution_balanced_accuracy": ind, "ood_mean_balanced_accuracy": mean("balanced_accuracy"),
+        rows[variant] = {"in_distribution_balanced_accuracy": ind,
+                         "in_distribution_fresh_balanced_accuracy": per_set.get(FRESH, {}).get("balanced_accuracy"),
+                         "ood_mean_balanced_accuracy": mean("balanced_accuracy"),
                          "drop": None if mean("balanced_accuracy") is None else ind - mean("balanced_accuracy"),
                          "ood_worst_balanced_accuracy": min(m["balanced_accuracy"] for m in ood) if ood else None,
                          "ood_mean_right_motor_rate": mean("right_motor_rate"),

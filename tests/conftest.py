@@ -68,7 +68,7 @@ TINY = {
                  "mission": {"onset_s": [1.0, 2.0], "post_fault_s": 1.5, "altitude_m": [2.0, 3.0]}},
     "pretrain": {"hidden_size": 8, "max_epochs": 1, "batch_size": 64, "threads": 1},
     "fit": {"n_estimators": 5, "n_jobs": 1},
-    "generalize": {"flights": 7},
+    "generalize": {"flights": 7, "in_distribution_flights": 7},
     "profile": {"windows": 100, "baselines": False},
     "baselines": [
         {"name": "logistic_regression", "max_iter": 200},

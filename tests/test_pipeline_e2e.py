@@ -49,7 +49,9 @@ def test_dvc_repro_end_to_end(pipeline_repo):
     assert set(gen["ood"]) >= {"heavy", "slow_motors", "noisy_gyro"}
     for name, s in gen["ood"].items():
         assert s["changed"] and "balanced_accuracy" in s["models"]["lstm_rf"], name
-    assert gen["lstm_rf_drop"] is not None
+    assert gen["lstm_rf_drop"] is not None and gen["lstm_rf_drop_fresh"] is not None
+    assert gen["in_distribution_fresh_flights"] == 7 and "balanced_accuracy" in gen["in_distribution_fresh"]["lstm_rf"]
+    assert "in_distribution_fresh" in (project / "reports/generalization.md").read_text()
     assert gen["real_logs"]["refused"] and "4 motors" in gen["real_logs"]["refused"][0]["reason"]
 
     # Second repro: nothing to do.

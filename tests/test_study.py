@@ -35,3 +35,12 @@ def test_a_tiny_variant_trains_scores_and_summarizes(quick_sim):
     row = summarize({"v": scores})["v"]
     assert row["drop"] == pytest.approx(row["in_distribution_balanced_accuracy"] - row["ood_mean_balanced_accuracy"])
     assert row["ood_worst_balanced_accuracy"] == scores["ood"]["balanced_accuracy"]
+
+
+def test_the_fresh_in_distribution_set_is_not_an_ood_set():
+    m = lambda ba: {"balanced_accuracy": ba, "right_motor_rate": 1.0, "detection_delay_steps_median": 5.0,
+                    "false_alarms_per_hour": 0.0}
+    row = summarize({"v": {"in_distribution": m(0.9), "in_distribution_fresh": m(0.8), "a": m(0.7), "b": m(0.5)}})["v"]
+    assert row["in_distribution_fresh_balanced_accuracy"] == 0.8
+    assert row["ood_mean_balanced_accuracy"] == pytest.approx(0.6) and row["ood_worst_balanced_accuracy"] == 0.5
+    assert row["drop"] == pytest.approx(0.3)

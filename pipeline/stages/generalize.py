@@ -4,8 +4,10 @@ Each set of params ``generalize.sets`` is simulated (``flights`` flights cycling
 ..., N; seed ``generalize.seed``, never the training seed) with one setting shifted, windowed with
 the training P and normaliser, and scored like the in-distribution test set. The real healthy logs
 (``generalize.real_logs``, airborne parts) give the exported runtime's false alarms per flight hour
-when their motor count matches the detector's. Writes reports/generalization.json and a markdown
-table reports/generalization.md.
+when their motor count matches the detector's. ``generalize.in_distribution_flights`` more
+flights of the training settings themselves (same seed as the ood sets, so its first flights are
+their unshifted twins) give an in-distribution figure that does not hang on the 30 % test split.
+Writes reports/generalization.json and a markdown table reports/generalization.md.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from pipeline.windowing import Context, Normalizer, Windows, make_windows
 
 WINDOWS, NORM, BASELINES = "data/processed/windows.npz", "data/processed/norm.json", "models/baselines"
 DETECTOR, REPORT, TABLE = "models/detector.npz", "reports/generalization.json", "reports/generalization.md"
-IN_DIST = "in_distribution"
+IN_DIST, FRESH = "in_distribution", "in_distribution_fresh"
 
 
 def _score_models(det, baselines: dict, X_raw: np.ndarray, C: np.ndarray, norm: Normalizer, y, flight, step,
@@ -51,14 +53,14 @@ def _fmt(v, pct: bool = False, digits: int = 3) -> str:
 
 
 def table_md(report: dict) -> str:
-    sets = [IN_DIST] + list(report["ood"]) + ["ood_mean"]
+    sets = [IN_DIST] + ([FRESH] if FRESH in report else []) + list(report["ood"]) + ["ood_mean"]
     lines = ["## Generalization: balanced accuracy / right-motor flights / median delay (steps) / false alarms per hour",
              "", "| model | " + " | ".join(sets) + " |", "|---" * (len(sets) + 1) + "|"]
     models = list(report[IN_DIST])
     for m in models:
         cells = []
         for s in sets:
-            r = report["ood_mean"].get(m) if s == "ood_mean" else (report[IN_DIST] if s == IN_DIST
+            r = report["ood_mean"].get(m) if s == "ood_mean" else (report[s] if s in (IN_DIST, FRESH)
                                                                    else report["ood"][s]["models"]).get(m, {})
             if not r or "balanced_accuracy" not in r:
                 cells.append("failed" if r else "n/a")
@@ -80,12 +82,20 @@ def table_md(report: dict) -> str:
     if drop is not None:
         lines.append(f"\nlstm_rf: in-distribution {_fmt(report[IN_DIST]['lstm_rf']['balanced_accuracy'])}, "
                      f"ood mean {_fmt(report['ood_mean']['lstm_rf']['balanced_accuracy'])}, drop {drop:.3f}.")
+    if report.get("lstm_rf_drop_fresh") is not None:
+        lines.append(f"On {report['in_distribution_fresh_flights']} fresh flights of the training settings "
+                     f"(`{FRESH}`): {_fmt(report[FRESH]['lstm_rf']['balanced_accuracy'])}, drop to the ood mean "
+                     f"{report['lstm_rf_drop_fresh']:.3f}.")
     return "\n".join(lines) + "\n"
 
 
 def main() -> int:
     params = load_params()
-    g = check_keys(block(params, "generalize"), ["seed", "flights", "sets", "real_logs"], "generalize")
+    g = check_keys(block(params, "generalize"), ["seed", "flights", "in_distribution_flights", "sets", "real_logs"],
+                   "generalize")
+    n_fresh = int(g.get("in_distribution_flights") or 0)
+    if n_fresh < 0:
+        raise ParamError("generalize.in_distribution_flights", f"must be >= 0, got {n_fresh}")
     sets = g.get("sets") or {}
     if not isinstance(sets, dict):
         raise ParamError("generalize.sets", "must be a mapping {name: {scale: {...}, set: {...}}}")
@@ -106,6 +116,14 @@ def main() -> int:
         report: dict = {"alarm": alarm, "P": P, "ood": {}}
         report[IN_DIST] = _score_models(det, baselines, norm.inverse(d["test_X"]), Windows.from_npz(d, "test").C, norm,
                                         d["test_y"], d["test_flight"], d["test_step"], n_classes, alarm)
+        if n_fresh:
+            table, meta = flights_table(simulate_dataset(sim, afs, flights=n_fresh, seed=int(g.get("seed", 0)),
+                                                         progress=False))
+            w = make_windows(table, meta["flight_id"].tolist(), P, ctx)
+            report[FRESH] = _score_models(det, baselines, w.X, w.C, norm, w.y, w.flight, w.step, n_classes, alarm)
+            report["in_distribution_fresh_flights"] = n_fresh
+            print(f"generalize: {FRESH} ({n_fresh} flights): lstm_rf balanced accuracy "
+                  f"{report[FRESH]['lstm_rf']['balanced_accuracy']:.4f}", file=sys.stderr)
         for name, shift in sets.items():
             s_sim, s_afs, changed = resolve_set(sim, afs, shift or {}, str(name))
             if not changed:
@@ -133,6 +151,9 @@ def main() -> int:
         report["ood_mean"] = mean
         ind, ood = report[IN_DIST]["lstm_rf"]["balanced_accuracy"], mean.get("lstm_rf", {}).get("balanced_accuracy")
         report["lstm_rf_drop"] = None if ood is None else float(ind - ood)
+        if n_fresh:
+            fresh = report[FRESH]["lstm_rf"]["balanced_accuracy"]
+            report["lstm_rf_drop_fresh"] = None if ood is None or fresh is None else float(fresh - ood)
         real_dir = g.get("real_logs")
         if real_dir:
             from pipeline.ingest import ingest_paths

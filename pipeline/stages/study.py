@@ -31,11 +31,12 @@ def _simulate(sim, afs, flights, seed):
 def table_md(rows: dict, variants: dict) -> str:
     f = lambda v, d=3: "n/a" if v is None else f"{v:.{d}f}"
     lines = ["## Robustness study: one choice changed per variant", "",
-             "| variant | change | in-dist. bal. acc. | ood mean | drop | ood worst | ood right motor | ood delay (steps) "
-             "| ood false alarms/h |", "|---|---|---|---|---|---|---|---|---|"]
+             "| variant | change | in-dist. bal. acc. | in-dist. fresh | ood mean | drop | ood worst | ood right motor "
+             "| ood delay (steps) | ood false alarms/h |", "|---|---|---|---|---|---|---|---|---|---|"]
     for name, r in rows.items():
         change = ", ".join(f"{k}={v}" for k, v in (variants.get(name) or {}).items()) or "(the default)"
         lines.append(f"| {name} | {change} | {f(r['in_distribution_balanced_accuracy'])} | "
+                     f"{f(r.get('in_distribution_fresh_balanced_accuracy'))} | "
                      f"{f(r['ood_mean_balanced_accuracy'])} | {f(r['drop'])} | {f(r['ood_worst_balanced_accuracy'])} | "
                      f"{f(r['ood_mean_right_motor_rate'], 2)} | {f(r['ood_mean_delay_steps'], 1)} | "
                      f"{f(r['ood_mean_false_alarms_per_hour'], 1)} |")
@@ -55,7 +56,7 @@ def main() -> int:
     t0 = time.perf_counter()
     sets = {"in_distribution": table[table["flight_id"].astype(str).isin(test_ids)]}
     sets.update(ood_tables(params, _simulate))
-    print(f"study: {len(sets) - 1} ood sets simulated in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    print(f"study: {len(sets) - 1} test sets simulated in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     scores, models = {}, {}
     for name, overrides in variants.items():
         p = apply_overrides(params, overrides or {}, str(name))
