@@ -223,3 +223,20 @@ def test_a_forked_scan_keeps_the_whole_flight_context(context_detector):
     two = rt.scan_arrays(sig, exact_probability=False, workers=2)
     np.testing.assert_array_equal(two.cls, one.cls)
     assert two.alarm_step == one.alarm_step
+
+
+def test_the_mlflow_model_takes_the_context_or_makes_it_from_the_windows_history(context_detector):
+    from pipeline.models.pyfunc import DetectorPyfunc
+
+    c = context_detector
+    model = DetectorPyfunc()
+    model.normalizer, model.context, model.window_length, model.detector = c["norm"], CTX, P + 1, c["det"]
+    sig = c["test"][c["test"].flight_id == "f2-004"][SIGNALS].to_numpy(np.float32)
+    long = runtime.sliding_windows(sig, 99)                            # 100 steps of history each
+    own = np.stack([CTX.features(w)[-1] for w in long])
+    expect = c["det"].predict_proba(c["norm"].transform(long[:, -(P + 1):]), own)
+    np.testing.assert_array_equal(model.predict_proba(long), expect)
+    full = CTX.features(sig)[99:]                                      # the true flight context
+    np.testing.assert_array_equal(model.predict_proba({"windows": long, "context": full}),
+                                  c["det"].predict_proba(c["norm"].transform(long[:, -(P + 1):]), full))
+    assert model.predict(None, {"windows": long, "context": full}).shape == (len(long),)
