@@ -85,6 +85,28 @@ def score_variant(det, norm: Normalizer, P: int, sets: Mapping[str, pd.DataFrame
 FRESH = "in_distribution_fresh"
 
 
+def real_log_scores(det, norm: Normalizer, P: int, table: pd.DataFrame, alarm: Mapping[str, Any],
+                    context: Context | None = None) -> dict:
+    """One trained variant on real healthy flights (every alarm is false): flights with an alarm,
+    airborne minutes scored, and the longest run of windows naming one motor (with the alarm's
+    probability floor) -- how close the rule (k in a row) came to firing."""
+    from pipeline.runtime import alarm_runs
+
+    k, p_min = int(alarm.get("k", 3)), float(alarm.get("min_probability", 0.0))
+    alarms, windows, longest = 0, 0, 0
+    for fid in sorted(table["flight_id"].astype(str).unique()):
+        w = make_windows(table, [fid], P, context)
+        if not len(w):
+            continue
+        proba = det.predict_proba(norm.transform(w.X), w.C)
+        j = np.argmax(proba, axis=1)
+        run, hit = alarm_runs(np.asarray(det.classes_)[j], proba[np.arange(len(j)), j], k, p_min)
+        alarms += int(hit >= 0)
+        windows += len(w)
+        longest = max(longest, int(run.max()))
+    return {"false_alarm_flights": alarms, "airborne_minutes": windows / 50.0 / 60.0, "longest_run": longest, "k": k}
+
+
 def ood_tables(params: Mapping[str, Any], simulate: Callable) -> dict[str, pd.DataFrame]:
     """The flight tables of every ood set of ``generalize.sets``, after the fresh in-distribution
     set (``generalize.in_distribution_flights`` flights of the training settings, when > 0) as

@@ -7,7 +7,7 @@ import pytest
 from pipeline.errors import ParamError
 from pipeline.generalization import flights_table
 from pipeline.sim.dataset import simulate_dataset
-from pipeline.study import apply_overrides, score_variant, summarize, train_variant
+from pipeline.study import apply_overrides, real_log_scores, score_variant, summarize, train_variant
 
 BASE = {"window": {"P": 3}, "pretrain": {"hidden_size": 8, "max_epochs": 1, "batch_size": 64, "threads": 1},
         "fit": {"n_estimators": 5, "n_jobs": 1, "seed": 0}, "augment": {"train_level": 0.0, "train_copies": 0},
@@ -32,6 +32,12 @@ def test_a_tiny_variant_trains_scores_and_summarizes(quick_sim):
         scores = score_variant(det, norm, P, {"in_distribution": test, "ood": shifted}, 7, {"k": 3}, ctx)
         assert set(scores) == {"in_distribution", "ood"}
         assert 0.0 <= scores["ood"]["balanced_accuracy"] <= 1.0 and scores["ood"]["faulty_flights"] == 6
+        faulty = test[test["flight_id"].isin(test.loc[test["label"] > 0, "flight_id"].unique())]
+        loose = real_log_scores(det, norm, P, faulty, {"k": 1, "min_probability": 0.0}, ctx)
+        strict = real_log_scores(det, norm, P, faulty, {"k": 10**6}, ctx)
+        assert loose["airborne_minutes"] == pytest.approx(strict["airborne_minutes"]) and loose["airborne_minutes"] > 0
+        assert loose["false_alarm_flights"] >= 1 and strict["false_alarm_flights"] == 0   # k 1: any motor verdict
+        assert strict["longest_run"] == loose["longest_run"] >= 1
     row = summarize({"v": scores})["v"]
     assert row["drop"] == pytest.approx(row["in_distribution_balanced_accuracy"] - row["ood_mean_balanced_accuracy"])
     assert row["ood_worst_balanced_accuracy"] == scores["ood"]["balanced_accuracy"]

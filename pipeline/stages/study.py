@@ -17,7 +17,7 @@ import pandas as pd
 from pipeline.errors import ParamError
 from pipeline.io import run_stage, write_json
 from pipeline.params import block, load_params
-from pipeline.study import apply_overrides, ood_tables, score_variant, summarize, train_variant
+from pipeline.study import apply_overrides, ood_tables, real_log_scores, score_variant, summarize, train_variant
 
 REPORT, TABLE = "reports/study.json", "reports/study.md"
 
@@ -28,18 +28,41 @@ def _simulate(sim, afs, flights, seed):
     return simulate_dataset(sim, afs, flights=flights, seed=seed, progress=False)
 
 
+def real_cell(r: dict | None) -> str:
+    if not r:
+        return "n/a"
+    return f"{r['false_alarm_flights']} in {r['airborne_minutes']:.1f} min / {r['longest_run']} ({r['k']})"
+
+
+def _real_logs(params) -> pd.DataFrame | None:
+    """The real healthy flights of ``generalize.real_logs`` whose motor count is the airframe's."""
+    from pipeline.ingest import ingest_paths
+    from pipeline.sim.airframes import airframe_from_params
+
+    path = block(params, "generalize").get("real_logs")
+    if not path:
+        return None
+    res = ingest_paths([path], block(params, "ingest"))
+    af = block(params, "simulate").get("airframe", "typhoon_h480")
+    n_motors = airframe_from_params(af, block(params, "airframes")).n_motors
+    keep = res.meta.loc[pd.to_numeric(res.meta["n_motors"], errors="coerce") == n_motors, "flight_id"].astype(str)
+    table = res.table[res.table["flight_id"].astype(str).isin(set(keep))]
+    return table if len(table) else None
+
+
 def table_md(rows: dict, variants: dict) -> str:
     f = lambda v, d=3: "n/a" if v is None else f"{v:.{d}f}"
     lines = ["## Robustness study: one choice changed per variant", "",
              "| variant | change | in-dist. bal. acc. | in-dist. fresh | ood mean | drop | ood worst | ood right motor "
-             "| ood delay (steps) | ood false alarms/h |", "|---|---|---|---|---|---|---|---|---|---|"]
+             "| ood delay (steps) | ood false alarms/h | real logs: alarms / longest run (k) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, r in rows.items():
         change = ", ".join(f"{k}={v}" for k, v in (variants.get(name) or {}).items()) or "(the default)"
         lines.append(f"| {name} | {change} | {f(r['in_distribution_balanced_accuracy'])} | "
                      f"{f(r.get('in_distribution_fresh_balanced_accuracy'))} | "
                      f"{f(r['ood_mean_balanced_accuracy'])} | {f(r['drop'])} | {f(r['ood_worst_balanced_accuracy'])} | "
                      f"{f(r['ood_mean_right_motor_rate'], 2)} | {f(r['ood_mean_delay_steps'], 1)} | "
-                     f"{f(r['ood_mean_false_alarms_per_hour'], 1)} |")
+                     f"{f(r['ood_mean_false_alarms_per_hour'], 1)} | {real_cell(r.get('real_logs'))} |")
     return "\n".join(lines) + "\n"
 
 
@@ -56,8 +79,9 @@ def main() -> int:
     t0 = time.perf_counter()
     sets = {"in_distribution": table[table["flight_id"].astype(str).isin(test_ids)]}
     sets.update(ood_tables(params, _simulate))
+    real = _real_logs(params)
     print(f"study: {len(sets) - 1} test sets simulated in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
-    scores, models = {}, {}
+    scores, models, real_scores = {}, {}, {}
     for name, overrides in variants.items():
         p = apply_overrides(params, overrides or {}, str(name))
         key = json.dumps({k: v for k, v in (overrides or {}).items() if not k.startswith("alarm.")}, sort_keys=True)
@@ -66,10 +90,14 @@ def main() -> int:
             models[key] = train_variant(p, table, train_ids, seed=int(p["fit"].get("seed", 0)))
         det, norm, P, ctx = models[key]
         scores[str(name)] = score_variant(det, norm, P, sets, n_classes, p["alarm"], ctx)
+        if real is not None:
+            real_scores[str(name)] = real_log_scores(det, norm, P, real, p["alarm"], ctx)
         s = summarize({name: scores[str(name)]})[name]
         print(f"study: {name}: in-dist {s['in_distribution_balanced_accuracy']:.4f}, ood mean "
               f"{s['ood_mean_balanced_accuracy']:.4f} ({time.perf_counter() - t1:.0f} s)", file=sys.stderr)
     rows = summarize(scores)
+    for name, r in real_scores.items():
+        rows[name]["real_logs"] = r
     write_json(REPORT, {"variants": variants, "summary": rows, "scores": scores})
     Path(TABLE).write_text(table_md(rows, variants))
     return 0
