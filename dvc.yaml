@@ -221,6 +221,22 @@ stages:
       - reports/latency_by_class.png:
           cache: false
 
+  simulate_tests:
+    cmd: python -m pipeline.stages.simulate_tests
+    deps:
+      - pipeline/sim
+      - pipeline/generalization.py
+      - pipeline/stages/simulate_tests.py
+    params:
+      - generalize.seed
+      - generalize.flights
+      - generalize.in_distribution_flights
+      - generalize.sets
+      - simulate
+      - airframes
+    outs:
+      - data/test_sets
+
   generalize:
     cmd: python -m pipeline.stages.generalize
     deps:
@@ -228,17 +244,15 @@ stages:
       - models/baselines
       - data/processed/windows.npz
       - data/processed/norm.json
+      - data/test_sets
       - tests/data/ulog
       - pipeline/sources
       - pipeline/ingest.py
       - pipeline/generalization.py
       - pipeline/runtime.py
-      - pipeline/sim
       - pipeline/stages/generalize.py
     params:
       - generalize
-      - simulate
-      - airframes
       - alarm
       - ingest
     metrics:

@@ -152,3 +152,70 @@ def real_log_false_alarms(det, table: pd.DataFrame, meta: pd.DataFrame) -> dict:
     hours = seconds / 3600.0
     return {"flights": flights, "refused": refused, "false_alarm_flights": alarms, "airborne_hours": hours,
             "false_alarms_per_hour": alarms / hours if hours > 0 else None}
+
+
+FRESH = "in_distribution_fresh"
+"""The set of fresh flights of the training settings themselves (``generalize.in_distribution_flights``)."""
+
+
+def simulate_test_sets(simulate: Mapping[str, Any], airframes: Mapping[str, Any], generalize: Mapping[str, Any],
+              parallel=None) -> dict[str, dict]:
+    """Every simulated test set of the ``generalize`` block: {name: {"table", "meta", "changed",
+    "flights", "note"}}, first :data:`FRESH` (when ``in_distribution_flights`` > 0; changed []),
+    then each ood set of ``sets``. All use ``generalize.seed``, so the fresh set's first flights
+    are the ood sets' unshifted twins. Raises ParamError for a bad set or a set that shifts nothing."""
+    from pipeline.sim.dataset import simulate_dataset
+
+    g = dict(generalize or {})
+    sets = g.get("sets") or {}
+    if not isinstance(sets, Mapping):
+        raise ParamError("generalize.sets", "must be a mapping {name: {scale: {...}, set: {...}}}")
+    if int(g.get("seed", 0)) == int(simulate.get("seed", 0)):
+        raise ParamError("generalize.seed", "must differ from simulate.seed (the test flights must be new)")
+    n_fresh = int(g.get("in_distribution_flights") or 0)
+    if n_fresh < 0:
+        raise ParamError("generalize.in_distribution_flights", f"must be >= 0, got {n_fresh}")
+    todo = [(FRESH, dict(simulate), dict(airframes), [], n_fresh, "the training settings")] if n_fresh else []
+    for name, shift in sets.items():
+        if str(name) == FRESH:
+            raise ParamError(f"generalize.sets.{name}", "is a reserved name")
+        s_sim, s_afs, changed = resolve_set(simulate, airframes, shift or {}, str(name))
+        if not changed:
+            raise ParamError(f"generalize.sets.{name}", "shifts nothing: every value equals training")
+        todo.append((str(name), s_sim, s_afs, changed, int((shift or {}).get("flights", g.get("flights", 14))),
+                     str((shift or {}).get("note", ""))))
+    out = {}
+    for name, s_sim, s_afs, changed, n, note in todo:
+        res = simulate_dataset(s_sim, s_afs, flights=n, seed=int(g.get("seed", 0)), progress=False, parallel=parallel)
+        table, meta = flights_table(res)
+        out[name] = {"table": table, "meta": meta, "changed": changed, "flights": n, "note": note}
+    return out
+
+
+def save_test_sets(sets: Mapping[str, dict], out_dir) -> None:
+    """Write :func:`simulate_test_sets` to ``out_dir``: ``<name>.parquet`` (flight table),
+    ``<name>_meta.parquet`` and ``sets.json`` (names in order, changed paths, flights, notes)."""
+    import json
+    from pathlib import Path
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    for old in out.glob("*.parquet"):
+        old.unlink()
+    index = {}
+    for name, s in sets.items():
+        s["table"].to_parquet(out / f"{name}.parquet", index=False)
+        s["meta"].to_parquet(out / f"{name}_meta.parquet", index=False)
+        index[name] = {k: s[k] for k in ("changed", "flights", "note")}
+    (out / "sets.json").write_text(json.dumps(index, indent=2) + "\n")
+
+
+def load_test_sets(out_dir) -> dict[str, dict]:
+    """What :func:`save_test_sets` wrote, in the same form as :func:`simulate_test_sets`."""
+    import json
+    from pathlib import Path
+
+    out = Path(out_dir)
+    index = json.loads((out / "sets.json").read_text())
+    return {name: {**info, "table": pd.read_parquet(out / f"{name}.parquet"),
+                   "meta": pd.read_parquet(out / f"{name}_meta.parquet")} for name, info in index.items()}

@@ -3,8 +3,9 @@
 Each variant changes one choice of the default pipeline (params ``study.variants``: dotted
 overrides of ``window.P``, ``window.inputs``, ``window.context``, ``pretrain.hidden_size``, ``augment.train_level`` / ``train_copies``,
 ``alarm.k``, ...), is trained on the pipeline's validated flights with the pipeline's split, and is
-scored on the in-distribution test flights and on every ood set of ``generalize.sets`` (simulated
-once per window length). The table it writes (reports/study.md, reports/study.json) is the
+scored on the in-distribution test flights, the fresh in-distribution set and every ood set of
+``generalize.sets`` (as the ``simulate_tests`` stage simulated them), and on the real healthy logs
+when their motor count is the airframe's. The table it writes (reports/study.md, reports/study.json) is the
 comparison that decided the defaults; run it with ``python -m pipeline.stages.study`` (about a
 minute per trained variant here), it is not part of ``dvc repro``.
 """
@@ -12,14 +13,14 @@ minute per trained variant here), it is not part of ``dvc repro``.
 from __future__ import annotations
 
 import copy
-from typing import Any, Callable, Mapping
+from typing import Any, Mapping
 
 import numpy as np
 import pandas as pd
 
 from pipeline.augment import channel_sigma, class_weights, noisy_windows, sample_weights
 from pipeline.errors import ParamError
-from pipeline.generalization import evaluate_windows, flights_table, resolve_set
+from pipeline.generalization import FRESH, evaluate_windows
 from pipeline.windowing import Context, Normalizer, make_windows, normalize_windows
 
 STUDY_KEYS = {"window.P", "window.inputs", "window.context", "alarm.min_probability", "pretrain.hidden_size", "pretrain.max_epochs", "augment.train_level",
@@ -82,7 +83,7 @@ def score_variant(det, norm: Normalizer, P: int, sets: Mapping[str, pd.DataFrame
     return out
 
 
-FRESH = "in_distribution_fresh"
+
 
 
 def real_log_scores(det, norm: Normalizer, P: int, table: pd.DataFrame, alarm: Mapping[str, Any],
@@ -105,22 +106,6 @@ def real_log_scores(det, norm: Normalizer, P: int, table: pd.DataFrame, alarm: M
         windows += len(w)
         longest = max(longest, int(run.max()))
     return {"false_alarm_flights": alarms, "airborne_minutes": windows / 50.0 / 60.0, "longest_run": longest, "k": k}
-
-
-def ood_tables(params: Mapping[str, Any], simulate: Callable) -> dict[str, pd.DataFrame]:
-    """The flight tables of every ood set of ``generalize.sets``, after the fresh in-distribution
-    set (``generalize.in_distribution_flights`` flights of the training settings, when > 0) as
-    :data:`FRESH` (``simulate(sim, airframes, flights, seed)`` returns FlightResults)."""
-    g = params["generalize"]
-    out = {}
-    if int(g.get("in_distribution_flights") or 0) > 0:
-        res = simulate(params["simulate"], params["airframes"], int(g["in_distribution_flights"]), int(g["seed"]))
-        out[FRESH] = flights_table(res)[0]
-    for name, shift in (g.get("sets") or {}).items():
-        sim, afs, _ = resolve_set(params["simulate"], params["airframes"], shift or {}, name)
-        res = simulate(sim, afs, int((shift or {}).get("flights", g.get("flights", 14))), int(g["seed"]))
-        out[str(name)] = flights_table(res)[0]
-    return out
 
 
 def summarize(scores: Mapping[str, Mapping[str, dict]], in_dist: str = "in_distribution") -> dict:

@@ -75,3 +75,29 @@ def test_flights_table_keeps_the_airborne_rows(quick_sim):
         rows = table[table["flight_id"] == r.spec.flight_id]
         assert rows["t"].min() >= r.liftoff_s - 1e-9 and len(rows) < len(r.t_s)
     assert list(meta["flight_id"]) == [r.spec.flight_id for r in res]
+
+
+def test_test_sets_are_simulated_saved_and_read_back(quick_sim, tmp_path):
+    import pandas as pd
+
+    from pipeline.generalization import FRESH, load_test_sets, save_test_sets, simulate_test_sets
+
+    afs = load_params()["airframes"]
+    g = {"seed": 99, "flights": 7, "in_distribution_flights": 7,
+         "sets": {"heavy": {"scale": {"airframe.mass_kg": 1.4}, "note": "40 % heavier"}}}
+    sets = simulate_test_sets(quick_sim, afs, g)
+    assert list(sets) == [FRESH, "heavy"]
+    assert sets[FRESH]["changed"] == [] and sets["heavy"]["changed"] == ["airframe.mass_kg"]
+    # the same seed and flight index: the heavy set's flights are the fresh set's twins, one setting apart
+    assert sets[FRESH]["meta"]["mission"].tolist() == sets["heavy"]["meta"]["mission"].tolist()
+    assert not sets[FRESH]["table"].equals(sets["heavy"]["table"])
+    save_test_sets(sets, tmp_path / "sets")
+    back = load_test_sets(tmp_path / "sets")
+    assert list(back) == list(sets) and back["heavy"]["note"] == "40 % heavier" and back["heavy"]["flights"] == 7
+    pd.testing.assert_frame_equal(back["heavy"]["table"], sets["heavy"]["table"])
+    with pytest.raises(ParamError, match="generalize.seed"):
+        simulate_test_sets(quick_sim, afs, {**g, "seed": quick_sim["seed"]})
+    with pytest.raises(ParamError, match="shifts nothing"):
+        simulate_test_sets(quick_sim, afs, {**g, "sets": {"same": {"scale": {"airframe.mass_kg": 1.0}}}})
+    with pytest.raises(ParamError, match="in_distribution_flights"):
+        simulate_test_sets(quick_sim, afs, {**g, "in_distribution_flights": -1})

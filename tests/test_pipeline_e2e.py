@@ -18,7 +18,7 @@ def test_dvc_repro_end_to_end(pipeline_repo):
     project = pipeline_repo.path
     out1 = pipeline_repo.first_repro
     for stage in ("simulate", "ingest", "validate", "window", "weights", "augment", "pretrain", "fit", "baselines",
-                  "evaluate", "export", "profile", "generalize", "report", "track"):
+                  "evaluate", "export", "profile", "simulate_tests", "generalize", "report", "track"):
         assert f"Running stage '{stage}'" in out1, stage
 
     # The NaN flight is quarantined with its reason; the rest went on.
@@ -85,8 +85,9 @@ def test_dvc_repro_end_to_end(pipeline_repo):
     (project / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     out3 = pipeline_repo.run("dvc", "repro")
     assert "Running stage 'fit'" in out3 and "Running stage 'evaluate'" in out3 and "Running stage 'track'" in out3
-    for stage in ("simulate", "ingest", "validate", "window", "pretrain"):
+    for stage in ("simulate", "ingest", "validate", "window", "pretrain", "simulate_tests"):
         assert f"Running stage '{stage}'" not in out3, stage
+    assert "Running stage 'generalize'" in out3        # scored again, on the test sets simulated once
     assert len(client.search_runs([exp.experiment_id])) == 2
     v2 = client.get_model_version("hexfdi-detector", "2")
     assert v2.tags["gate.champion_version"] == "1"

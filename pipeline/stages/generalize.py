@@ -1,8 +1,9 @@
 """DVC stage ``generalize``: the detector and every baseline on out-of-distribution test sets.
 
-Each set of params ``generalize.sets`` is simulated (``flights`` flights cycling healthy, motor 1,
-..., N; seed ``generalize.seed``, never the training seed) with one setting shifted, windowed with
-the training P and normaliser, and scored like the in-distribution test set. The real healthy logs
+Each set of params ``generalize.sets`` -- simulated by the ``simulate_tests`` stage (``flights``
+flights cycling healthy, motor 1, ..., N; seed ``generalize.seed``, never the training seed) with
+one setting shifted -- is windowed with the training P, normaliser and flight context, and scored
+like the in-distribution test set. The real healthy logs
 (``generalize.real_logs``, airborne parts) give the exported runtime's false alarms per flight hour
 when their motor count matches the detector's. ``generalize.in_distribution_flights`` more
 flights of the training settings themselves (same seed as the ood sets, so its first flights are
@@ -18,15 +19,15 @@ from pathlib import Path
 import joblib
 import numpy as np
 
-from pipeline.errors import ParamError
-from pipeline.generalization import evaluate_windows, flights_table, real_log_false_alarms, resolve_set
+from pipeline.generalization import FRESH, evaluate_windows, load_test_sets, real_log_false_alarms
 from pipeline.io import read_json, run_stage, stage_timer, write_json
 from pipeline.params import block, check_keys, load_params
 from pipeline.windowing import Context, Normalizer, Windows, make_windows
 
 WINDOWS, NORM, BASELINES = "data/processed/windows.npz", "data/processed/norm.json", "models/baselines"
+TEST_SETS = "data/test_sets"      # the simulate_tests stage
 DETECTOR, REPORT, TABLE = "models/detector.npz", "reports/generalization.json", "reports/generalization.md"
-IN_DIST, FRESH = "in_distribution", "in_distribution_fresh"
+IN_DIST = "in_distribution"
 
 
 def _score_models(det, baselines: dict, X_raw: np.ndarray, C: np.ndarray, norm: Normalizer, y, flight, step,
@@ -93,19 +94,9 @@ def main() -> int:
     params = load_params()
     g = check_keys(block(params, "generalize"), ["seed", "flights", "in_distribution_flights", "sets", "real_logs"],
                    "generalize")
-    n_fresh = int(g.get("in_distribution_flights") or 0)
-    if n_fresh < 0:
-        raise ParamError("generalize.in_distribution_flights", f"must be >= 0, got {n_fresh}")
-    sets = g.get("sets") or {}
-    if not isinstance(sets, dict):
-        raise ParamError("generalize.sets", "must be a mapping {name: {scale: {...}, set: {...}}}")
     alarm = check_keys(block(params, "alarm"), ["rule", "k", "min_probability"], "alarm")
-    sim, afs = block(params, "simulate"), block(params, "airframes")
-    if int(g.get("seed", 0)) == int(sim.get("seed", 0)):
-        raise ParamError("generalize.seed", "must differ from simulate.seed (the ood flights must be new)")
     with stage_timer("generalize"):
         from pipeline.runtime import Detector
-        from pipeline.sim.dataset import simulate_dataset
 
         det = Detector.load(DETECTOR)
         norm_info = read_json(NORM)
@@ -116,28 +107,16 @@ def main() -> int:
         report: dict = {"alarm": alarm, "P": P, "ood": {}}
         report[IN_DIST] = _score_models(det, baselines, norm.inverse(d["test_X"]), Windows.from_npz(d, "test").C, norm,
                                         d["test_y"], d["test_flight"], d["test_step"], n_classes, alarm)
-        if n_fresh:
-            table, meta = flights_table(simulate_dataset(sim, afs, flights=n_fresh, seed=int(g.get("seed", 0)),
-                                                         progress=False))
-            w = make_windows(table, meta["flight_id"].tolist(), P, ctx)
-            report[FRESH] = _score_models(det, baselines, w.X, w.C, norm, w.y, w.flight, w.step, n_classes, alarm)
-            report["in_distribution_fresh_flights"] = n_fresh
-            print(f"generalize: {FRESH} ({n_fresh} flights): lstm_rf balanced accuracy "
-                  f"{report[FRESH]['lstm_rf']['balanced_accuracy']:.4f}", file=sys.stderr)
-        for name, shift in sets.items():
-            s_sim, s_afs, changed = resolve_set(sim, afs, shift or {}, str(name))
-            if not changed:
-                raise ParamError(f"generalize.sets.{name}", "shifts nothing: every value equals training")
-            n = int((shift or {}).get("flights", g.get("flights", 14)))
-            results = simulate_dataset(s_sim, s_afs, flights=n, seed=int(g.get("seed", 0)), progress=False)
-            table, meta = flights_table(results)
-            w = make_windows(table, meta["flight_id"].tolist(), P, ctx)
-            report["ood"][str(name)] = {"changed": changed, "flights": n, "windows": int(len(w)),
-                                        "note": str((shift or {}).get("note", "")),
-                                        "models": _score_models(det, baselines, w.X, w.C, norm, w.y, w.flight,
-                                                                w.step, n_classes, alarm)}
-            print(f"generalize: {name} ({', '.join(changed)}): lstm_rf balanced accuracy "
-                  f"{report['ood'][str(name)]['models']['lstm_rf']['balanced_accuracy']:.4f}", file=sys.stderr)
+        for name, s in load_test_sets(TEST_SETS).items():
+            w = make_windows(s["table"], s["meta"]["flight_id"].tolist(), P, ctx)
+            scores = _score_models(det, baselines, w.X, w.C, norm, w.y, w.flight, w.step, n_classes, alarm)
+            if name == FRESH:
+                report[FRESH], report["in_distribution_fresh_flights"] = scores, s["flights"]
+            else:
+                report["ood"][name] = {"changed": s["changed"], "flights": s["flights"], "windows": int(len(w)),
+                                       "note": s["note"], "models": scores}
+            print(f"generalize: {name} ({', '.join(s['changed']) or 'the training settings'}): lstm_rf balanced "
+                  f"accuracy {scores['lstm_rf']['balanced_accuracy']:.4f}", file=sys.stderr)
         mean = {}
         for m in report[IN_DIST]:
             vals = [s["models"].get(m, {}) for s in report["ood"].values()]
@@ -151,7 +130,7 @@ def main() -> int:
         report["ood_mean"] = mean
         ind, ood = report[IN_DIST]["lstm_rf"]["balanced_accuracy"], mean.get("lstm_rf", {}).get("balanced_accuracy")
         report["lstm_rf_drop"] = None if ood is None else float(ind - ood)
-        if n_fresh:
+        if FRESH in report:
             fresh = report[FRESH]["lstm_rf"]["balanced_accuracy"]
             report["lstm_rf_drop_fresh"] = None if ood is None or fresh is None else float(fresh - ood)
         real_dir = g.get("real_logs")

@@ -1,6 +1,6 @@
 """``python -m pipeline.stages.study``: the robustness study (see :mod:`pipeline.study`).
 
-Reads the pipeline's validated flights and split (run ``dvc repro`` first), trains every variant of
+Reads the pipeline's validated flights, split and simulated test sets (run ``dvc repro`` first), trains every variant of
 params ``study.variants`` and writes reports/study.json and reports/study.md. Not a DVC stage:
 it takes about a minute per trained variant, and its result decides params, it does not feed them.
 """
@@ -17,15 +17,10 @@ import pandas as pd
 from pipeline.errors import ParamError
 from pipeline.io import run_stage, write_json
 from pipeline.params import block, load_params
-from pipeline.study import apply_overrides, ood_tables, real_log_scores, score_variant, summarize, train_variant
+from pipeline.generalization import load_test_sets
+from pipeline.study import apply_overrides, real_log_scores, score_variant, summarize, train_variant
 
 REPORT, TABLE = "reports/study.json", "reports/study.md"
-
-
-def _simulate(sim, afs, flights, seed):
-    from pipeline.sim.dataset import simulate_dataset
-
-    return simulate_dataset(sim, afs, flights=flights, seed=seed, progress=False)
 
 
 def real_cell(r: dict | None) -> str:
@@ -78,9 +73,9 @@ def main() -> int:
     n_classes = int(table["label"].max()) + 1
     t0 = time.perf_counter()
     sets = {"in_distribution": table[table["flight_id"].astype(str).isin(test_ids)]}
-    sets.update(ood_tables(params, _simulate))
+    sets.update({name: t["table"] for name, t in load_test_sets("data/test_sets").items()})
     real = _real_logs(params)
-    print(f"study: {len(sets) - 1} test sets simulated in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    print(f"study: {len(sets) - 1} test sets read in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     scores, models, real_scores = {}, {}, {}
     for name, overrides in variants.items():
         p = apply_overrides(params, overrides or {}, str(name))

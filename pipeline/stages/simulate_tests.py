@@ -1,0 +1,35 @@
+"""DVC stage ``simulate_tests``: the generalize stage's simulated test sets (params ``generalize``:
+the fresh in-distribution flights and every ood set) -> ``data/test_sets/``.
+
+A stage of its own so that changing the detector (fit, alarm, window) does not simulate them again;
+``python -m pipeline.stages.study`` reads them too."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+from pipeline.generalization import save_test_sets, simulate_test_sets
+from pipeline.io import run_stage, stage_timer
+from pipeline.parallel import ParallelConfig
+from pipeline.params import block, check_keys, load_params
+
+OUT = "data/test_sets"
+
+
+def main() -> int:
+    params = load_params()
+    g = check_keys(block(params, "generalize"), ["seed", "flights", "in_distribution_flights", "sets", "real_logs"],
+                   "generalize")
+    with stage_timer("simulate_tests"):
+        t0 = time.perf_counter()
+        sets = simulate_test_sets(block(params, "simulate"), block(params, "airframes"), g,
+                         parallel=ParallelConfig.from_params(block(params, "parallel")))
+        save_test_sets(sets, OUT)
+        print(f"simulate_tests: {len(sets)} sets, {sum(s['flights'] for s in sets.values())} flights -> {OUT} "
+              f"in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    run_stage(main)
