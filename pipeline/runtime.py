@@ -349,7 +349,7 @@ _SPLIT_WALK_MIN = 16384     # from this many windows a tree is walked node by no
 
 # ------------------------------------------------------------------------------- flight context
 SAMPLE_DT_S = 0.02          # the 50 Hz grid of every flight table and stream
-_EMA_BLOCK = 128            # samples per block of the vectorised exponential average
+_EMA_BLOCK = 32             # samples per block of the vectorised exponential average (fastest here)
 CONTEXT_AXES = ("roll", "pitch", "yaw")
 
 
@@ -400,7 +400,7 @@ def context_features(signals: np.ndarray, error_tau_s=(), noise_tau_s=(), dt_s: 
     x = np.asarray(signals, dtype=np.float64)
     if x.ndim != 2 or x.shape[1] != 6:
         raise ValueError(f"context needs (n, 6) samples of rates and setpoints, got {x.shape}")
-    xt = x.T                                        # channel-major (6, n)
+    xt = np.ascontiguousarray(x.T)                  # channel-major (6, n)
     cols = []
     if len(error_tau_s):
         err = xt[:3] - xt[3:]
@@ -415,25 +415,28 @@ def context_features(signals: np.ndarray, error_tau_s=(), noise_tau_s=(), dt_s: 
 def _compile_context(error_a: list, noise_a: list):
     """``step(r0, r1, r2, s0, s1, s2, st) -> features``: one sample's update of the streaming
     context state ``st`` (a list: the error averages, the averaged squared rate changes, the
-    previous rates and a has-previous flag) and the context (list of floats, rad/s), as
-    :func:`context_features`. Generated as straight-line Python from the coefficients (floats,
-    repr round-trips exactly) so a sample costs a few microseconds, not a loop."""
+    previous rates and a has-previous flag) and the context (list of floats rounded to float32,
+    rad/s), as :func:`context_features`. Generated as straight-line Python from the coefficients
+    (floats, repr round-trips exactly) so a sample costs about two microseconds, not a loop."""
     k, m = len(error_a), len(noise_a)
-    lines = ["def step(r0, r1, r2, s0, s1, s2, st):", "    e = (r0 - s0, r1 - s1, r2 - s2)"]
+    lines = ["def step(r0, r1, r2, s0, s1, s2, st):", "    e0 = r0 - s0", "    e1 = r1 - s1", "    e2 = r2 - s2"]
+    out = []
     for j, a in enumerate(error_a):
-        lines.append(f"    st[{j}] += {float(a)!r} * (e[{j % 3}] - st[{j}])")
-    out = [f"st[{j}]" for j in range(k)]
+        lines += [f"    v{j} = st[{j}]", f"    v{j} += {float(a)!r} * (e{j % 3} - v{j})", f"    st[{j}] = v{j}"]
+        out.append(f"v{j}")
     if m:
         p = k + m                                   # st[p:p+3] previous rates, st[p+3] has-previous
         lines += [f"    if st[{p + 3}]:",
-                  f"        d = ((r0 - st[{p}]) ** 2, (r1 - st[{p + 1}]) ** 2, (r2 - st[{p + 2}]) ** 2)",
-                  "    else:", "        d = (0.0, 0.0, 0.0)"]
+                  f"        d0 = r0 - st[{p}]", f"        d1 = r1 - st[{p + 1}]", f"        d2 = r2 - st[{p + 2}]",
+                  "        d0 *= d0", "        d1 *= d1", "        d2 *= d2",
+                  "    else:", "        d0 = d1 = d2 = 0.0"]
         for j, a in enumerate(noise_a):
-            lines.append(f"    st[{k + j}] += {float(a)!r} * (d[{j % 3}] - st[{k + j}])")
+            q = k + j
+            lines += [f"    v{q} = st[{q}]", f"    v{q} += {float(a)!r} * (d{j % 3} - v{q})", f"    st[{q}] = v{q}"]
+            out.append(f"sqrt(v{q})")
         lines.append(f"    st[{p}:{p + 4}] = (r0, r1, r2, 1.0)")
-        out += [f"sqrt(st[{k + j}])" for j in range(m)]
-    lines.append("    return [" + ", ".join(out) + "]")
-    env = {"sqrt": math.sqrt}
+    lines.append("    return f32('f', (" + ", ".join(out) + (",))" if len(out) == 1 else "))") + ".tolist()")
+    env = {"sqrt": math.sqrt, "f32": array}
     exec(compile("\n".join(lines) + "\n", "<hexfdi-context>", "exec"), env)
     return env["step"]
 
@@ -1124,9 +1127,10 @@ class Detector:
         """Buffers for :meth:`update`, allocated once.
 
         Streaming keeps the LSTM chains in flight: the chain started j samples ago has seen j
-        samples. The P + 1 chains live in the columns of a ring, ``_aug`` = [h; x; 1] (H + d + 1,
-        P + 1) and ``_c`` (H, P + 1): each sample zeroes the oldest column (a new chain from the
-        zero state), writes the normalised sample into every column's x rows, and advances all
+        samples. The P + 1 chains live in the columns of a ring, [c; h; x; 1] (2H + d + 1, P + 1),
+        whose rows [h; x; 1] are ``_aug``: each sample zeroes the oldest column's c and h (a new
+        chain from the zero state, one write), writes the normalised sample into every column's x
+        rows, and advances all
         chains with one product, [W_hh | W_ih | b] (4H, H + d + 1) @ ``_aug``, whose gates are
         contiguous blocks of rows. The chain then in the column after the new one has seen P + 1
         samples: its h is the window's h_{P+1} -- the numbers of running the window from a zero
@@ -1136,11 +1140,11 @@ class Detector:
         L = P + 1
         self._mean_list, self._std_list = self._mean.tolist(), self._std.tolist()
         self._W_aug = np.ascontiguousarray(np.hstack([self._Whh, self._Wih, self._bias[:, None]]))
-        aug = self._aug = np.zeros((H + d + 1, L), np.float32)
-        self._c = np.zeros((H, L), np.float32)
-        self._x_col = np.empty((d, 1), np.float32)         # the normalised sample, float32
-        self._x_rows = aug[H:H + d]
-        self._h = aug[:H]
+        ring = self._ring = np.zeros((2 * H + d + 1, L), np.float32)   # [c; h; x; 1], contiguous rows
+        self._c, self._h, self._hc = ring[:H], ring[H:2 * H], ring[:2 * H]
+        self._aug = ring[H:]                                # [h; x; 1]: what the product reads
+        self._x_rows = ring[2 * H:2 * H + d]
+        self._x_rows_T = self._x_rows.T                     # (L, d): one sample broadcast to every chain
         G = self._G = np.zeros((4 * H, L), np.float32)
         self._tmp = np.empty((H, L), np.float32)
         self._g_views = (G[:3 * H], G[:H], G[H:2 * H], G[2 * H:3 * H], G[3 * H:])
@@ -1155,9 +1159,8 @@ class Detector:
 
     def reset(self) -> None:
         """Forget the stream (samples, chains, alarm): call between flights."""
-        self._h.fill(0.0)
-        self._c.fill(0.0)
-        self._aug[-1] = 1.0
+        self._ring.fill(0.0)
+        self._ring[-1] = 1.0
         self._proba = [0.0] * self.n_classes
         self._step = -1
         self._alarm.reset()
@@ -1189,17 +1192,12 @@ class Detector:
             raise ValueError(f"sample {list(sample)} holds non-finite values")
         self._step += 1
         if self.n_context:
-            r0, r1, r2, s0, s1, s2 = raw
-            self._ctx = self._ctx_step(float(r0), float(r1), float(r2), float(s0), float(s1), float(s2),
-                                       self._ctx_state)
+            self._ctx = self._ctx_step(*raw, self._ctx_state)
         L = self.window_length
         slot = self._step % L
         h, c, G, tmp = self._h, self._c, self._G, self._tmp
-        h[:, slot] = 0.0                                   # a new chain in the oldest column
-        c[:, slot] = 0.0
-        x_col = self._x_col
-        x_col[:, 0] = x
-        self._x_rows[...] = x_col
+        self._hc[:, slot] = 0.0                            # a new chain in the oldest column
+        self._x_rows_T[...] = x                            # rounded to float32, into every chain
         np.matmul(self._W_aug, self._aug, out=G)           # all chains, all gates, input and bias
         np.tanh(G, out=G)
         g_sig, g_i, g_f, g_o, g_g = self._g_views
@@ -1215,9 +1213,9 @@ class Detector:
             return self._alarm.warming(step)
         # forest on [h_{P+1} | X_T]: sum the leaves' class values in tree order, then / T
         f = h[:, (slot + 1) % L].tolist()                 # the chain that has seen P + 1 samples
-        f.extend(x_col[:, 0].tolist())
+        f.extend(self._x_rows[:, slot].tolist())
         if self.n_context:                                 # rounded to float32 as the batch features
-            f.extend(array("f", self._ctx).tolist())
+            f.extend(self._ctx)
         T = self.n_trees
         p = self._proba = [v / T for v in self._forest_one(f)]
         k = max(self._class_range, key=p.__getitem__)
