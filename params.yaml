@@ -152,15 +152,13 @@ window:
   test_fraction: 0.3              # 70/30 split by flight, stratified by fault motor
   seed: 2024
   inputs: rate_errors             # the model's channels: rates_and_setpoints (thesis) or rate_errors (rates
-                                  # and rate - setpoint). Chosen on session 3's data runs (partial-loss windows
-                                  # 0.77 -> 0.86 right); the final reports/study.md has raw inputs ahead per
-                                  # window (in-dist 0.971 vs 0.962, ood 0.928 vs 0.918), equal on right-motor
-                                  # flights (0.98), one ood false alarm more (14.4 vs 9.6/h): to re-decide, with
-                                  # the quad_x real-log check (only rate_errors was run on it with log noise)
+                                  # and rate - setpoint). Chosen on session 3's runs (partial-loss windows 0.77
+                                  # -> 0.86 right); with the flight context the two tie (reports/study.md: ood
+                                  # 0.965 raw vs 0.968; quad_x real logs: longest run 5 of k 6 for both)
   context:                        # the flight context beside [h | X_T] (beyond the thesis): causal averages over
     error_tau_s: [0.1, 0.5, 2.0]  # the flight of rate - setpoint (rad/s), one per time constant (s), and the
-    noise_tau_s: [1.0]            # rates' noise level; [] and []: the thesis's features. Session 4, offline on
-                                  # session 3's detector: fresh 84-flight in-dist set 0.923 -> 0.974 (reports/study.md)
+    noise_tau_s: [1.0]            # rates' noise level; [] and []: the thesis's features. reports/study.md:
+                                  # without it in-dist (fresh flights) 0.929, ood mean 0.918; with it 0.976, 0.968
 
 augment:
   seed: 2024
