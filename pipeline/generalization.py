@@ -156,6 +156,8 @@ def real_log_false_alarms(det, table: pd.DataFrame, meta: pd.DataFrame) -> dict:
 
 FRESH = "in_distribution_fresh"
 """The set of fresh flights of the training settings themselves (``generalize.in_distribution_flights``)."""
+GENERALIZE_KEYS = ["seed", "flights", "in_distribution_flights", "sets", "real_logs"]
+"""The keys of params ``generalize`` (read by the simulate_tests and generalize stages)."""
 
 
 def simulate_test_sets(simulate: Mapping[str, Any], airframes: Mapping[str, Any], generalize: Mapping[str, Any],

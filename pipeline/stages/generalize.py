@@ -19,7 +19,7 @@ from pathlib import Path
 import joblib
 import numpy as np
 
-from pipeline.generalization import FRESH, evaluate_windows, load_test_sets, real_log_false_alarms
+from pipeline.generalization import FRESH, GENERALIZE_KEYS, evaluate_windows, load_test_sets, real_log_false_alarms
 from pipeline.io import read_json, run_stage, stage_timer, write_json
 from pipeline.params import block, check_keys, load_params
 from pipeline.windowing import Context, Normalizer, Windows, make_windows
@@ -92,8 +92,7 @@ def table_md(report: dict) -> str:
 
 def main() -> int:
     params = load_params()
-    g = check_keys(block(params, "generalize"), ["seed", "flights", "in_distribution_flights", "sets", "real_logs"],
-                   "generalize")
+    g = check_keys(block(params, "generalize"), GENERALIZE_KEYS, "generalize")
     alarm = check_keys(block(params, "alarm"), ["rule", "k", "min_probability"], "alarm")
     with stage_timer("generalize"):
         from pipeline.runtime import Detector

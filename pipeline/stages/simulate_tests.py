@@ -7,9 +7,8 @@ A stage of its own so that changing the detector (fit, alarm, window) does not s
 from __future__ import annotations
 
 import sys
-import time
 
-from pipeline.generalization import save_test_sets, simulate_test_sets
+from pipeline.generalization import GENERALIZE_KEYS, save_test_sets, simulate_test_sets
 from pipeline.io import run_stage, stage_timer
 from pipeline.parallel import ParallelConfig
 from pipeline.params import block, check_keys, load_params
@@ -19,15 +18,13 @@ OUT = "data/test_sets"
 
 def main() -> int:
     params = load_params()
-    g = check_keys(block(params, "generalize"), ["seed", "flights", "in_distribution_flights", "sets", "real_logs"],
-                   "generalize")
+    g = check_keys(block(params, "generalize"), GENERALIZE_KEYS, "generalize")
     with stage_timer("simulate_tests"):
-        t0 = time.perf_counter()
         sets = simulate_test_sets(block(params, "simulate"), block(params, "airframes"), g,
-                         parallel=ParallelConfig.from_params(block(params, "parallel")))
+                                  parallel=ParallelConfig.from_params(block(params, "parallel")))
         save_test_sets(sets, OUT)
-        print(f"simulate_tests: {len(sets)} sets, {sum(s['flights'] for s in sets.values())} flights -> {OUT} "
-              f"in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+        print(f"simulate_tests: {len(sets)} sets, {sum(s['flights'] for s in sets.values())} flights -> {OUT}",
+              file=sys.stderr)
     return 0
 
 
