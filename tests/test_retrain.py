@@ -37,6 +37,14 @@ def simulate_incoming(repo, out: Path, seed: int, flights: int) -> list[Path]:
     return sorted(out.glob("*.ulg"))
 
 
+def _stage_running(rwlock: Path) -> bool:
+    """DVC's rwlock names a stage's outputs being written (a stage is running)."""
+    try:
+        return bool(json.loads(rwlock.read_text()).get("write"))
+    except (OSError, ValueError):
+        return False
+
+
 def retrain(repo, incoming: Path, *flags: str, **kw) -> subprocess.CompletedProcess:
     return subprocess.run(HEXFDI + ["retrain", "--incoming", str(incoming), *flags], cwd=repo.path, env=repo.env,
                           capture_output=True, text=True, **kw)
@@ -75,18 +83,21 @@ def test_retrain_adds_quarantines_skips_and_gates(pipeline_repo, tmp_path):
     b = subprocess.Popen(cmd, cwd=repo.path, env=repo.env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                          text=True, start_new_session=True)
     journal = repo.path / "data/retrain/journal.json"
+    rwlock = repo.path / ".dvc/tmp/rwlock"
     deadline = time.time() + 600
     refused = None
+    # the kill lands while a stage of `dvc repro` runs: DVC's rwlock names it (the state a kill
+    # leaves that wedged later runs), whatever the machine's speed
     while time.time() < deadline:
         for p in (a, b):
             if refused is None and p.poll() is not None:
                 refused = p
-        if journal.exists() and json.loads(journal.read_text()).get("phase") == "reproducing":
+        if journal.exists() and json.loads(journal.read_text()).get("phase") == "reproducing" \
+                and _stage_running(rwlock):
             break
-        time.sleep(0.2)
+        time.sleep(0.05)
     else:
-        pytest.fail("no retrain reached dvc repro")
-    time.sleep(3.0)  # well inside dvc repro
+        pytest.fail("no retrain reached a stage of dvc repro")
     runner = b if refused is a else a
     if refused is None:  # the refusing one may not have ended yet
         refused = b if runner is a else a

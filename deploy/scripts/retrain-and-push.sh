@@ -184,6 +184,12 @@ case "$rc" in
         log "another hexfdi retrain is running; skipped"
         exit 0
         ;;
+    6)
+        # Not a wedge (retrain moves DVC's stale locks aside itself): a live dvc process that is not
+        # a retrain's works in this checkout. Someone should know, so this is not a silent skip.
+        status published no
+        die 6 "a dvc process that is not a retrain's is running in $REPO; nothing done (see its message above)"
+        ;;
     *)
         status published no
         die "$rc" "hexfdi retrain failed (exit $rc); see its output above and data/retrain/"
