@@ -24,7 +24,7 @@ def _labels(path: str | None):
 def _flight_inputs(p: argparse.ArgumentParser) -> None:
     """The arguments ingest and score share."""
     p.add_argument("--labels", help="labels.csv (file,fault_motor,fault_onset_s[,fault_severity]) for all inputs")
-    p.add_argument("--params", help="params.yaml to read (ingest block; default: the project's)")
+    p.add_argument("--params", help="params.yaml to read (ingest and validate blocks; default: the project's)")
     p.add_argument("paths", nargs="+", help=".ulg / .csv files or folders")
 
 
@@ -56,19 +56,21 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 def _cmd_ingest(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from pipeline.ingest import ingest_paths, tidy_meta
+    from pipeline.ingest import ingest_checked, tidy_meta
     from pipeline.parallel import ParallelConfig
     from pipeline.params import block, load_params
 
     all_params = load_params(args.params)
-    res = ingest_paths(args.paths, block(all_params, "ingest"), _labels(args.labels),
-                       ParallelConfig.from_params(block(all_params, "parallel")))
+    res = ingest_checked(args.paths, block(all_params, "ingest"), _labels(args.labels),
+                         ParallelConfig.from_params(block(all_params, "parallel")), block(all_params, "validate"))
     for q in res.quarantine:
-        print(f"quarantined {q['file']}: {q['reason']}", file=sys.stderr)
+        flight = f" (flight {q['flight_id']})" if q.get("flight_id") else ""
+        print(f"quarantined {q['file']}{flight}: {q['reason']}", file=sys.stderr)
     for w in res.warnings:
         print(f"warning {w.get('file', '')}: {w.get('warning', w)}", file=sys.stderr)
     if len(res.meta) == 0:
-        print("hexfdi ingest: no file could be ingested", file=sys.stderr)
+        print("hexfdi ingest: no flight could be ingested (none read, or none passed the validation suite)",
+              file=sys.stderr)
         return 1
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -87,8 +89,10 @@ def _cmd_score(args: argparse.Namespace) -> int:
     from pipeline.runtime import DetectorFileError
     from pipeline.scoring import score_paths, to_csv, to_json
 
+    params = load_params(args.params)
     try:
-        report = score_paths(args.model, args.paths, _labels(args.labels), block(load_params(args.params), "ingest"))
+        report = score_paths(args.model, args.paths, _labels(args.labels), block(params, "ingest"),
+                             validate=block(params, "validate"))
     except (DetectorFileError, FileNotFoundError) as exc:
         raise HexfdiError(f"--model: {exc}")
     text = to_csv(report) if args.format == "csv" else to_json(report)
@@ -98,12 +102,15 @@ def _cmd_score(args: argparse.Namespace) -> int:
     else:
         sys.stdout.write(text)
     s = report["summary"]
+    for w in report["warnings"]:
+        print(f"warning {w.get('file', '')}: {w.get('warning', w)}", file=sys.stderr)
     for r in report["flights"]:
         if r["status"] != "scored":
-            print(f"not scored {r['file']} {r['flight_id']}: {r['error']}", file=sys.stderr)
+            print(f"not scored ({r['status']}) {r['file']} {r['flight_id']}: {r['error']}", file=sys.stderr)
     print(f"scored {s['scored']} of {s['flights']} flights in {report['seconds']:.2f} s: {s['correct']} correct, "
           f"{s['wrong_motor']} wrong motor, {s['missed']} missed, {s['false_alarms']} false alarms, "
-          f"median delay {s['median_delay_steps']} steps", file=sys.stderr)
+          f"median delay {s['median_delay_steps']} steps; {s['quarantined']} quarantined by validation",
+          file=sys.stderr)
     return 0 if s["scored"] else 1
 
 
@@ -147,7 +154,8 @@ def _cmd_profile(args: argparse.Namespace) -> int:
 
 
 def _cmd_retrain(args: argparse.Namespace) -> int:
-    """Exit codes: 0 promoted, 1 failed, 2 usage, 3 nothing new, 4 not promoted, 5 locked."""
+    """Exit codes: 0 promoted, 1 failed, 2 usage, 3 nothing new, 4 not promoted, 5 locked, 6 a live DVC
+    process (someone else's) holds this repository's DVC locks."""
     from pipeline import retrain as rt
 
     try:
@@ -181,7 +189,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--force", action="store_true", help="overwrite existing files in --out")
     s.set_defaults(func=_cmd_simulate)
 
-    i = sub.add_parser("ingest", help="read PX4 ULog / flight CSV files and folders into the flight table")
+    i = sub.add_parser("ingest", help="read PX4 ULog / flight CSV files and folders into the flight table; flights "
+                                      "the validation suite fails are quarantined with its reason")
     i.add_argument("--out", required=True, help="output Parquet file (metadata goes to <stem>_meta.parquet)")
     _flight_inputs(i)
     i.set_defaults(func=_cmd_ingest)
@@ -202,7 +211,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("retrain", help="take new flight logs in, validate, add them to data/raw/real, dvc repro, "
                                        "champion gate (exit 0 promoted, 1 failed, 3 nothing new, 4 not promoted, "
-                                       "5 another retrain running)")
+                                       "5 another retrain running, 6 a DVC process of someone else's running)")
     r.add_argument("--incoming", required=True, help="folder of new .ulg / .csv logs (and their labels.csv)")
     r.add_argument("--repo", help="the hexfdi repository (default: the one around the current folder)")
     r.add_argument("--dry-run", action="store_true", dest="dry_run",

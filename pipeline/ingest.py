@@ -1,5 +1,11 @@
 """Ingest: raw folders (simulated CSV with manifest, real PX4 ULog / CSV with labels.csv) ->
-one flight table and one metadata table. Unusable files are quarantined with their reason."""
+one flight table and one metadata table. Unusable files are quarantined with their reason.
+
+CSV flights are cut at data gaps with the same ``ingest.ulog`` values (``max_gap_s``,
+``min_segment_s``) as ULog logs. :func:`ingest_checked` (what ``hexfdi ingest`` and ``hexfdi
+score`` read through) adds the validate stage's suite on top: a flight that fails it is
+quarantined with the suite's reason.
+"""
 
 from __future__ import annotations
 
@@ -12,7 +18,7 @@ import pandas as pd
 
 from pipeline.parallel import ParallelConfig
 from pipeline.sources.csv_flights import LABELS, read_csv_files, read_csv_folder, read_labels
-from pipeline.sources.table import META_COLUMNS, IngestResult, concat
+from pipeline.sources.table import META_COLUMNS, IngestResult, SegmentRule, concat
 
 ULOG_SUFFIXES = {".ulg", ".ulog"}
 
@@ -23,6 +29,21 @@ def _ulog_config(params: Mapping[str, Any] | None):
     return UlogConfig.from_params(dict((params or {}).get("ulog") or {}))
 
 
+def segment_rule(params: Mapping[str, Any] | None) -> SegmentRule:
+    """Where flights of any source are cut: ``ingest.ulog.max_gap_s`` and ``min_segment_s`` (s)."""
+    cfg = _ulog_config(params)
+    return SegmentRule(max_gap_s=cfg.max_gap_s, min_segment_s=cfg.min_segment_s)
+
+
+def _unmatched_label_rows(labels: pd.DataFrame, folder: Path) -> list[dict]:
+    """Warnings for the rows of a folder's labels.csv that name no flight file in it."""
+    here = {p.name for p in folder.iterdir() if p.is_file() and (p.suffix.lower() in ULOG_SUFFIXES
+                                                                 or p.suffix.lower() == ".csv")}
+    here |= {Path(n).stem for n in here}
+    return [{"file": str(folder / LABELS), "warning": f"line {i + 2} ({name}) matches no flight file here"}
+            for i, name in enumerate(Path(str(f)).name for f in labels["file"]) if name not in here]
+
+
 def ingest_folder(folder: str | os.PathLike, params: Mapping[str, Any] | None = None,
                   labels: pd.DataFrame | None = None, parallel: ParallelConfig | None = None) -> IngestResult:
     """One folder: its CSV flights (manifest.csv or labels.csv for metadata) and its ULog files,
@@ -31,13 +52,16 @@ def ingest_folder(folder: str | os.PathLike, params: Mapping[str, Any] | None = 
     if not folder.is_dir():
         return IngestResult.empty()
     quarantine: list[dict] = []
+    warnings: list[dict] = []
     if labels is None and (folder / LABELS).exists():
         try:
             labels = read_labels(folder / LABELS)
         except ValueError as exc:
             quarantine.append({"file": str(folder / LABELS), "reason": str(exc)})
             labels = None
-    parts = [read_csv_folder(folder, labels, parallel=parallel)]
+        else:
+            warnings = _unmatched_label_rows(labels, folder)
+    parts = [read_csv_folder(folder, labels, parallel=parallel, segments=segment_rule(params))]
     ulogs = sorted(p for p in folder.iterdir() if p.suffix.lower() in ULOG_SUFFIXES)
     if ulogs:
         from pipeline.sources.ulog import read_ulog_paths
@@ -45,6 +69,7 @@ def ingest_folder(folder: str | os.PathLike, params: Mapping[str, Any] | None = 
         parts.append(read_ulog_paths(ulogs, _ulog_config(params), labels, parallel=parallel))
     res = concat(parts)
     res.quarantine = quarantine + res.quarantine
+    res.warnings = warnings + res.warnings
     return res
 
 
@@ -66,7 +91,7 @@ def ingest_paths(paths: Iterable[str | os.PathLike], params: Mapping[str, Any] |
             missing.append({"file": str(p), "reason": f"unknown file type {p.suffix!r} (expected .ulg or .csv)"})
     label_rows = {Path(str(r["file"])).name: r for r in labels.to_dict("records")} if labels is not None else {}
     if loose_csv:
-        parts.append(read_csv_files(loose_csv, None, label_rows, parallel=parallel))
+        parts.append(read_csv_files(loose_csv, None, label_rows, parallel=parallel, segments=segment_rule(params)))
     if loose_ulog:
         from pipeline.sources.ulog import read_ulog_paths
 
@@ -74,6 +99,21 @@ def ingest_paths(paths: Iterable[str | os.PathLike], params: Mapping[str, Any] |
     res = concat(parts) if parts else IngestResult.empty()
     res.quarantine = missing + res.quarantine
     return res
+
+
+def ingest_checked(paths: Iterable[str | os.PathLike], params: Mapping[str, Any] | None = None,
+                   labels: pd.DataFrame | None = None, parallel: ParallelConfig | None = None,
+                   validate: Any = None) -> IngestResult:
+    """:func:`ingest_paths`, then the validate stage's suite on what was read
+    (:func:`pipeline.validation.keep_valid`): the result holds only the flights that pass, and
+    every failing flight is in ``quarantine`` as ``{"file", "flight_id", "reason", "stage":
+    "validate"}`` with the suite's reason. ``validate``: the params ``validate`` block or a
+    :class:`~pipeline.validation.ValidationConfig` (None: its defaults). The validation module,
+    and through it Great Expectations (seconds), is imported only when this runs."""
+    from pipeline.validation import ValidationConfig, keep_valid
+
+    cfg = validate if isinstance(validate, ValidationConfig) else ValidationConfig.from_params(validate)
+    return keep_valid(ingest_paths(paths, params, labels, parallel), cfg)
 
 
 def tidy_meta(meta: pd.DataFrame) -> pd.DataFrame:

@@ -7,6 +7,12 @@ steps) and the outcome: ``correct`` (alarm for the right motor at or after onset
 ``false_alarm`` (alarm before onset, or on a healthy flight), ``missed`` (fault, no alarm),
 ``true_negative`` (healthy, no alarm), ``unlabelled``. Only the flight table's rows are scored:
 for ULog the reader keeps the airborne part (``ingest.ulog.airborne_only``).
+
+Flights are read as ``hexfdi ingest`` reads them (:func:`pipeline.ingest.ingest_checked`), so the
+validate stage's suite judges each one before it is scored. Status per flight: ``scored``;
+``quarantined`` (the suite failed it: the report carries the suite's reason, and the flight is not
+scored); ``refused`` (the detector is for another motor count); ``error`` (the file could not be
+read as a flight, e.g. missing columns or ``t`` not strictly increasing, with the reason).
 """
 
 from __future__ import annotations
@@ -22,7 +28,7 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 import pandas as pd
 
-from pipeline.ingest import ingest_paths
+from pipeline.ingest import ingest_checked
 from pipeline.runtime import Detector
 from pipeline.sources.table import SIGNALS, finite_or_none
 
@@ -86,6 +92,7 @@ def summarize(results: list[dict]) -> dict:
     delays = [r["delay_steps"] for r in scored if r.get("outcome") == "correct" and r.get("delay_steps") is not None]
     count = lambda o: sum(1 for r in scored if r.get("outcome") == o)
     return {"flights": len(results), "scored": len(scored), "not_scored": len(results) - len(scored),
+            "quarantined": sum(1 for r in results if r["status"] == "quarantined"),
             "correct": count("correct"), "wrong_motor": count("wrong_motor"), "missed": count("missed"),
             "false_alarms": count("false_alarm"), "true_negatives": count("true_negative"),
             "unlabelled": count("unlabelled"),
@@ -95,14 +102,18 @@ def summarize(results: list[dict]) -> dict:
 
 
 def score_paths(model: str | Path, paths: Iterable[str | Path], labels: pd.DataFrame | None = None,
-                params: Mapping[str, Any] | None = None, workers: int | None = None) -> dict:
-    """Score every flight in ``paths``; unreadable files are listed with their error. ``workers``:
-    processes per long flight (default :func:`default_workers`)."""
+                params: Mapping[str, Any] | None = None, workers: int | None = None,
+                validate: Any = None) -> dict:
+    """Score every flight in ``paths`` that passes the validation suite; unreadable files and
+    quarantined flights are listed with their reason. ``params``: the ingest block; ``validate``:
+    the validate block or a :class:`~pipeline.validation.ValidationConfig` (None: defaults);
+    ``workers``: processes per long flight (default :func:`default_workers`)."""
     det = Detector.load(model, streaming=False)
     workers = default_workers() if workers is None else int(workers)
     t0 = time.perf_counter()
-    res = ingest_paths(paths, params, labels)
-    results = [{**{k: None for k in FIELDS}, "file": q["file"], "flight_id": "", "status": "error",
+    res = ingest_checked(paths, params, labels, validate=validate)
+    results = [{**{k: None for k in FIELDS}, "file": q["file"], "flight_id": q.get("flight_id", ""),
+                "status": "quarantined" if q.get("stage") == "validate" else "error",
                 "error": q["reason"], "windows": 0, "duration_s": 0.0} for q in res.quarantine]
     groups = {str(k): g for k, g in res.table.groupby("flight_id", sort=False)}
     for m in res.meta.to_dict("records"):

@@ -49,7 +49,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.errors import HexfdiError, ParamError
-from pipeline.sources.table import SIGNALS, TABLE_COLUMNS, UNKNOWN_LABEL
+from pipeline.sources.table import SIGNALS, TABLE_COLUMNS, UNKNOWN_LABEL, IngestResult
 
 MAX_MOTORS = 8  # labels allowed on a flight whose n_motors is unknown: -1, 0..8
 _DERIVED_PREFIX = "_hexfdi_"
@@ -565,3 +565,24 @@ def validate_flights(table: pd.DataFrame, meta: pd.DataFrame, cfg: ValidationCon
         "config": dataclasses.asdict(cfg),
     }
     return ValidationResult(valid_ids=valid, failed=failed, report=report)
+
+
+def keep_valid(res: IngestResult, cfg: ValidationConfig | None = None) -> IngestResult:
+    """A reader's result after the suite: :func:`validate_flights` (the validate stage's run) on
+    its table and metadata; the flights that pass stay, and each one that fails moves to
+    ``quarantine`` as ``{"file", "flight_id", "reason", "stage": "validate"}``, the reason being
+    the suite's (``expectation: reason; ...``). Quarantine entries and warnings already there are
+    kept. A result without flights is returned as it is (Great Expectations is not run)."""
+    if not len(res.meta) and not len(res.table):
+        return res
+    result = validate_flights(res.table, res.meta, cfg)
+    if not result.failed:
+        return res
+    bad = set(result.failed)
+    table_ok = ~res.table["flight_id"].astype(str).isin(bad).to_numpy()
+    meta_ok = ~res.meta["flight_id"].astype(str).isin(bad).to_numpy()
+    files = dict(zip(res.meta["flight_id"].astype(str), res.meta["file"].astype(str))) if "file" in res.meta else {}
+    failed = [{"file": q["file"] or files.get(q["flight_id"], ""), "flight_id": q["flight_id"], "reason": q["reason"],
+               "stage": "validate"} for q in result.quarantine]
+    return IngestResult(res.table[table_ok].reset_index(drop=True), res.meta[meta_ok].reset_index(drop=True),
+                        list(res.quarantine) + failed, list(res.warnings))

@@ -56,3 +56,32 @@ def test_cli_simulate_ulog_then_ingest(tmp_path, capsys):
     assert meta.loc["sim-7-1", "fault_motor"] == 1 and meta.loc["sim-7-0", "fault_motor"] == 0
     faulty = table[table["flight_id"] == "sim-7-1"]
     assert set(faulty["label"].unique()) == {0, 1}
+
+
+def test_cli_ingest_applies_the_validation_suite(tmp_path, capsys):
+    """`hexfdi ingest` runs the validate stage's suite: a 25 Hz flight is quarantined with the
+    suite's reason, a file whose t runs backwards is refused naming it, the good flight is written."""
+    from pipeline.cli import main
+
+    raw = tmp_path / "raw"
+    raw.mkdir()
+    _csv_flight(raw / "good.csv")
+    slow = pd.DataFrame({"t": np.arange(150) / 25.0, **{c: np.zeros(150) for c in SIGNALS}})
+    slow.to_csv(raw / "slow.csv", index=False)
+    pd.read_csv(raw / "good.csv").iloc[::-1].to_csv(raw / "back.csv", index=False)
+    out = tmp_path / "f.parquet"
+    assert main(["ingest", "--out", str(out), str(raw)]) == 0
+    err = capsys.readouterr().err
+    assert f"quarantined {raw / 'slow.csv'} (flight slow): t_step: " in err
+    assert f"quarantined {raw / 'back.csv'}: t is not strictly increasing" in err
+    assert set(pd.read_parquet(out)["flight_id"]) == {"good"}
+    assert pd.read_parquet(tmp_path / "f_meta.parquet")["flight_id"].tolist() == ["good"]
+    (raw / "good.csv").unlink()
+    assert main(["ingest", "--out", str(tmp_path / "g.parquet"), str(raw)]) == 1
+
+
+def test_labels_rows_that_match_no_file_warn(tmp_path):
+    _csv_flight(tmp_path / "a.csv")
+    (tmp_path / "labels.csv").write_text("file,fault_motor,fault_onset_s\na.csv,0,\nnone.ulg,2,3.0\n")
+    res = ingest_folder(tmp_path)
+    assert res.warnings == [{"file": str(tmp_path / "labels.csv"), "warning": "line 3 (none.ulg) matches no flight file here"}]

@@ -136,3 +136,89 @@ def test_ground_segments_are_never_scored(setup, tmp_path):
         by_manifest / "manifest.csv", index=False)
     r = score(by_manifest)
     assert r["verdict"] == "healthy" and r["outcome"] == "true_negative"
+
+
+def _copies(setup, folder: Path) -> dict:
+    """Copies of one simulated faulty flight (motor 3), as the validation suite sees them: fine,
+    at 25 Hz, with a 4 s gap before the onset, with roll_rate at 1e5 rad/s, labelled motor 9 on
+    the hexa, and with t running backwards; plus a manifest keyed by flight_id (no file column)."""
+    man = pd.read_csv(setup / "test" / "manifest.csv")
+    row = man[man["fault_motor"] == 3].iloc[0]
+    f = pd.read_csv(setup / "test" / row["file"])
+    gap_at = row["liftoff_s"] + 2.2  # s: both pieces longer than the 1 s minimum, the onset in the second
+    assert gap_at + 0.1 < row["fault_onset_s"]
+    gap = f.copy()
+    gap.loc[gap["t"] >= gap_at, "t"] += 4.0
+    fast = f.copy()
+    fast.loc[fast["t"] >= 2.0, "roll_rate"] = 1e5
+    nine = f.copy()
+    nine.loc[nine["label"] > 0, "label"] = 9
+    cases = {"fine": f, "hz25": f.iloc[::2], "gap": gap, "fast": fast, "nine": nine, "backwards": f.iloc[::-1]}
+    folder.mkdir()
+    rows = []
+    for name, df in cases.items():
+        df.to_csv(folder / f"{name}.csv", index=False)
+        rows.append({**row.drop("file").to_dict(), "flight_id": name,
+                     "fault_onset_s": row["fault_onset_s"] + (4.0 if name == "gap" else 0.0)})
+    pd.DataFrame(rows).to_csv(folder / "manifest.csv", index=False)
+    return row
+
+
+def _params(tmp_path: Path) -> Path:
+    import yaml
+
+    p = tmp_path / "params.yaml"
+    p.write_text(yaml.safe_dump({"ingest": {"ulog": {"max_gap_s": 0.2, "min_segment_s": 1.0}},
+                                 "validate": {"min_duration_s": 1.0}}))
+    return p
+
+
+def test_score_applies_the_validation_suite_to_csv_flights(setup, tmp_path, capsys):
+    row = _copies(setup, tmp_path / "copies")
+    out = tmp_path / "report.json"
+    rc = main(["score", "--model", str(setup / "detector.npz"), "--params", str(_params(tmp_path)), "--out", str(out),
+               str(tmp_path / "copies")])
+    assert rc == 0
+    rep = json.loads(out.read_text())
+    by = {r["flight_id"] or Path(r["file"]).stem: r for r in rep["flights"]}
+    assert sorted(by) == ["backwards", "fast", "fine", "gap-seg1", "gap-seg2", "hz25", "nine"]
+    # the manifest matched by flight_id: the fine copy is labelled, not "unlabelled"
+    assert by["fine"]["status"] == "scored" and by["fine"]["true_motor"] == 3 and by["fine"]["outcome"] != "unlabelled"
+    # the suite's reasons, not a verdict
+    for fid, expectation, said in (("hz25", "t_step", "t step not 0.02"), ("fast", "range:roll_rate", "beyond +-35"),
+                                   ("nine", "label_values", "label=9")):
+        r = by[fid]
+        assert r["status"] == "quarantined" and r["verdict"] is None and r["windows"] == 0, r
+        assert r["error"].startswith(expectation + ":") and said in r["error"], r["error"]
+        assert Path(r["file"]).name == f"{fid}.csv"
+    # t backwards: refused by the reader, naming the problem
+    assert by["backwards"]["status"] == "error" and "t is not strictly increasing" in by["backwards"]["error"]
+    # the gap cuts the flight; both segments are scored, the first (before the onset) as healthy
+    s1, s2 = by["gap-seg1"], by["gap-seg2"]
+    assert s1["status"] == s2["status"] == "scored"
+    assert s1["true_motor"] == 0 and s2["true_motor"] == 3 and s2["onset_s"] == pytest.approx(row["fault_onset_s"] + 4)
+    assert any("split between" in w["warning"] and w["file"].endswith("gap.csv") for w in rep["warnings"])
+    s = rep["summary"]
+    assert (s["flights"], s["scored"], s["quarantined"], s["not_scored"]) == (7, 3, 3, 4)
+    err = capsys.readouterr().err
+    assert "not scored (quarantined)" in err and "hz25.csv hz25: t_step:" in err
+
+    # nothing valid: the same exit code as for files that cannot be read
+    for name in ("fine", "gap"):
+        (tmp_path / "copies" / f"{name}.csv").unlink()
+    assert main(["score", "--model", str(setup / "detector.npz"), "--params", str(_params(tmp_path)),
+                 "--out", str(tmp_path / "none.json"), str(tmp_path / "copies")]) == 1
+
+
+def test_score_takes_labels_from_the_label_column_without_metadata(setup, tmp_path):
+    """A lone flight CSV (no manifest, no labels.csv): motor and onset from its label column."""
+    man = pd.read_csv(setup / "test" / "manifest.csv")
+    row = man[man["fault_motor"] == 5].iloc[0]
+    f = pd.read_csv(setup / "test" / row["file"])
+    (tmp_path / "lone").mkdir()
+    f.to_csv(tmp_path / "lone" / "flight.csv", index=False)
+    out = tmp_path / "r.json"
+    assert main(["score", "--model", str(setup / "detector.npz"), "--out", str(out), str(tmp_path / "lone")]) == 0
+    (r,) = json.loads(out.read_text())["flights"]
+    assert r["status"] == "scored" and r["true_motor"] == 5 and r["outcome"] != "unlabelled"
+    assert r["onset_s"] == pytest.approx(f.loc[f["label"] > 0, "t"].iloc[0])

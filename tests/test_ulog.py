@@ -45,7 +45,11 @@ EXPECTED = {
     # 5.675977 s: two segments.
     "px4-ulog-rs_esc_status_log-seg1": (4.46, 5.58, 57, 1.12),
     "px4-ulog-rs_esc_status_log-seg2": (5.68, 42.84, 1859, 37.16),
+    # the Typhoon H480 (PX4 v1.8, a hexa) flown hard: the log starts in flight (landed 0 throughout);
+    # vehicle_attitude and setpoints at 31.5 Hz, both present from 0.36 s, last setpoint at 46.10 s
+    "zlite-PX4_flight_review_3DRFlight_2": (0.36, 46.10, 2288, 45.74),
 }
+HEXA = "zlite-PX4_flight_review_3DRFlight_2"
 # The two logs that never leave the ground: the tagged-logging sample (SITL, never armed,
 # landed == 1 in all 11 land-detector samples) and the appended-data sample (disarmed, one
 # land-detector sample, landed == 1).
@@ -112,7 +116,7 @@ def test_real_logs_ingested_or_quarantined(real):
         assert m["t_start_s"] == pytest.approx(t0) and m["t_end_s"] == pytest.approx(t1)
         assert np.isfinite(rows_f[SIGNALS].to_numpy()).all()
         assert (rows_f["label"] == UNKNOWN_LABEL).all() and m["label_source"] == "none"  # no labels, no injection
-        assert m["source"] == "ulog" and m["split"] == "" and m["n_motors"] == 4
+        assert m["source"] == "ulog" and m["split"] == "" and m["n_motors"] == (6 if fid == HEXA else 4)
     # the split of the v1.9 log is reported, not silent
     assert any("flight split between t=5.58 s and t=5.68 s: data gap" in w["warning"] for w in real.warnings)
 
@@ -131,6 +135,9 @@ def test_real_metadata(real):
     assert old["log_duration_s"] == pytest.approx(43.966373)
     ev = meta.loc["pyulog_sample_px4_events"]
     assert ev["airframe"] == "px4_10017" and ev["px4_version"] == "v1.15.0-dev"
+    hexa = meta.loc[HEXA]   # SOURCES.md: SYS_AUTOSTART 6021 (Typhoon H480), PX4 v1.8.0, 47.2 s
+    assert (hexa["airframe"], hexa["sys_autostart"], hexa["px4_version"]) == ("px4_6021", 6021, "v1.8.0")
+    assert hexa["rates_topic"] == "vehicle_attitude" and hexa["log_duration_s"] == pytest.approx(47.2, abs=0.05)
 
 
 def test_zero_order_hold_against_pyulog():

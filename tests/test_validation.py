@@ -325,3 +325,22 @@ def test_config_from_params():
         assert e.value.name == f"validate.{key}"
     with pytest.raises(ParamError, match="validate"):
         ValidationConfig.from_params([1, 2])
+
+
+def test_keep_valid_quarantines_failing_flights_with_the_suites_reason(cfg):
+    """What `hexfdi score` and `hexfdi ingest` read through: the same suite, failing flights moved
+    to quarantine (earlier entries and warnings kept)."""
+    from pipeline.sources.table import IngestResult
+    from pipeline.validation import keep_valid
+
+    table, meta = inject_25hz(*clean())
+    before = IngestResult(table, meta, [{"file": "x.csv", "reason": "empty file"}], [{"file": "y.csv", "warning": "w"}])
+    res = keep_valid(before, cfg)
+    assert sorted(res.meta["flight_id"]) == [HEALTHY, FAULTY]
+    assert set(res.table["flight_id"]) == {FAULTY, HEALTHY}
+    assert res.quarantine[0] == {"file": "x.csv", "reason": "empty file"} and res.warnings == before.warnings
+    q = res.quarantine[1]
+    assert (q["flight_id"], q["file"], q["stage"]) == (OTHER, f"{OTHER}.csv", "validate")
+    assert q["reason"].startswith("t_step: ") and "dt=0.04" in q["reason"]
+    empty = IngestResult.empty()
+    assert keep_valid(empty, cfg) is empty

@@ -1,18 +1,38 @@
 """Reader for flights stored as CSV (the simulator's output, or any CSV with the same columns).
 
-A folder holds one CSV per flight with ``t`` (s) and the six rates (rad/s), optionally ``label``,
-plus either the simulator's ``manifest.csv`` (one metadata row per flight, ``file`` names the CSV)
-or a ``labels.csv`` (``file,fault_motor,fault_onset_s[,fault_severity]``). Labels come from the
-file's ``label`` column when present, else from the labels row, else unknown (-1).
+A folder holds one CSV per flight with ``t`` (s, strictly increasing) and the six rates (rad/s),
+optionally ``label``, plus either a ``manifest.csv`` (one metadata row per flight) or a
+``labels.csv`` (``file,fault_motor,fault_onset_s[,fault_severity]``), or both (labels.csv wins
+for the fault columns).
 
-Content problems that the validation suite exists to judge (NaNs, bad time grid, wrong labels)
-pass through to it untouched; only files that cannot be read as a flight at all are quarantined
-here, each with its reason.
+Manifest rows match a CSV by ``file`` (its name; the simulator writes it), or, in a row without
+``file``, by ``flight_id`` equal to the file stem. A row that matches no file, a file that no row
+matches, and a manifest that matches nothing at all are reported as warnings naming them; rows
+naming another reader's logs (``.ulg``) are left to it.
+
+Labels: the rows' labels come from the file's ``label`` column when present, else from the
+metadata's fault_motor and fault_onset_s, else unknown (-1). Where no metadata gives the fault
+motor, the ``label`` column gives it and the onset (the first non-zero label and its ``t``; a
+first non-zero label of -1 leaves the flight unknown); a faulty flight whose metadata lacks the
+onset takes it from the first row labelled with that motor. ``label_source`` in the metadata
+says which: ``manifest.csv``, ``labels.csv``, ``label column`` (``..., onset from the label
+column`` when only the onset came from it), ``metadata`` (a row given by the caller) or ``none``.
+
+Time: a file whose ``t`` is not strictly increasing (backwards or repeated) is refused, never
+reordered. The airborne part is kept (:func:`airborne_rows`), and the flight is cut into segments
+as the ULog reader cuts logs (:func:`pipeline.sources.table.split_segments` with the
+``ingest.ulog`` values ``max_gap_s`` and ``min_segment_s``): a step longer than ``max_gap_s`` or a
+stretch on the ground ends a segment; segments are named ``<flight_id>-seg1``, ``-seg2``, ...;
+pieces of a cut flight shorter than ``min_segment_s`` are dropped; each cut and drop is a warning.
+A segment that ends before a faulty flight's onset is healthy (fault_motor 0, no onset).
+
+Content problems that the validation suite exists to judge (NaNs, a time step that is not 20 ms,
+rates out of range, wrong labels) pass through to it untouched; only files that cannot be read
+as a flight at all are quarantined here, each with its reason.
 """
 
 from __future__ import annotations
 
-import math
 import os
 from pathlib import Path
 from typing import Iterable
@@ -21,8 +41,9 @@ import numpy as np
 import pandas as pd
 
 from pipeline.parallel import ParallelConfig, in_root, map_tasks
-from pipeline.sources.table import (META_COLUMNS, SIGNALS, UNKNOWN_LABEL, IngestResult, as_table, concat,
-                                    finite_or_none, onset_index)
+from pipeline.sources.table import (META_COLUMNS, SIGNALS, UNKNOWN_LABEL, IngestResult, SegmentRule, as_table,
+                                    drop_short_segments, ends_before_onset, finite_or_none, onset_index,
+                                    segment_ids, split_segments)
 
 MANIFEST = "manifest.csv"
 LABELS = "labels.csv"
@@ -65,6 +86,32 @@ def _label_from_row(t: np.ndarray, fault_motor: int, onset: float) -> np.ndarray
     return lab
 
 
+def labels_from_column(t: np.ndarray, label: np.ndarray) -> tuple[float | None, float | None]:
+    """(fault_motor, fault_onset_s) that a flight's label column gives: (0, None) when every label
+    is 0; the first non-zero label and its t (s) when that label names a motor; (None, None)
+    (unknown) when it is -1 or there are no rows."""
+    nz = np.flatnonzero(np.asarray(label) != 0)
+    if not len(label):
+        return None, None
+    if not len(nz):
+        return 0.0, None
+    first = int(label[nz[0]])
+    return (float(first), float(t[nz[0]])) if first > 0 else (None, None)
+
+
+def check_increasing(t: np.ndarray) -> None:
+    """Raise ValueError naming the first offending step (its lines in the file, the header being
+    line 1) when t (s) is not strictly increasing; rows are never reordered. NaN times are left
+    to the validation suite."""
+    bad = np.flatnonzero(np.diff(t) <= 0)
+    if len(bad):
+        i = int(bad[0])
+        what = "repeats" if t[i + 1] == t[i] else "goes back to"
+        raise ValueError(f"t is not strictly increasing: line {i + 3} {what} t={t[i + 1]:.6g} s after "
+                         f"t={t[i]:.6g} s on line {i + 2} ({len(bad)} such step{'s' if len(bad) > 1 else ''}); "
+                         "rows are not reordered")
+
+
 def _read_csv_fast(path) -> pd.DataFrame:
     """pandas' pyarrow CSV reader (about twice as fast on long logs); anything it refuses is read
     again by the C reader, whose errors the callers turn into their messages."""
@@ -100,12 +147,15 @@ def airborne_rows(df: pd.DataFrame, t: np.ndarray, meta: dict) -> tuple[np.ndarr
     return air, "liftoff_s/landing_s of the metadata"
 
 
-def read_flight_csv(path: str | os.PathLike, meta_row: dict | None = None,
-                    root: str | os.PathLike | None = None) -> tuple[pd.DataFrame, dict]:
-    """One flight CSV -> (rows in the flight-table columns, metadata row). Raises ValueError with
-    the reason when the file is not a usable flight CSV. ``root``: the folder a relative ``path``
-    is read from (None: the working folder); the flight is named and reported by ``path``."""
+def read_flight_csv(path: str | os.PathLike, meta_row: dict | None = None, root: str | os.PathLike | None = None,
+                    segments: SegmentRule | None = None) -> tuple[pd.DataFrame, list[dict], list[str]]:
+    """One flight CSV -> (rows in the flight-table columns, one metadata row per segment,
+    warnings). Raises ValueError with the reason when the file is not a usable flight CSV (among
+    others when ``t`` is not strictly increasing). ``root``: the folder a relative ``path`` is read
+    from (None: the working folder); the flight is named and reported by ``path``. ``segments``:
+    where the flight is cut (None: :class:`SegmentRule` defaults); see the module docstring."""
     p = Path(path)
+    rule = segments or SegmentRule()
     try:
         df = _read_csv_fast(in_root(p, root))
     except pd.errors.EmptyDataError:
@@ -127,6 +177,9 @@ def read_flight_csv(path: str | os.PathLike, meta_row: dict | None = None,
     meta = dict(meta_row or {})
     fid = str(meta.get("flight_id") or p.stem)
     t = df["t"].to_numpy(dtype=np.float64)
+    check_increasing(t)
+    fault_motor = finite_or_none(meta.get("fault_motor"))
+    source = (meta.get("label_source") or "metadata") if fault_motor is not None else "none"
     if "label" in df.columns:
         lab = pd.to_numeric(df["label"], errors="coerce")
         if lab.isna().any():
@@ -135,111 +188,231 @@ def read_flight_csv(path: str | os.PathLike, meta_row: dict | None = None,
         if np.any(label != np.round(label)) or np.any(np.abs(label) > 127):
             raise ValueError("column label must hold small integers")
         label = label.astype(np.int8)
+        if fault_motor is None:
+            fault_motor, onset = labels_from_column(t, label)
+            if fault_motor is not None:
+                meta["fault_motor"] = fault_motor
+                meta["fault_onset_s"] = np.nan if onset is None else onset
+                source = "label column"
+        elif fault_motor > 0 and finite_or_none(meta.get("fault_onset_s")) is None:
+            first = np.flatnonzero(label == fault_motor)
+            if len(first):
+                meta["fault_onset_s"] = float(t[first[0]])
+                source = f"{source}, onset from the label column"
+    elif fault_motor is None:
+        label = np.full(len(df), UNKNOWN_LABEL, dtype=np.int8)
     else:
-        fm = meta.get("fault_motor")
-        if fm is None or (isinstance(fm, float) and math.isnan(fm)):
-            label = np.full(len(df), UNKNOWN_LABEL, dtype=np.int8)
-        else:
-            label = _label_from_row(t, int(fm), float(meta.get("fault_onset_s", np.nan)))
+        label = _label_from_row(t, int(fault_motor), float(meta.get("fault_onset_s", np.nan)))
     out = pd.DataFrame({"flight_id": fid, "t": t, **{c: df[c].to_numpy(dtype=np.float32) for c in SIGNALS},
                         "label": label})
-    air, source = airborne_rows(df, t, meta)
+    air, air_source = airborne_rows(df, t, meta)
     if air is not None:
         if not air.any():
-            raise ValueError(f"no airborne rows ({source})")
-        out = out[air].reset_index(drop=True)
-        meta["airborne_from"] = source
+            raise ValueError(f"no airborne rows ({air_source})")
+        meta["airborne_from"] = air_source
+    runs, notes = split_segments(t, air, rule, left_out=f"not airborne ({air_source})")
+    kept, dropped = drop_short_segments(runs, t, rule)
+    notes += dropped
+    if not kept:
+        raise ValueError(f"split into {len(runs)} segments, none of at least min_segment_s={rule.min_segment_s:g} s "
+                         f"({'; '.join(notes)})")
     meta.setdefault("source", "csv")
     meta.setdefault("airframe", "")
     meta.setdefault("n_motors", np.nan)
-    meta.setdefault("fault_motor", np.nan if "fault_motor" not in meta else meta["fault_motor"])
+    meta.setdefault("fault_motor", np.nan)
     meta.setdefault("fault_onset_s", np.nan)
     meta.setdefault("fault_severity", np.nan)
     meta.setdefault("split", "")
-    meta["flight_id"] = fid
+    meta["label_source"] = source
     meta["file"] = str(p)
-    return out, meta
+    parts, metas = [], []
+    for sid, r in zip(segment_ids(fid, len(kept)), kept):
+        m = {**meta, "flight_id": sid}
+        if ends_before_onset(m["fault_motor"], m["fault_onset_s"], float(t[r[-1]])):
+            m.update(fault_motor=0.0, fault_onset_s=np.nan, fault_severity=np.nan)  # the fault comes after it
+        parts.append(out.iloc[r].assign(flight_id=sid))
+        metas.append(m)
+    rows = pd.concat(parts, ignore_index=True)
+    return rows, metas, notes
+
+
+def _text(v) -> str | None:
+    """A manifest cell as stripped text, or None when empty or missing."""
+    if v is None or (not isinstance(v, str) and pd.isna(v)):
+        return None
+    v = str(v).strip()
+    return v or None
+
+
+def _meta_row(record: dict) -> dict:
+    """A manifest row without its empty cells (fault_onset_s and fault_severity stay, as NaN)."""
+    return {k: v for k, v in record.items()
+            if k in ("fault_onset_s", "fault_severity") or not (v is None or (not isinstance(v, str) and pd.isna(v)))}
+
+
+def match_manifest(manifest: pd.DataFrame, files: list[Path], path: Path, others: Iterable[str] = ()
+                   ) -> tuple[dict[str, dict], dict[str, str], list[dict], list[dict]]:
+    """Match manifest rows to flight CSVs: a row with ``file`` matches the CSV of that name (or
+    stem, when ``file`` has no suffix); a row without it matches the CSV whose stem is its
+    ``flight_id``. Rows naming ``others`` (other files of the folder, e.g. ULog logs, by name or
+    stem) are left out.
+
+    Returns (metadata row by CSV name, reason by CSV name for CSVs that several rows match,
+    warnings, quarantine entries). Warnings name the manifest row (by its line in the file, the
+    header being line 1) that matches no CSV, and the CSV that no row matches; when no row
+    matches any CSV, one warning says so instead. A manifest with neither a ``file`` nor a
+    ``flight_id`` column is quarantined.
+    """
+    if not {"file", "flight_id"} & set(map(str, manifest.columns)):
+        return {}, {}, [], [{"file": str(path), "reason": "manifest has neither a file nor a flight_id column, "
+                                                          "so no row can be matched to a flight CSV: not used"}]
+    names = {q.name for q in files}
+    stems = {q.stem: q.name for q in files}
+    other = set(others) | {Path(o).stem for o in others}
+    records = manifest.to_dict("records")
+    hits: dict[str, list[int]] = {}
+    unmatched: list[str] = []
+    warnings: list[dict] = []
+    for i, rec in enumerate(records):
+        f, fid = _text(rec.get("file")), _text(rec.get("flight_id"))
+        if f is not None:
+            name = Path(f).name
+            target = name if name in names else stems.get(name) if not Path(name).suffix else None
+            what = f"file {f}"
+        elif fid is not None:
+            name, target, what = fid, stems.get(fid), f"flight_id {fid}"
+        else:
+            warnings.append({"file": str(path), "warning": f"line {i + 2} has neither file nor flight_id: ignored"})
+            continue
+        if target is not None:
+            hits.setdefault(target, []).append(i)
+        elif name not in other:
+            unmatched.append(f"line {i + 2} ({what})")
+    rows: dict[str, dict] = {}
+    conflicts: dict[str, str] = {}
+    for name, idx in hits.items():
+        if len(idx) > 1:
+            conflicts[name] = (f"{path} lines {', '.join(str(i + 2) for i in idx)} all match this file: "
+                               "its metadata is ambiguous")
+        else:
+            rows[name] = _meta_row(records[idx[0]])
+    if unmatched and not hits:
+        found = f"the CSV files here ({', '.join(sorted(names)[:3])}{', ...' if len(names) > 3 else ''})" \
+            if names else "no CSV file here"
+        warnings.append({"file": str(path),
+                         "warning": f"none of its {len(unmatched)} rows matches a flight CSV by file or by flight_id = "
+                                    f"file stem (e.g. {', '.join(unmatched[:3])}; {found}): the flights are read "
+                                    "without its metadata"})
+        return rows, conflicts, warnings, []
+    warnings += [{"file": str(path), "warning": f"{u} matches no flight CSV here"} for u in unmatched]
+    warnings += [{"file": str(q), "warning": f"no row of {path} matches this file (by file, or flight_id = "
+                                             f"{q.stem}): read without manifest metadata"}
+                 for q in files if q.name not in hits]
+    return rows, conflicts, warnings, []
 
 
 def read_csv_folder(folder: str | os.PathLike, labels: pd.DataFrame | None = None,
-                    default_meta: dict | None = None, parallel: ParallelConfig | None = None) -> IngestResult:
-    """Every flight CSV in ``folder`` (not recursive). Metadata from ``manifest.csv`` when present,
-    else from ``labels`` (a labels.csv frame; defaults to the folder's own labels.csv). The files
-    are read one task each where ``parallel`` says (None: here)."""
+                    default_meta: dict | None = None, parallel: ParallelConfig | None = None,
+                    segments: SegmentRule | None = None) -> IngestResult:
+    """Every flight CSV in ``folder`` (not recursive). Metadata from ``manifest.csv`` rows (see
+    :func:`match_manifest`) and from ``labels`` (a labels.csv frame; defaults to the folder's own
+    labels.csv), which wins for the fault columns. The files are read one task each where
+    ``parallel`` says (None: here); ``segments``: where flights are cut (see the module docstring)."""
     folder = Path(folder)
     if not folder.is_dir():
         return IngestResult.empty()
     quarantine: list[dict] = []
-    manifest = None
+    warnings: list[dict] = []
+    files = sorted(p for p in folder.glob("*.csv") if p.name not in _SKIP and p.is_file())
+    by_file: dict[str, dict] = {}
     if (folder / MANIFEST).exists():
         try:
             manifest = pd.read_csv(folder / MANIFEST, dtype={"flight_id": "string", "file": "string", "split": "string"})
         except Exception as exc:
             quarantine.append({"file": str(folder / MANIFEST), "reason": f"unreadable manifest: {exc}"})
+        else:
+            others = [q.name for q in folder.iterdir() if q.is_file() and q.suffix.lower() != ".csv"]
+            by_file, conflicts, warn, bad = match_manifest(manifest, files, folder / MANIFEST, others)
+            warnings += warn
+            quarantine += bad
+            quarantine += [{"file": str(q), "reason": conflicts[q.name]} for q in files if q.name in conflicts]
+            files = [q for q in files if q.name not in conflicts]
     if labels is None and (folder / LABELS).exists():
         try:
             labels = read_labels(folder / LABELS)
         except ValueError as exc:
             quarantine.append({"file": str(folder / LABELS), "reason": str(exc)})
-    by_file: dict[str, dict] = {}
-    if manifest is not None and "file" in manifest.columns:
-        by_file = {str(r["file"]): {k: v for k, v in r.items() if not (isinstance(v, float) and math.isnan(v))
-                                    or k in ("fault_onset_s", "fault_severity")}
-                   for r in manifest.to_dict("records")}
     label_rows = {}
     if labels is not None and len(labels):
         label_rows = {Path(str(r["file"])).name: r for r in labels.to_dict("records")}
-    return read_csv_files(sorted(p for p in folder.glob("*.csv") if p.name not in _SKIP), by_file, label_rows,
-                          default_meta, quarantine, parallel)
+    res = read_csv_files(files, by_file, label_rows, default_meta, quarantine, parallel, segments)
+    res.warnings = warnings + res.warnings
+    return res
 
 
 def read_csv_files(paths: Iterable[Path], by_file: dict | None = None, label_rows: dict | None = None,
                    default_meta: dict | None = None, quarantine: list[dict] | None = None,
-                   parallel: ParallelConfig | None = None) -> IngestResult:
+                   parallel: ParallelConfig | None = None, segments: SegmentRule | None = None) -> IngestResult:
     """Flight CSVs, one task each (where ``parallel`` says): metadata from ``by_file`` (manifest
-    rows by file name), else ``label_rows`` (labels.csv rows by file name) over ``default_meta``.
-    Unusable files go to ``quarantine`` (appended to the given list's copy) in the order of
-    ``paths``."""
+    rows by file name) and ``label_rows`` (labels.csv rows by file name or stem) over
+    ``default_meta``. Unusable files go to ``quarantine`` (appended to the given list's copy) in
+    the order of ``paths``, and so does a file whose flight id an earlier file already gave;
+    what the reader notes (cuts, dropped segments) goes to ``warnings`` naming the file."""
     paths = list(paths)
     root = os.getcwd()
-    jobs = [(p, _meta_for(p, by_file, label_rows, default_meta), root) for p in paths]
-    tables, metas = [], []
+    jobs = [(p, _meta_for(p, by_file, label_rows, default_meta), root, segments) for p in paths]
+    tables, metas, warnings = [], [], []
     quarantine = list(quarantine or [])
-    for p, (df, m, reason) in zip(paths, map_tasks(read_csv_task, jobs, parallel)):
+    ids: dict[str, str] = {}
+    for p, (df, ms, notes, reason) in zip(paths, map_tasks(read_csv_task, jobs, parallel)):
         if reason is not None:
             quarantine.append({"file": str(p), "reason": reason})
             continue
+        taken = [m["flight_id"] for m in ms if m["flight_id"] in ids]
+        if taken:
+            quarantine.append({"file": str(p), "reason": f"flight id {taken[0]} already taken by {ids[taken[0]]}"})
+            continue
+        ids.update((m["flight_id"], str(p)) for m in ms)
         tables.append(df)
-        metas.append(m)
+        metas.extend(ms)
+        warnings.extend({"file": str(p), "warning": n} for n in notes)
     if not tables:
         res = IngestResult.empty()
-        res.quarantine = quarantine
+        res.quarantine, res.warnings = quarantine, warnings
         return res
     meta = pd.DataFrame(metas)
     for c in META_COLUMNS:
         if c not in meta.columns:
             meta[c] = np.nan
-    return IngestResult(as_table(pd.concat(tables, ignore_index=True)), meta, quarantine)
+    return IngestResult(as_table(pd.concat(tables, ignore_index=True)), meta, quarantine, warnings)
 
 
 def _meta_for(p: Path, by_file: dict | None, label_rows: dict | None, default_meta: dict | None) -> dict:
-    """The metadata row a flight CSV starts from: its manifest row, else its labels row."""
+    """The metadata row a flight CSV starts from: its manifest row, then its labels row's fault
+    columns, with ``label_source`` naming the one that gave fault_motor."""
     meta = dict(default_meta or {})
-    meta.update((by_file or {}).get(p.name, {}))
-    lr = (label_rows or {}).get(p.name)
+    row = (by_file or {}).get(p.name)
+    if row is not None:
+        meta.update(row)
+        if finite_or_none(row.get("fault_motor")) is not None:
+            meta["label_source"] = MANIFEST
+    else:
+        meta.pop("flight_id", None)
+    rows = label_rows or {}
+    lr = rows.get(p.name, rows.get(p.stem))
     if lr is not None:
         meta.update({k: lr[k] for k in ("fault_motor", "fault_onset_s", "fault_severity") if k in lr})
-    if not by_file or p.name not in by_file:
-        meta.pop("flight_id", None)
+        meta["label_source"] = LABELS
     return meta
 
 
-def read_csv_task(job: tuple[Path, dict, str | None]) -> tuple[pd.DataFrame | None, dict | None, str | None]:
-    """One task of :func:`read_csv_files`: ``(path, meta row, root)`` -> ``(rows, meta, None)``,
-    or ``(None, None, reason)`` when the file is not a usable flight CSV."""
-    path, meta, root = job
+def read_csv_task(job: tuple) -> tuple[pd.DataFrame | None, list[dict] | None, list[str] | None, str | None]:
+    """One task of :func:`read_csv_files`: ``(path, meta row, root, segment rule)`` -> ``(rows,
+    metadata rows, warnings, None)``, or ``(None, None, None, reason)`` when the file is not a
+    usable flight CSV."""
+    path, meta, root, segments = job
     try:
-        df, m = read_flight_csv(path, meta, root)
+        df, ms, notes = read_flight_csv(path, meta, root, segments)
     except ValueError as exc:
-        return None, None, str(exc)
-    return df, m, None
+        return None, None, None, str(exc)
+    return df, ms, notes, None
