@@ -69,7 +69,7 @@ simulate:
     yaw_step_deg: [45.0, 180.0]
     payload_kg: [0.0, 0.3]
   faults:
-    stop_fraction: 0.75           # complete stops; the rest are partial thrust losses. Session 3 runs (rate-error
+    stop_fraction: 0.75           # complete stops; the rest are partial thrust losses. Commit 25b4555 (rate-error
                                   # inputs, 20-60 Hz topics): 0.75 with partials in [0.05, 0.4] gave in-dist
                                   # balanced accuracy 0.969 (stops 0.973 alone), 0.5 with [0.2, 0.6] gave 0.933
     partial_severity: [0.05, 0.4] # remaining thrust fraction of partial faults (milder losses are compensated
@@ -135,7 +135,7 @@ ingest:
   real_dir: data/raw/real
   ulog:
     sample_rate_hz: 50.0
-    max_gap_s: 0.2                # a longer gap in a rate topic splits the flight
+    max_gap_s: 0.2                # a longer gap in a rate topic (or in a CSV flight's t) splits the flight
     airborne_only: true
     min_segment_s: 2.0             # shorter airborne segments are dropped (reported); validate.min_duration_s agrees
 
@@ -152,9 +152,9 @@ window:
   test_fraction: 0.3              # 70/30 split by flight, stratified by fault motor
   seed: 2024
   inputs: rate_errors             # the model's channels: rates_and_setpoints (thesis) or rate_errors (rates
-                                  # and rate - setpoint). Chosen on session 3's runs (partial-loss windows 0.77
+                                  # and rate - setpoint). Chosen in commit 25b4555 (partial-loss windows 0.77
                                   # -> 0.86 right); with the flight context the two tie (reports/study.md: ood
-                                  # 0.965 raw vs 0.968; quad_x real logs: longest run 5 of k 6 for both)
+                                  # 0.965 raw vs 0.968; reports/study_quad_x.md real logs: longest run 5 of k 6 for both)
   context:                        # the flight context beside [h | X_T] (beyond the thesis): causal averages over
     error_tau_s: [0.1, 0.5, 2.0]  # the flight of rate - setpoint (rad/s), one per time constant (s), and the
     noise_tau_s: [1.0]            # rates' noise level; [] and []: the thesis's features. reports/study.md:
@@ -168,7 +168,7 @@ augment:
 
 pretrain:                         # REFERENCE.md section 1 (lr, batch size); hidden size our choice:
   hidden_size: 32                 # the thesis's 256 gave balanced acc 0.9935, 32 gave 0.9959 here at 1/8 the
-                                  # streaming cost (issue 6 study, closing note of session 2)
+                                  # streaming cost (commit a70fe5e; reports/study.md: lstm_16, lstm_64)
   lr: 2.0e-4
   batch_size: 8
   max_epochs: 8                   # ~6 s per epoch at batch 8 and H 32 on this 2-core machine; the val loss flattens by then
@@ -180,7 +180,7 @@ pretrain:                         # REFERENCE.md section 1 (lr, batch size); hid
 fit:
   n_estimators: 20                # L = 20 trees, Gini, class weights w_c = n / n_c
   max_depth: null
-  min_samples_leaf: 5             # session 3: 1 grew 27.6k nodes on the noisy data (forest time x2.8)
+  min_samples_leaf: 5             # commit 07f2659: 1 grew 27.6k nodes on the noisy data (forest time x2.8)
   max_features: sqrt
   criterion: gini
   seed: 2024
@@ -222,10 +222,10 @@ baselines:
 # evaluation use the same rule; metrics.json reports it beside the raw per-window verdict).
 alarm:
   rule: consecutive
-  k: 6                            # session 3 (min_samples_leaf 5 forest): k 5 let the quad_x detector raise one
+  k: 6                            # commit 07f2659 (min_samples_leaf 5 forest): k 5 let the quad_x detector raise one
                                   # alarm on the real esc_status log; k 6 none, typhoon test delay 9.0 -> 10.0
                                   # steps, all 24 faulty test flights right (k 5 / p 0.8: 10.9 steps)
-  min_probability: 0.7            # reports/study.md: 0.0 (alarm_p0) gives ood false alarms 96/h and right-motor
+  min_probability: 0.7            # reports/study.md at 82e3fcd: 0.0 (alarm_p0) gives ood false alarms 96/h and right-motor
                                   # flights 0.81; 0.7 gives 9.6/h and 0.98, for 1 step more delay
 
 export:
@@ -238,7 +238,7 @@ profile:
   windows: 1000                   # per-window latency over this many test windows, one thread
   baselines: true                 # also time every baseline per window
 
-# Out-of-distribution test sets (issue 8): the training simulator with one setting shifted beyond
+# Out-of-distribution test sets (reports/generalization.md): the training simulator with one setting shifted beyond
 # what training saw. `scale` multiplies (lists element-wise), `set` replaces; paths are
 # airframe.<key> (the training airframe) or simulate.<section>.<key>.
 generalize:

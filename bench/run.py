@@ -1,4 +1,4 @@
-"""`make bench`: the speed and size numbers the issues set targets for, measured in one run.
+"""`make bench`: the speed and size numbers, each against its target below, measured in one run.
 
 - simulator: simulated seconds per wall second, the default dataset's wall time (target < 60 s);
 - runtime: per-window streaming latency of the exported detector, single thread (target p50
