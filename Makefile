@@ -8,7 +8,7 @@ export DVC_NO_ANALYTICS := 1
 export MLFLOW_DISABLE_TELEMETRY := true
 PYTEST_ARGS ?=
 
-.PHONY: setup run test bench ui clean
+.PHONY: setup run test bench ui exps clean
 
 setup: $(STAMP)
 
@@ -32,7 +32,13 @@ bench: setup
 	$(VENV)/bin/python -m bench.run
 
 ui: setup
+	@$(VENV)/bin/python -c 'import json; print("runs with the headline columns: http://127.0.0.1:5000/" + json.load(open("reports/mlflow.json"))["ui_path"])' 2>/dev/null || true
 	$(VENV)/bin/mlflow ui --host 127.0.0.1 --port 5000 --backend-store-uri "sqlite:///$(CURDIR)/mlflow.db"
+
+# The DVC experiments side by side: the headline metrics and the params that differ (fits 200 columns;
+# the arguments and why: pipeline/headline.py).
+exps: setup
+	$(VENV)/bin/python -c 'import subprocess, sys; from pipeline.headline import EXP_SHOW_ARGS; sys.exit(subprocess.call(["dvc", "exp", "show", *EXP_SHOW_ARGS]))'
 
 clean:
 	rm -rf data/raw/sim data/interim data/processed models dvc_plots .pytest_cache

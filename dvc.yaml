@@ -5,6 +5,12 @@ stages:
       - pipeline/sim
       - pipeline/parallel.py
       - pipeline/stages/simulate.py
+      - pipeline/__init__.py
+      - pipeline/errors.py
+      - pipeline/io.py
+      - pipeline/params.py
+      - pipeline/sources/csv_flights.py
+      - pipeline/sources/table.py
     params:
       - simulate
       - airframes
@@ -21,6 +27,11 @@ stages:
       - pipeline/ingest.py
       - pipeline/parallel.py
       - pipeline/stages/ingest.py
+      - pipeline/__init__.py
+      - pipeline/errors.py
+      - pipeline/io.py
+      - pipeline/params.py
+      - pipeline/validation.py
     params:
       - ingest
       - parallel
@@ -37,6 +48,11 @@ stages:
       - data/interim/flights_meta.parquet
       - pipeline/validation.py
       - pipeline/stages/validate.py
+      - pipeline/__init__.py
+      - pipeline/errors.py
+      - pipeline/io.py
+      - pipeline/params.py
+      - pipeline/sources/table.py
     params:
       - validate
     outs:
@@ -53,6 +69,11 @@ stages:
       - pipeline/windowing.py
       - pipeline/runtime.py
       - pipeline/stages/window.py
+      - pipeline/__init__.py
+      - pipeline/errors.py
+      - pipeline/io.py
+      - pipeline/params.py
+      - pipeline/sources/table.py
     params:
       - window
     outs:
@@ -66,6 +87,12 @@ stages:
       - data/processed/windows.npz
       - pipeline/augment.py
       - pipeline/stages/weights.py
+      - pipeline/__init__.py
+      - pipeline/errors.py
+      - pipeline/io.py
+      - pipeline/runtime.py
+      - pipeline/sources/table.py
+      - pipeline/windowing.py
     outs:
       - reports/class_weights.json:
           cache: false
@@ -77,6 +104,13 @@ stages:
       - data/processed/norm.json
       - pipeline/augment.py
       - pipeline/stages/augment.py
+      - pipeline/__init__.py
+      - pipeline/errors.py
+      - pipeline/io.py
+      - pipeline/params.py
+      - pipeline/runtime.py
+      - pipeline/sources/table.py
+      - pipeline/windowing.py
     params:
       - augment
     outs:
@@ -90,11 +124,15 @@ stages:
       - data/processed/train_aug.npz
       - pipeline/models/lstm.py
       - pipeline/stages/pretrain.py
+      - pipeline/__init__.py
+      - pipeline/cost.py
+      - pipeline/errors.py
+      - pipeline/io.py
+      - pipeline/params.py
     params:
       - pretrain
     outs:
       - models/forecaster
-    metrics:
       - reports/pretrain.json:
           cache: false
     plots:
@@ -111,11 +149,20 @@ stages:
       - models/forecaster
       - pipeline/models/hybrid.py
       - pipeline/stages/fit.py
+      - pipeline/__init__.py
+      - pipeline/augment.py
+      - pipeline/cost.py
+      - pipeline/errors.py
+      - pipeline/io.py
+      - pipeline/models/lstm.py
+      - pipeline/params.py
+      - pipeline/runtime.py
+      - pipeline/sources/table.py
+      - pipeline/windowing.py
     params:
       - fit
     outs:
       - models/detector
-    metrics:
       - reports/fit.json:
           cache: false
 
@@ -131,6 +178,17 @@ stages:
       - pipeline/models/baselines.py
       - pipeline/cost.py
       - pipeline/stages/baselines.py
+      - pipeline/__init__.py
+      - pipeline/augment.py
+      - pipeline/errors.py
+      - pipeline/io.py
+      - pipeline/models/hybrid.py
+      - pipeline/models/lstm.py
+      - pipeline/params.py
+      - pipeline/runtime.py
+      - pipeline/sim/airframes.py
+      - pipeline/sources/table.py
+      - pipeline/windowing.py
     params:
       - baselines
       - fit.seed
@@ -145,6 +203,8 @@ stages:
   evaluate:
     cmd: python -m pipeline.stages.evaluate
     deps:
+      - reports/fit.json
+      - reports/pretrain.json
       - data/processed/windows.npz
       - data/processed/noise_sweep.npz
       - data/processed/baseline_predictions.npz
@@ -156,13 +216,17 @@ stages:
       - pipeline/evaluation.py
       - pipeline/figures.py
       - pipeline/stages/evaluate.py
+      - pipeline/__init__.py
+      - pipeline/errors.py
+      - pipeline/io.py
+      - pipeline/models/hybrid.py
+      - pipeline/models/lstm.py
+      - pipeline/params.py
+      - pipeline/runtime.py
+      - pipeline/sources/table.py
+      - pipeline/windowing.py
     params:
       - alarm
-    metrics:
-      - reports/metrics.json:
-          cache: false
-      - reports/noise.json:
-          cache: false
     plots:
       - reports/plots/confusion_lstm_rf.json:
           cache: false
@@ -174,6 +238,10 @@ stages:
           x: level
           y: balanced_accuracy
     outs:
+      - reports/metrics.json:
+          cache: false
+      - reports/noise.json:
+          cache: false
       - reports/figures:
           cache: false
 
@@ -187,6 +255,14 @@ stages:
       - pipeline/export.py
       - pipeline/runtime.py
       - pipeline/stages/export.py
+      - pipeline/__init__.py
+      - pipeline/errors.py
+      - pipeline/io.py
+      - pipeline/models/hybrid.py
+      - pipeline/models/lstm.py
+      - pipeline/params.py
+      - pipeline/sources/table.py
+      - pipeline/windowing.py
     params:
       - alarm
       - export
@@ -194,7 +270,6 @@ stages:
     outs:
       - models/detector.npz
       - models/profile_windows.npz
-    metrics:
       - reports/export.json:
           cache: false
 
@@ -210,12 +285,20 @@ stages:
       - pipeline/runtime.py
       - pipeline/profiling.py
       - pipeline/stages/profile.py
+      - pipeline/__init__.py
+      - pipeline/errors.py
+      - pipeline/figures.py
+      - pipeline/io.py
+      - pipeline/models/hybrid.py
+      - pipeline/models/lstm.py
+      - pipeline/params.py
+      - pipeline/sources/table.py
+      - pipeline/windowing.py
     params:
       - profile
-    metrics:
+    outs:
       - reports/latency.json:
           cache: false
-    outs:
       - reports/latency.md:
           cache: false
       - reports/latency_by_class.png:
@@ -227,6 +310,13 @@ stages:
       - pipeline/sim
       - pipeline/generalization.py
       - pipeline/stages/simulate_tests.py
+      - pipeline/__init__.py
+      - pipeline/errors.py
+      - pipeline/io.py
+      - pipeline/metrics.py
+      - pipeline/parallel.py
+      - pipeline/params.py
+      - pipeline/sources/table.py
     params:
       - generalize.seed
       - generalize.flights
@@ -251,14 +341,22 @@ stages:
       - pipeline/generalization.py
       - pipeline/runtime.py
       - pipeline/stages/generalize.py
+      - pipeline/__init__.py
+      - pipeline/errors.py
+      - pipeline/io.py
+      - pipeline/metrics.py
+      - pipeline/parallel.py
+      - pipeline/params.py
+      - pipeline/sim
+      - pipeline/validation.py
+      - pipeline/windowing.py
     params:
       - generalize
       - alarm
       - ingest
-    metrics:
+    outs:
       - reports/generalization.json:
           cache: false
-    outs:
       - reports/generalization.md:
           cache: false
 
@@ -266,20 +364,32 @@ stages:
     cmd: python -m pipeline.stages.report
     deps:
       - reports/metrics.json
+      - reports/generalization.json
+      - reports/latency.json
+      - reports/export.json
+      - pipeline/headline.py
       - pipeline/report_tables.py
       - pipeline/stages/report.py
+      - pipeline/__init__.py
+      - pipeline/errors.py
+      - pipeline/io.py
     outs:
       - reports/tables.md:
+          cache: false
+    metrics:
+      - reports/headline.json:
           cache: false
 
   track:
     cmd: python -m pipeline.stages.track
     deps:
+      - data/processed/windows.npz
       - reports/metrics.json
       - reports/noise.json
       - reports/pretrain.json
       - reports/validation.json
       - reports/tables.md
+      - reports/headline.json
       - reports/latency.json
       - reports/generalization.json
       - models/detector.npz
@@ -291,6 +401,16 @@ stages:
       - pipeline/tracking.py
       - pipeline/models/pyfunc.py
       - pipeline/stages/track.py
+      - pipeline/__init__.py
+      - pipeline/errors.py
+      - pipeline/io.py
+      - pipeline/metrics.py
+      - pipeline/models/hybrid.py
+      - pipeline/models/lstm.py
+      - pipeline/params.py
+      - pipeline/runtime.py
+      - pipeline/sources/table.py
+      - pipeline/windowing.py
     params:
       - params.yaml:
     outs:

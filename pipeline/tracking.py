@@ -6,6 +6,16 @@ new version only when the gate (:func:`champion_gate`, params ``track.gate``) pa
 windows (the champion's and the challenger's test flights) the challenger's balanced accuracy is
 not worse by more than a margin, its alarm-rule false alarms per flight hour are not higher, and its
 runtime latency is within the budget; the first version becomes champion.
+
+What a run looks like (:func:`track_run`): its name says what ran (:func:`run_name`: the DVC
+experiment, else ``repro-<short commit>``, ``-dirty`` when the pipeline's inputs have uncommitted
+changes); the headline numbers (reports/headline.json, :mod:`pipeline.headline`) are the metrics
+``headline.<key>``, which sort together; the detail stays under its namespaces (``eval.*`` from
+reports/metrics.json, ``pretrain.*``, the curves) and every report is an artifact under
+``reports/``; the tags ``champion_version``, ``model_version``, ``gate.promoted`` and
+``gate.reason`` say what the gate decided. The experiment is tagged as a model-development
+experiment (``mlflow.experimentKind``), carries a description of all this
+(``mlflow.note.content``) and a runs-table view with the headline columns (:func:`ui_path`).
 """
 
 from __future__ import annotations
@@ -41,14 +51,143 @@ def tracking_uri(root: str | os.PathLike) -> str:
     return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{store_root(root) / 'mlflow.db'}"
 
 
-def ensure_experiment(name: str, root: str | os.PathLike) -> None:
-    """Create the experiment if needed; with the default sqlite store its artifacts go to the
-    absolute ``<repo>/mlartifacts`` (not to a path relative to a temporary working copy)."""
-    import mlflow
+EXPERIMENT_KIND = "custom_model_development"
+"""``mlflow.experimentKind``: the experiment is model training, not a GenAI app."""
 
-    if mlflow.get_experiment_by_name(name) is None:
+HEADLINE_PREFIX = "headline."
+"""The headline numbers' metric names: ``headline.<key>`` of reports/headline.json."""
+
+HEADLINE_VIEW = "headline"
+"""The experiment's shared runs-table view (tag ``mlflow.sharedViewState.headline``): the
+headline columns, the model version and the gate's decision."""
+
+VIEW_TAGS = ("champion_version", "gate.promoted")
+"""The run tags the headline view shows after the headline metrics."""
+
+
+def ui_path(experiment_id: str) -> str:
+    """The MLflow UI's address (after the server's root) of the experiment's runs table with the
+    headline view. ``workflowType=machine_learning``: the MLflow 3.18 UI chooses between its GenAI
+    and its model-training pages from this (or from the sidebar switch the browser remembers), not
+    from the ``mlflow.experimentKind`` tag; without it a new browser opens the GenAI overview."""
+    return f"#/experiments/{experiment_id}/runs?viewStateShareKey={HEADLINE_VIEW}&workflowType=machine_learning"
+
+
+def headline_view_state(keys) -> dict:
+    """The runs-table state the UI loads from ``mlflow.sharedViewState.<key>`` (what its Share
+    button stores): the headline metrics of these keys (sorted), the model version, the gate's
+    decision; the metric and tag columns wide enough for their names (px)."""
+    cols = ([f"metrics.`{HEADLINE_PREFIX}{k}`" for k in sorted(keys)] + ["attributes.`Models`"]
+            + [f"tags.`{k}`" for k in VIEW_TAGS])
+    widths = {c: max(100, round(6.5 * (len(c) - len(c.split(".`")[0]) - 3)) + 24) for c in cols
+              if not c.startswith("attributes.")}
+    # the UI applies a column's width only to the columns listed in columnOrder
+    return {"selectedColumns": cols, "columnOrder": cols, "columnWidths": widths}
+
+
+def experiment_note(experiment_id: str) -> str:
+    """The experiment's description (``mlflow.note.content``, Markdown)."""
+    view = f"[the headline view]({ui_path(experiment_id)})"
+    return f"""hexfdi motor-fault detection, one run per `dvc repro` / `dvc exp run`: {view}.
+
+- **Run name**: the DVC experiment's name, else `repro-<short commit>`, with `-dirty` when the
+  pipeline's inputs (code, params, data; not what `dvc repro` writes) had uncommitted changes.
+- **Metrics** `headline.*`: the detector's headline (reports/headline.json): `bal_acc_test`,
+  `bal_acc_fresh`, `bal_acc_ood` (balanced accuracy on the test flights, fresh flights, mean of
+  the ood sets), `right_motor` (faulty flights whose alarm names the failed motor), `fa_per_h`
+  (false alarms per flight hour), `delay_ms` (median alarm delay), `real_fa` / `real_logs`
+  (false alarms on the real healthy logs / logs scored), `p50_us` (streaming latency),
+  `speedup_x` (over the reference path), `npz_bytes` (detector file). The detail: `eval.<model>.*`
+  (reports/metrics.json, test flights), `pretrain.*`, the loss and noise curves; every report is
+  under the run's artifacts `reports/`.
+- **Tags**: `champion_version` (the version holding the champion alias after the run),
+  `model_version` (the run's registered version), `gate.promoted` and `gate.reason` (the
+  champion gate), `git_commit`, `git_dirty`, `dvc_exp_name`.
+- **Params**: all of params.yaml, flattened (`fit.n_estimators`, ...)."""
+
+
+def ensure_experiment(name: str, root: str | os.PathLike, headline_keys=()) -> str:
+    """Create the experiment if needed, with the default sqlite store its artifacts in the
+    absolute ``<repo>/mlartifacts`` (not in a path relative to a temporary working copy). Tag it,
+    new or existing: ``mlflow.experimentKind`` (a model-development experiment),
+    ``mlflow.note.content`` (:func:`experiment_note`) and, given the keys of the headline, its
+    view (:func:`headline_view_state`). Its id."""
+    import mlflow
+    from mlflow.tracking import MlflowClient
+
+    exp = mlflow.get_experiment_by_name(name)
+    if exp is None:
         loc = None if os.environ.get("MLFLOW_TRACKING_URI") else (store_root(root) / "mlartifacts").as_uri()
-        mlflow.create_experiment(name, artifact_location=loc)
+        exp_id, tags = mlflow.create_experiment(name, artifact_location=loc), {}
+    else:
+        exp_id, tags = exp.experiment_id, exp.tags
+    client = MlflowClient()
+    want = {"mlflow.experimentKind": EXPERIMENT_KIND, "mlflow.note.content": experiment_note(exp_id),
+            **({f"mlflow.sharedViewState.{HEADLINE_VIEW}": json.dumps(headline_view_state(headline_keys))}
+               if headline_keys else {})}
+    for key, value in want.items():
+        if tags.get(key) != value:
+            client.set_experiment_tag(exp_id, key, value)
+    return exp_id
+
+
+def _pipeline_outputs(root: Path) -> list[str]:
+    """What ``dvc repro`` writes: dvc.lock, every stage's outs, metrics and plots, and the
+    .gitignore beside each (where DVC lists the cached ones); repo paths."""
+    import yaml
+
+    out = ["dvc.lock"]
+    try:
+        stages = (yaml.safe_load((root / "dvc.yaml").read_text()) or {}).get("stages", {}) or {}
+    except (OSError, yaml.YAMLError):
+        return out
+    for stage in stages.values():
+        for kind in ("outs", "metrics", "plots"):
+            for entry in (stage or {}).get(kind, []) or []:
+                path = next(iter(entry), None) if isinstance(entry, dict) else entry
+                if isinstance(path, str) and path:
+                    path = path.rstrip("/")
+                    parent = path.rpartition("/")[0]
+                    out += [path, f"{parent}/.gitignore" if parent else ".gitignore"]
+    return out
+
+
+def uncommitted_changes(root: str | os.PathLike) -> list[str] | None:
+    """Git-tracked files with uncommitted changes that are inputs of the pipeline: everything
+    ``git status`` reports as changed (not untracked files) except what ``dvc repro`` itself
+    writes (dvc.lock, the stages' outputs; several are git-tracked reports, so every run that
+    changes a number would otherwise count as dirty). None when ``root`` is not a git checkout."""
+    r = Path(root)
+    try:
+        proc = subprocess.run(["git", "status", "--porcelain", "-z", "--untracked-files=no"], cwd=r,
+                              capture_output=True, text=True, check=True)
+    except (subprocess.CalledProcessError, FileNotFoundError):
+        return None
+    fields = proc.stdout.split("\0")
+    paths, i = [], 0
+    while i < len(fields):
+        f = fields[i]
+        i += 1
+        if len(f) < 4:
+            continue
+        paths.append(f[3:])
+        if f[0] in "RC":       # a rename or copy: the next field is the old path
+            paths.append(fields[i])
+            i += 1
+    outs = _pipeline_outputs(r)
+    return sorted({p for p in paths if not any(p == o or p.startswith(o + "/") for o in outs)})
+
+
+def run_name(root: str | os.PathLike, env: Mapping[str, str] | None = None) -> str:
+    """What ran: ``DVC_EXP_NAME`` under ``dvc exp run`` (the experiment commit holds its own
+    changes), else ``repro-<short commit>``, with ``-dirty`` when :func:`uncommitted_changes`
+    lists anything."""
+    env = os.environ if env is None else env
+    if env.get("DVC_EXP_NAME"):
+        return env["DVC_EXP_NAME"]
+    commit = git_commit(root)
+    name = f"repro-{commit[:7]}" if commit != "unknown" else "repro-unknown"
+    return name + ("-dirty" if uncommitted_changes(root) else "")
 
 
 def flatten(d: Mapping[str, Any], prefix: str = "", sep: str = ".") -> dict[str, Any]:
@@ -61,6 +200,13 @@ def flatten(d: Mapping[str, Any], prefix: str = "", sep: str = ".") -> dict[str,
         else:
             out[key] = v
     return out
+
+
+def headline_metrics(headline: Mapping[str, Any]) -> dict[str, float]:
+    """reports/headline.json as MLflow metrics ``headline.<key>`` (the numbers only; a None, a
+    NaN or a bool is left out)."""
+    return {f"{HEADLINE_PREFIX}{k}": float(v) for k, v in headline.items()
+            if isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v)}
 
 
 def numeric_metrics(metrics: Mapping[str, Any]) -> dict[str, float]:
@@ -193,8 +339,13 @@ def track_run(*, root: str | os.PathLike, params: Mapping[str, Any], metrics: Ma
               log_detector: Callable[[], Any], windows_of: Callable[[int, list[str]], Any],
               test_flights: list[str], n_classes: int, experiment: str, model_name: str,
               alias: str = "champion", gate: GateConfig = GateConfig(), alarm: Mapping[str, Any] | None = None,
-              latency_p50_ms: float | None = None, extra_tags: Mapping[str, str] | None = None) -> dict:
+              latency_p50_ms: float | None = None, extra_tags: Mapping[str, str] | None = None,
+              headline: Mapping[str, Any] | None = None, name: str | None = None) -> dict:
     """Log one run and gate the champion.
+
+    ``headline`` (reports/headline.json) goes to the metrics ``headline.<key>`` (None values are
+    left out), ``metrics`` (nested) to their dotted names; ``name`` is the run name (default
+    :func:`run_name`).
 
     ``log_detector()`` logs and registers the model inside the active run and returns its
     ModelInfo; ``windows_of(L, flight_ids, context)`` gives the labelled raw windows (length L)
@@ -211,20 +362,23 @@ def track_run(*, root: str | os.PathLike, params: Mapping[str, Any], metrics: Ma
     uri = tracking_uri(root)
     mlflow.set_tracking_uri(uri)
     mlflow.set_registry_uri(uri)
-    ensure_experiment(experiment, root)
+    ensure_experiment(experiment, root, headline_keys=sorted(headline or {}))
     mlflow.set_experiment(experiment)
     client = MlflowClient()
+    changed = uncommitted_changes(root)
     tags = {"git_commit": git_commit(root), "dvc_lock_sha256": file_sha256(Path(root) / "dvc.lock"),
-            "dvc_exp_name": os.environ.get("DVC_EXP_NAME", ""), **(extra_tags or {})}
-    with mlflow.start_run() as run:
+            "dvc_exp_name": os.environ.get("DVC_EXP_NAME", ""),
+            "git_dirty": "unknown" if changed is None else str(bool(changed)).lower(),
+            "git_changed": ", ".join(changed or [])[:5000], **(extra_tags or {})}
+    with mlflow.start_run(run_name=name or run_name(root)) as run:
         mlflow.set_tags(tags)
         flat = {k: ("null" if v is None else str(v))[:6000] for k, v in flatten(params).items()}
         mlflow.log_params(flat)
-        mlflow.log_metrics(numeric_metrics(metrics))
-        for name, pts in curves.items():
+        mlflow.log_metrics({**headline_metrics(headline or {}), **numeric_metrics(metrics)})
+        for curve, pts in curves.items():
             for step, value in pts:
                 if value is not None and np.isfinite(value):
-                    mlflow.log_metric(name, float(value), step=int(step))
+                    mlflow.log_metric(curve, float(value), step=int(step))
         mlflow.log_artifacts(str(reports_dir), artifact_path="reports")
         mlflow.log_dict(sorted(map(str, test_flights)), TEST_FLIGHTS_ARTIFACT)
         info = log_detector()
@@ -283,13 +437,16 @@ def track_run(*, root: str | os.PathLike, params: Mapping[str, Any], metrics: Ma
                      "gate.note": note}
         for k, v in gate_tags.items():
             client.set_model_version_tag(model_name, version, k, v)
-        mlflow.set_tags(gate_tags)
         current = client.get_model_version_by_alias(model_name, alias)
-        return {"run_id": run.info.run_id, "experiment_id": run.info.experiment_id, "experiment": experiment,
+        mlflow.set_tags({**gate_tags, "champion_version": str(current.version), "model_version": version,
+                         "mlflow.note.content": f"{model_name} v{version}; champion v{current.version}. "
+                                                f"Gate: {reason}"[:5000]})
+        return {"run_id": run.info.run_id, "run_name": run.info.run_name, "experiment_id": run.info.experiment_id,
+                "experiment": experiment,
                 "model_name": model_name, "model_version": version, "champion_version": str(current.version),
                 "previous_champion_version": None if champ is None else str(champ.version),
                 "promoted": promote, "reason": reason, "challenger": new_scores, "champion": champ_scores,
                 "gate_flights": len(flights), "gate_windows": int(len(W.y)), "note": note,
                 "challenger_balanced_accuracy": new_scores["balanced_accuracy"],
                 "champion_balanced_accuracy": None if champ_scores is None else champ_scores["balanced_accuracy"],
-                "tracking_uri": uri}
+                "tracking_uri": uri, "ui_path": ui_path(run.info.experiment_id)}

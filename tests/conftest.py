@@ -1,5 +1,5 @@
 """Shared fixtures: short, quiet simulator settings so the suite stays fast on 2 cores, and the
-tiny-params pipeline repo that the end-to-end tests share (one `dvc repro` per session)."""
+tiny-params pipeline repo that the end-to-end tests share (one `dvc repro` per pytest run)."""
 
 from __future__ import annotations
 
@@ -56,7 +56,7 @@ def calm_sim() -> dict:
 
 
 # ---------------------------------------------------------------------------------------------
-# The pipeline on tiny params in a temporary git repo, run once per session (`dvc repro` takes
+# The pipeline on tiny params in a temporary git repo, run once per pytest run (`dvc repro` takes
 # a while even tiny). test_pipeline_e2e goes on to change and rerun it; any other test that
 # writes to it must work on a copy (`PipelineRepo.copy`), so test order never matters.
 

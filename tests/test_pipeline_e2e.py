@@ -72,8 +72,19 @@ def test_dvc_repro_end_to_end(pipeline_repo):
     assert run.data.metrics["eval.lstm_rf.balanced_accuracy"] == pytest.approx(metrics["balanced_accuracy"])
     assert len(client.get_metric_history(run.info.run_id, "pretrain.train_loss")) == 1
     assert run.data.tags["git_commit"] != "unknown"
+    # the headline (DVC's metrics file) under headline.*; the run named after the commit, -dirty
+    # because the NaN flight's labels row is an uncommitted change of a git-tracked input
+    headline = json.loads((project / "reports/headline.json").read_text())
+    assert run.data.metrics["headline.bal_acc_test"] == pytest.approx(metrics["balanced_accuracy"], abs=5e-5)
+    assert {k: run.data.metrics[f"headline.{k}"] for k, v in headline.items() if v is not None} == \
+        pytest.approx({k: v for k, v in headline.items() if v is not None})
+    assert run.info.run_name == f"repro-{run.data.tags['git_commit'][:7]}-dirty"
+    assert run.data.tags["git_changed"] == "data/raw/real/labels.csv"
+    assert exp.tags["mlflow.experimentKind"] == "custom_model_development" and exp.tags["mlflow.note.content"]
+    assert (run.data.tags["champion_version"], run.data.tags["gate.promoted"]) == ("1", "true")
+    assert run.data.tags["gate.reason"].startswith("first registered version")
     arts = {a.path for a in client.list_artifacts(run.info.run_id, "reports")}
-    assert "reports/metrics.json" in arts
+    assert {"reports/metrics.json", "reports/headline.json", "reports/generalization.json"} <= arts
     champ = client.get_model_version_by_alias("hexfdi-detector", "champion")
     assert str(champ.version) == "1" and champ.run_id == run.info.run_id
     tracked = json.loads((project / "reports/mlflow.json").read_text())
@@ -94,3 +105,6 @@ def test_dvc_repro_end_to_end(pipeline_repo):
     promoted = v2.tags["gate.promoted"] == "true"
     now = str(client.get_model_version_by_alias("hexfdi-detector", "champion").version)
     assert now == ("2" if promoted else "1")
+    latest = client.search_runs([exp.experiment_id], order_by=["attributes.start_time DESC"])[0]
+    assert latest.data.tags["champion_version"] == now and latest.data.tags["gate.promoted"] == str(promoted).lower()
+    assert latest.info.run_name.endswith("-dirty") and "params.yaml" in latest.data.tags["git_changed"]

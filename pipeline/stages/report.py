@@ -1,19 +1,32 @@
-"""DVC stage ``report``: reports/tables.md from reports/metrics.json."""
+"""DVC stage ``report``: reports/tables.md from reports/metrics.json, and reports/headline.json
+(DVC's one metrics file, :mod:`pipeline.headline`) from metrics, generalization, latency and export."""
 
 from __future__ import annotations
 
 import sys
 from pathlib import Path
 
-from pipeline.io import run_stage, read_json, stage_timer
+from pipeline.headline import headline
+from pipeline.io import run_stage, read_json, stage_timer, write_json
 from pipeline.report_tables import build_tables
 
 METRICS, OUT = "reports/metrics.json", "reports/tables.md"
+GENERALIZATION, LATENCY, EXPORT = "reports/generalization.json", "reports/latency.json", "reports/export.json"
+HEADLINE = "reports/headline.json"
+
+
+def _read(path: str):
+    return read_json(path) if Path(path).exists() else None
 
 
 def main() -> int:
     with stage_timer("report"):
-        Path(OUT).write_text(build_tables(read_json(METRICS)))
+        metrics = read_json(METRICS)
+        Path(OUT).write_text(build_tables(metrics))
+        head = headline(metrics, _read(GENERALIZATION), _read(LATENCY), _read(EXPORT))
+        write_json(HEADLINE, head)
+        print("report: " + ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in head.items()),
+              file=sys.stderr)
     return 0
 
 

@@ -1,4 +1,7 @@
-"""DVC stage ``track``: log the pipeline result to MLflow and gate the champion alias."""
+"""DVC stage ``track``: log the pipeline result to MLflow and gate the champion alias.
+
+The run: reports/headline.json as the metrics ``headline.*``, reports/metrics.json as ``eval.*``
+and pretrain.json as ``pretrain.*``, the loss and noise curves, every report as an artifact."""
 
 from __future__ import annotations
 
@@ -14,6 +17,7 @@ from pipeline.tracking import GateConfig, track_run
 from pipeline.windowing import make_windows
 
 OUT = "reports/mlflow.json"
+HEADLINE = "reports/headline.json"
 PIP_REQUIREMENTS = ["numpy", "pandas", "scikit-learn", "torch", "joblib", "mlflow", "hexfdi"]
 
 
@@ -67,10 +71,14 @@ def main() -> int:
                         log_detector=log_detector, windows_of=_windows_of, test_flights=_test_flights(),
                         n_classes=n_classes, experiment=p.get("experiment", "hexfdi"), model_name=name,
                         alias=p.get("champion_alias", "champion"), gate=gate, alarm=alarm,
-                        latency_p50_ms=_latency_p50_ms())
+                        latency_p50_ms=_latency_p50_ms(), headline=read_json(HEADLINE))
         write_json(OUT, res)
-        print(f"track: run {res['run_id']}, {name} v{res['model_version']}, champion v{res['champion_version']} "
-              f"({res['reason']})", file=sys.stderr)
+        print(f"track: run {res['run_name']} ({res['run_id']}), {name} v{res['model_version']}, "
+              f"champion v{res['champion_version']} ({res['reason']})", file=sys.stderr)
+        server = res["tracking_uri"].startswith(("http://", "https://"))
+        ui = res["tracking_uri"].rstrip("/") if server else "http://127.0.0.1:5000"
+        print(f"track: the runs with the headline columns: {ui}/{res['ui_path']}{'' if server else ' (make ui)'}",
+              file=sys.stderr)
     return 0
 
 

@@ -1,0 +1,116 @@
+"""reports/headline.json: the headline numbers from the detailed reports, and DVC's one metrics file."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+from pathlib import Path
+
+import pytest
+import yaml
+
+from pipeline.headline import EXP_SHOW_ARGS, HEADLINE_KEYS, headline
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _reports() -> tuple[dict, dict, dict, dict]:
+    rule = {"faulty_flights": 24, "correct_flights": 21, "false_alarms_per_hour": 17.683466,
+            "detection_delay_ms_median": 200.0}
+    metrics = {"lstm_rf": {"balanced_accuracy": 0.974286927791, "alarm_rule": rule}, "svm": {"balanced_accuracy": 0.5}}
+    gen = {"in_distribution_fresh": {"lstm_rf": {"balanced_accuracy": 0.97622297658},
+                                     "svm": {"balanced_accuracy": 0.1}},
+           "ood_mean": {"lstm_rf": {"balanced_accuracy": 0.96778811019}},
+           "real_logs": {"flights": [{"flight_id": "a"}, {"flight_id": "b"}, {"flight_id": "c"}],
+                         "false_alarm_flights": 1, "airborne_hours": 0.5}}
+    latency = {"models": {"runtime_streaming": {"p50_ms": 0.0420705}, "reference": {"p50_ms": 3.55}},
+               "speedup_p50_reference_over_runtime_streaming": 84.3840458}
+    export = {"bytes": 90366, "n_trees": 20}
+    return metrics, gen, latency, export
+
+
+def test_headline_numbers_and_their_sources():
+    h = headline(*_reports())
+    assert tuple(h) == HEADLINE_KEYS
+    assert h == {"bal_acc_test": 0.9743, "bal_acc_fresh": 0.9762, "bal_acc_ood": 0.9678, "right_motor": 0.875,
+                 "fa_per_h": 17.68, "delay_ms": 200.0, "real_fa": 1, "real_logs": 3, "p50_us": 42.07,
+                 "speedup_x": 84.38, "npz_bytes": 90366}
+    assert json.loads(json.dumps(h)) == h             # plain JSON numbers
+
+
+def test_missing_numbers_are_none_not_errors():
+    metrics, gen, latency, export = _reports()
+    h = headline(metrics)                              # only metrics.json
+    assert h["bal_acc_test"] == 0.9743 and h["delay_ms"] == 200.0
+    for k in ("bal_acc_fresh", "bal_acc_ood", "real_fa", "real_logs", "p50_us", "speedup_x", "npz_bytes"):
+        assert h[k] is None, k
+    metrics["lstm_rf"]["alarm_rule"].update(faulty_flights=0, detection_delay_ms_median=None,
+                                            false_alarms_per_hour=float("nan"))
+    h = headline(metrics, {"ood_mean": {}, "real_logs": {"flights": [], "false_alarm_flights": 0}}, {}, {})
+    assert h["right_motor"] is None and h["delay_ms"] is None and h["fa_per_h"] is None
+    assert h["bal_acc_ood"] is None and (h["real_fa"], h["real_logs"]) == (0, 0)
+    assert tuple(headline({})) == HEADLINE_KEYS and set(headline({}).values()) == {None}
+
+
+def test_keys_are_short_flat_and_kept_by_the_documented_exp_show_command():
+    keep = re.compile(EXP_SHOW_ARGS[EXP_SHOW_ARGS.index("--keep") + 1])
+    drop = re.compile(EXP_SHOW_ARGS[EXP_SHOW_ARGS.index("--drop") + 1])
+    for k in HEADLINE_KEYS:
+        assert re.fullmatch(r"[a-z0-9_]+", k) and len(k) <= 13, k
+        assert keep.match(k) and not drop.match(k), k
+    # what the flags must not keep (DVC's own columns, params) or must drop (dependency hashes)
+    for col in ("Experiment", "Created", "rev", "typ", "parent", "State", "Executor", "fit.n_estimators",
+                "simulate.flights_per_motor", "reports/headline.json:bal_acc_test"):
+        assert not keep.match(col), col
+    for col in ("models/detector", "pipeline/stages/report.py", "data/raw/sim"):
+        assert drop.match(col) and not keep.match(col), col
+    assert sum(map(len, HEADLINE_KEYS)) <= 110          # the budget that fits 200 columns (measured: 193)
+
+
+def _stages() -> dict:
+    return yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
+
+
+def _paths(entries) -> list[str]:
+    return [e if isinstance(e, str) else next(iter(e)) for e in entries or []]
+
+
+def test_headline_is_the_only_metrics_file_and_the_other_reports_are_outputs():
+    stages = _stages()
+    metrics = {p: name for name, s in stages.items() for p in _paths(s.get("metrics"))}
+    assert metrics == {"reports/headline.json": "report"}
+    for name, s in stages.items():
+        for e in s.get("outs") or []:
+            path = e if isinstance(e, str) else next(iter(e))
+            if path.startswith("reports/") and path.endswith(".json"):
+                assert isinstance(e, dict) and e[path].get("cache") is False, (name, path)
+    report = stages["report"]
+    assert {"reports/metrics.json", "reports/generalization.json", "reports/latency.json", "reports/export.json",
+            "pipeline/headline.py"} <= set(_paths(report["deps"]))
+    assert "reports/headline.json" in _paths(stages["track"]["deps"])   # track logs it
+
+
+def test_report_stage_writes_the_headline_of_the_repos_reports(tmp_path, monkeypatch):
+    """The report stage on the reports of the last pipeline run (the committed ones): the headline
+    numbers are those reports' numbers."""
+    from pipeline.stages import report
+
+    names = ("metrics", "generalization", "latency", "export")
+    if not all((ROOT / f"reports/{n}.json").exists() for n in names):
+        pytest.skip("no pipeline reports in this checkout")
+    (tmp_path / "reports").mkdir()
+    for n in names:
+        shutil.copy(ROOT / f"reports/{n}.json", tmp_path / f"reports/{n}.json")
+    monkeypatch.chdir(tmp_path)
+    assert report.main() == 0
+    h = json.loads(Path("reports/headline.json").read_text())
+    assert sorted(h) == sorted(HEADLINE_KEYS) and "| lstm_rf |" in Path("reports/tables.md").read_text()
+    src = {n: json.loads(Path(f"reports/{n}.json").read_text()) for n in names}
+    det = src["metrics"]["lstm_rf"]
+    assert h["bal_acc_test"] == pytest.approx(det["balanced_accuracy"], abs=5e-5)
+    assert h["bal_acc_ood"] == pytest.approx(src["generalization"]["ood_mean"]["lstm_rf"]["balanced_accuracy"],
+                                             abs=5e-5)
+    assert h["fa_per_h"] == pytest.approx(det["alarm_rule"]["false_alarms_per_hour"], abs=5e-3)
+    assert h["p50_us"] == pytest.approx(1000 * src["latency"]["models"]["runtime_streaming"]["p50_ms"], abs=5e-3)
+    assert h["npz_bytes"] == src["export"]["bytes"]
