@@ -52,6 +52,7 @@ import subprocess
 import sys
 import time
 from collections import deque
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -464,6 +465,24 @@ def _flock_free(path: Path) -> bool:
         return True
 
 
+@contextmanager
+def _holding(path: Path):
+    """Hold an ``flock`` on ``path`` (created if need be) while the block runs, as DVC does on
+    ``.dvc/tmp/rwlock.lock`` while it edits the rwlock; yields False, holding nothing, when a
+    process holds it already."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a") as fh:
+        try:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            yield False
+            return
+        try:
+            yield True
+        finally:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+
+
 def _dvc_alive(pid: int) -> bool:
     """Whether ``pid`` is a running DVC process. A pid that runs something without ``dvc`` in its
     command line was reused by the system after the DVC process ended; a zombie has ended."""
@@ -522,15 +541,25 @@ def clear_stale_dvc_locks(repo: Path, aside_dir: Path) -> list[dict]:
     and only a held ``flock`` blocks), so it stays. Returns what was moved: ``[{file, moved_to,
     reason}]``."""
     tmp = repo / ".dvc" / "tmp"
-    for name in ("lock", "rwlock.lock"):
-        lock = tmp / name
-        if lock.exists() and not _flock_free(lock):
-            owner = lock.read_text(errors="replace").strip() or "unknown"
-            raise DvcBusy(f"{lock.relative_to(repo)} is held by a running DVC process (pid {owner}); the retrain "
-                          f"did not run DVC. Run it again when that process has ended.")
+
+    def busy(lock: Path) -> DvcBusy:
+        owner = lock.read_text(errors="replace").strip() or "unknown"
+        return DvcBusy(f"{lock.relative_to(repo)} is held by a running DVC process (pid {owner}); the retrain "
+                       f"did not run DVC. Run it again when that process has ended.")
+
+    lock = tmp / "lock"
+    if lock.exists() and not _flock_free(lock):
+        raise busy(lock)
     rw = tmp / "rwlock"
     if not rw.exists():
         return []
+    with _holding(tmp / "rwlock.lock") as held:   # no DVC edits the rwlock while it is read and moved
+        if not held:
+            raise busy(tmp / "rwlock.lock")
+        return _clear_rwlock(rw, aside_dir, repo)
+
+
+def _clear_rwlock(rw: Path, aside_dir: Path, repo: Path) -> list[dict]:
     text = rw.read_text(errors="replace")
     try:
         entries = _rwlock_entries(json.loads(text))

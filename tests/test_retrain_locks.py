@@ -135,15 +135,20 @@ def test_a_live_dvc_process_is_respected_then_the_run_is_finished(repo, tmp_path
     assert "no longer run" in summary["stale_locks"][0]["reason"]
 
 
-def test_a_held_dvc_lock_is_respected(repo):
-    lock = repo / ".dvc/tmp/lock"
+@pytest.mark.parametrize("name", ["lock", "rwlock.lock"])
+def test_a_held_dvc_lock_is_respected(repo, name):
+    """DVC holds .dvc/tmp/lock for a whole command and rwlock.lock while it edits the rwlock."""
+    lock = repo / ".dvc/tmp" / name
     lock.parent.mkdir(parents=True, exist_ok=True)
+    _rwlock(repo).write_text("")                                   # stale, but not to be touched while held
     with open(lock, "a+") as fh:
         fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        with pytest.raises(rt.DvcBusy, match=r"\.dvc/tmp/lock is held"):
+        with pytest.raises(rt.DvcBusy, match=rf"\.dvc/tmp/{name} is held"):
             rt.clear_stale_dvc_locks(repo, repo / "aside")
-    assert rt.clear_stale_dvc_locks(repo, repo / "aside") == []   # released: DVC's idle state, left alone
-    assert lock.exists() and not (repo / "aside").exists()
+        assert _rwlock(repo).exists() and not (repo / "aside").exists()
+    (moved,) = rt.clear_stale_dvc_locks(repo, repo / "aside")      # released: the rwlock goes aside
+    assert moved["file"] == ".dvc/tmp/rwlock"
+    assert lock.exists()                                           # DVC's idle lock file stays
 
 
 def test_a_reused_pid_is_not_a_dvc_process(repo):
