@@ -275,18 +275,17 @@ def _known_hashes(real_dir: Path) -> dict[str, Path]:
 
 
 def check_file(path: Path, label_rows: pd.DataFrame | None, params: dict) -> tuple[list[str], str]:
-    """Ingest one file and run the validation suite: (valid flight ids, reason when there are none)."""
-    from pipeline.ingest import ingest_paths
-    from pipeline.validation import ValidationConfig, validate_flights
+    """Ingest one file and run the validation suite, as ``hexfdi ingest`` does
+    (:func:`pipeline.ingest.ingest_checked`): (valid flight ids, reason when there are none)."""
+    from pipeline.ingest import ingest_checked
 
-    res = ingest_paths([path], params.get("ingest"), label_rows)
-    if len(res.meta) == 0:
-        reasons = "; ".join(q["reason"] for q in res.quarantine) or "no flight could be read"
-        return [], f"ingest: {reasons}"
-    result = validate_flights(res.table, res.meta, ValidationConfig.from_params(params.get("validate")))
-    if not result.valid_ids:
-        return [], "validation: " + " | ".join(f"{q['flight_id']}: {q['reason']}" for q in result.quarantine)
-    return list(result.valid_ids), ""
+    res = ingest_checked([path], params.get("ingest"), label_rows, validate=params.get("validate"))
+    if len(res.meta):
+        return sorted(res.meta["flight_id"].astype(str)), ""
+    failed = [q for q in res.quarantine if q.get("stage") == "validate"]
+    if failed:
+        return [], "validation: " + " | ".join(f"{q['flight_id']}: {q['reason']}" for q in failed)
+    return [], "ingest: " + ("; ".join(q["reason"] for q in res.quarantine) or "no flight could be read")
 
 
 def plan(incoming: Path, layout: Layout, params: dict, run_id: str) -> tuple[list[Item], list[str]]:
