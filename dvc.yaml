@@ -360,6 +360,69 @@ stages:
       - reports/generalization.md:
           cache: false
 
+  simulate_soak:
+    cmd: python -m pipeline.stages.simulate_soak
+    deps:
+      - pipeline/sim
+      - pipeline/stages/simulate_soak.py
+      - pipeline/__init__.py
+      - pipeline/errors.py
+      - pipeline/generalization.py
+      - pipeline/io.py
+      - pipeline/metrics.py
+      - pipeline/parallel.py
+      - pipeline/params.py
+      - pipeline/soak_flights.py
+      - pipeline/sources/table.py
+    params:
+      - soak
+      - simulate
+      - airframes
+      - generalize.seed
+      - parallel
+    outs:
+      - data/soak
+
+  soak:
+    cmd: python -m pipeline.stages.soak
+    deps:
+      - models/detector.npz
+      - models/baselines
+      - data/processed/norm.json
+      - data/soak
+      - data/test_sets
+      - tests/data/ulog
+      - pipeline/stages/soak.py
+      - pipeline/__init__.py
+      - pipeline/errors.py
+      - pipeline/figures.py
+      - pipeline/generalization.py
+      - pipeline/ingest.py
+      - pipeline/io.py
+      - pipeline/metrics.py
+      - pipeline/parallel.py
+      - pipeline/params.py
+      - pipeline/runtime.py
+      - pipeline/sim
+      - pipeline/soak.py
+      - pipeline/soak_flights.py
+      - pipeline/sources
+      - pipeline/validation.py
+      - pipeline/windowing.py
+    params:
+      - soak
+      - alarm
+      - simulate.mission
+      - generalize.real_logs
+      - ingest
+    outs:
+      - reports/soak.json:
+          cache: false
+      - reports/soak.md:
+          cache: false
+      - reports/soak_worst.png:
+          cache: false
+
   report:
     cmd: python -m pipeline.stages.report
     deps:
@@ -367,6 +430,7 @@ stages:
       - reports/generalization.json
       - reports/latency.json
       - reports/export.json
+      - reports/soak.json
       - pipeline/headline.py
       - pipeline/report_tables.py
       - pipeline/stages/report.py

@@ -258,6 +258,17 @@ generalize:
                               simulate.control.rate_d: 0.6}}
     slow_topics:  {set: {simulate.domain.topic_rate_hz: [12.0, 16.0]}}
 
+# The soak (stages simulate_soak and soak): hours of healthy flight on which every alarm is false,
+# for the shipped detector and every baseline under the alarm rule (reports/soak.md).
+soak:
+  seed: 5150                      # held out: never simulate.seed nor generalize.seed
+  hours: 2.0                      # simulated healthy flight hours (stage simulate_soak prints its wall time)
+  flight_s: [120.0, 300.0]        # each flight's mission part, s, drawn per flight (after take-off)
+  mission_weights: {hover: 0.2, waypoints: 0.5, yaw_turns: 0.3}
+  confidence: 0.95                # one-sided Poisson upper bound on false alarms per hour
+  ood_sets: true                  # also each ood set's healthy flights (data/test_sets)
+  real_logs: true                 # also the real healthy logs of generalize.real_logs of the detector's motor count
+
 # The robustness study (python -m pipeline.stages.study; not part of dvc repro): each variant
 # changes one choice; reports/study.md is the comparison that decided the defaults above.
 study:

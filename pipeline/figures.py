@@ -112,3 +112,36 @@ def latency_figure(by_class_ms, path) -> None:
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
     plt.close(fig)
+
+
+def soak_figure(case: dict, path) -> None:
+    """The soak's worst case for the detector, so a person sees why: the rates and their setpoints
+    (rad/s, one panel per axis) and the detector's verdicts (the motor each window names and the
+    run of windows naming it, against the alarm rule's k) around ``case["t_mark_s"]`` (a false
+    alarm, or the longest run). Items: t (s), rates (T, 3), setpoints (T, 3) rad/s, t_windows (s),
+    cls, run, k, title, t_mark_s."""
+    t0, t1 = case["t_mark_s"] - 4.0, case["t_mark_s"] + 2.0
+    fig, axes = plt.subplots(4, 1, figsize=(8, 7.5), dpi=100, sharex=True)
+    t = np.asarray(case["t"])
+    for k, name in enumerate(("roll", "pitch", "yaw")):
+        ax = axes[k]
+        ax.plot(t, case["rates"][:, k], lw=0.9, label=f"{name} rate")
+        ax.plot(t, case["setpoints"][:, k], lw=0.9, ls="--", label=f"{name} setpoint")
+        ax.set_ylabel("rad/s")
+        ax.legend(fontsize=7, loc="upper left")
+    ax = axes[3]
+    tw = np.asarray(case["t_windows"])
+    ax.step(tw, case["cls"], where="post", lw=1.0, label="motor named (0: healthy)")
+    ax.step(tw, case["run"], where="post", lw=1.0, label="run of windows naming it")
+    ax.axhline(case["k"], color="r", ls=":", lw=1, label=f"k = {case['k']}")
+    ax.set_ylabel("verdict")
+    ax.legend(fontsize=7, loc="upper left")
+    for a in axes:
+        a.axvline(case["t_mark_s"], color="k", lw=0.8, alpha=0.6)
+    axes[-1].set_xlim(max(t0, t[0]), min(t1, t[-1]))
+    axes[-1].set_xlabel("t (s)")
+    axes[0].set_title(case["title"], fontsize=9)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)

@@ -1,21 +1,21 @@
 """The headline numbers of a pipeline result: ``reports/headline.json``, DVC's one metrics file.
 
-Eleven flat numbers of the detector (``lstm_rf``), read from the detailed reports. The units are in
-the key names (``_ms``, ``_us``, ``_per_h``, ``_bytes``); rates and accuracies are fractions in
+Twelve flat numbers of the detector (``lstm_rf``), read from the detailed reports. The units are in
+the key names (``_ms``, ``_us``, ``_per_h``, ``_h`` hours, ``_bytes``); rates and accuracies are fractions in
 [0, 1]; ``fa`` is false alarms. A number its report does not have (no ood sets, say) is None
 (JSON null, which DVC leaves out of its tables). The keys are short so that ``dvc exp show``
 with the headline and the changed params fits a 200-column terminal:
 
-    dvc exp show --no-pager --only-changed --keep '[^./]*_[^./]*$' --drop '.*/'
+    dvc exp show --no-pager --only-changed --keep '[^./]*_[^./]*$' --drop '.*/|Created'
 
-(193 columns for two experiments with one changed param; each more changed param adds its
-name's width, ``--drop Created`` gives 11 back). The default ``dvc exp show`` cannot fit: DVC
+(tests/test_headline_e2e.py measures it on two experiments with one changed param; each more
+changed param adds its name's width). The default ``dvc exp show`` cannot fit: DVC
 always shows every param of params.yaml (about 180) and the hash of every stage dependency,
 several thousand characters wide, and collapses what does not fit into "…".
 ``--only-changed`` leaves the params and metrics that differ between the experiments shown;
 ``--keep`` protects the headline columns, the only ones whose names have an underscore and
 neither a dot (params: ``fit.n_estimators``) nor a slash (dependencies: ``models/detector``);
-``--drop`` removes the dependency hashes.
+``--drop`` removes the dependency hashes and the creation time.
 
 | key | what | from |
 |---|---|---|
@@ -26,7 +26,8 @@ neither a dot (params: ``fit.n_estimators``) nor a slash (dependencies: ``models
 | ``fa_per_h`` | alarm-rule false alarms per healthy flight hour, test flights | metrics.json |
 | ``delay_ms`` | alarm-rule detection delay after the onset, median over detected flights, ms | metrics.json |
 | ``real_fa`` | real healthy logs on which the runtime raised an alarm (each one false) | generalization.json |
-| ``real_logs`` | real healthy logs scored (refused and quarantined ones are not) | generalization.json |
+| ``soak_fa`` | the runtime's alarm events on every soak condition (healthy flight: each one false) | soak.json |
+| ``soak_h`` | the soak's healthy flight hours, every condition | soak.json |
 | ``p50_us`` | streaming runtime latency per 50 Hz step, median, microseconds | latency.json |
 | ``speedup_x`` | the reference path's (torch + sklearn) p50 over the streaming runtime's p50, times | latency.json |
 | ``npz_bytes`` | size of ``models/detector.npz``, bytes | export.json |
@@ -40,10 +41,10 @@ MODEL = "lstm_rf"
 """The detector's name in the reports."""
 
 HEADLINE_KEYS = ("bal_acc_test", "bal_acc_fresh", "bal_acc_ood", "right_motor", "fa_per_h", "delay_ms", "real_fa",
-                 "real_logs", "p50_us", "speedup_x", "npz_bytes")
+                 "soak_fa", "soak_h", "p50_us", "speedup_x", "npz_bytes")
 """Every key of the headline, always present (None when its report lacks the number)."""
 
-EXP_SHOW_ARGS = ("--no-pager", "--only-changed", "--keep", "[^./]*_[^./]*$", "--drop", ".*/")
+EXP_SHOW_ARGS = ("--no-pager", "--only-changed", "--keep", "[^./]*_[^./]*$", "--drop", ".*/|Created")
 """The arguments of ``dvc exp show`` that fit the experiments into 200 columns (module docstring)."""
 
 
@@ -68,16 +69,15 @@ def _num(x: Any, digits: int | None = None) -> float | int | None:
 
 def headline(metrics: Mapping[str, Any], generalization: Mapping[str, Any] | None = None,
              latency: Mapping[str, Any] | None = None, export: Mapping[str, Any] | None = None,
-             model: str = MODEL) -> dict[str, float | int | None]:
-    """The headline of one result from reports/metrics.json, generalization.json, latency.json and
-    export.json (as loaded; a missing report is None). Rounded for reading: accuracies and rates
+             model: str = MODEL, soak: Mapping[str, Any] | None = None) -> dict[str, float | int | None]:
+    """The headline of one result from reports/metrics.json, generalization.json, latency.json,
+    export.json and soak.json (as loaded; a missing report is None). Rounded for reading: accuracies and rates
     to 4 decimals, ``fa_per_h``, ``p50_us`` and ``speedup_x`` to 2, ``delay_ms`` to 1 (the exact
     values stay in the reports). Pure: reads nothing, writes nothing."""
     gen, lat, exp = generalization or {}, latency or {}, export or {}
     rule = _get(metrics, model, "alarm_rule") or {}
     faulty, correct = _num(rule.get("faulty_flights")), _num(rule.get("correct_flights"))
     real = _get(gen, "real_logs")
-    scored = _get(real, "flights")
     p50_ms = _num(_get(lat, "models", "runtime_streaming", "p50_ms"))
     out = {
         "bal_acc_test": _num(_get(metrics, model, "balanced_accuracy"), 4),
@@ -87,7 +87,8 @@ def headline(metrics: Mapping[str, Any], generalization: Mapping[str, Any] | Non
         "fa_per_h": _num(rule.get("false_alarms_per_hour"), 2),
         "delay_ms": _num(rule.get("detection_delay_ms_median"), 1),
         "real_fa": _num(_get(real, "false_alarm_flights")),
-        "real_logs": len(scored) if isinstance(scored, list) else None,
+        "soak_fa": _num(_get(soak, "models", model, "all", "false_alarms")),
+        "soak_h": _num(_get(soak, "models", model, "all", "hours"), 2),
         "p50_us": None if p50_ms is None else round(p50_ms * 1000.0, 2),
         "speedup_x": _num(_get(lat, "speedup_p50_reference_over_runtime_streaming"), 2),
         "npz_bytes": _num(_get(exp, "bytes")),

@@ -95,8 +95,9 @@ def experiment_note(experiment_id: str) -> str:
 - **Metrics** `headline.*`: the detector's headline (reports/headline.json): `bal_acc_test`,
   `bal_acc_fresh`, `bal_acc_ood` (balanced accuracy on the test flights, fresh flights, mean of
   the ood sets), `right_motor` (faulty flights whose alarm names the failed motor), `fa_per_h`
-  (false alarms per flight hour), `delay_ms` (median alarm delay), `real_fa` / `real_logs`
-  (false alarms on the real healthy logs / logs scored), `p50_us` (streaming latency),
+  (false alarms per flight hour), `delay_ms` (median alarm delay), `real_fa` (false alarms on
+  the real healthy logs), `soak_fa` / `soak_h` (false alarms in the soak's hours of healthy
+  flight / those hours, reports/soak.md), `p50_us` (streaming latency),
   `speedup_x` (over the reference path), `npz_bytes` (detector file). The detail: `eval.<model>.*`
   (reports/metrics.json, test flights), `pretrain.*`, the loss and noise curves; every report is
   under the run's artifacts `reports/`.

@@ -69,6 +69,7 @@ TINY = {
     "pretrain": {"hidden_size": 8, "max_epochs": 1, "batch_size": 64, "threads": 1},
     "fit": {"n_estimators": 5, "n_jobs": 1},
     "generalize": {"flights": 7, "in_distribution_flights": 7},
+    "soak": {"hours": 0.01, "flight_s": [15.0, 25.0]},
     "profile": {"windows": 100, "baselines": False},
     "baselines": [
         {"name": "logistic_regression", "max_iter": 200},

@@ -15,7 +15,7 @@ from pipeline.headline import EXP_SHOW_ARGS, HEADLINE_KEYS, headline
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _reports() -> tuple[dict, dict, dict, dict]:
+def _reports() -> tuple[dict, dict, dict, dict, dict]:
     rule = {"faulty_flights": 24, "correct_flights": 21, "false_alarms_per_hour": 17.683466,
             "detection_delay_ms_median": 200.0}
     metrics = {"lstm_rf": {"balanced_accuracy": 0.974286927791, "alarm_rule": rule}, "svm": {"balanced_accuracy": 0.5}}
@@ -27,29 +27,31 @@ def _reports() -> tuple[dict, dict, dict, dict]:
     latency = {"models": {"runtime_streaming": {"p50_ms": 0.0420705}, "reference": {"p50_ms": 3.55}},
                "speedup_p50_reference_over_runtime_streaming": 84.3840458}
     export = {"bytes": 90366, "n_trees": 20}
-    return metrics, gen, latency, export
+    soak = {"models": {"lstm_rf": {"all": {"false_alarms": 2, "hours": 10.4567}}, "svm": {"all": {"false_alarms": 9}}}}
+    return metrics, gen, latency, export, soak
 
 
 def test_headline_numbers_and_their_sources():
-    h = headline(*_reports())
+    metrics, gen, latency, export, soak = _reports()
+    h = headline(metrics, gen, latency, export, soak=soak)
     assert tuple(h) == HEADLINE_KEYS
     assert h == {"bal_acc_test": 0.9743, "bal_acc_fresh": 0.9762, "bal_acc_ood": 0.9678, "right_motor": 0.875,
-                 "fa_per_h": 17.68, "delay_ms": 200.0, "real_fa": 1, "real_logs": 3, "p50_us": 42.07,
+                 "fa_per_h": 17.68, "delay_ms": 200.0, "real_fa": 1, "soak_fa": 2, "soak_h": 10.46, "p50_us": 42.07,
                  "speedup_x": 84.38, "npz_bytes": 90366}
     assert json.loads(json.dumps(h)) == h             # plain JSON numbers
 
 
 def test_missing_numbers_are_none_not_errors():
-    metrics, gen, latency, export = _reports()
+    metrics, gen, latency, export, soak = _reports()
     h = headline(metrics)                              # only metrics.json
     assert h["bal_acc_test"] == 0.9743 and h["delay_ms"] == 200.0
-    for k in ("bal_acc_fresh", "bal_acc_ood", "real_fa", "real_logs", "p50_us", "speedup_x", "npz_bytes"):
+    for k in ("bal_acc_fresh", "bal_acc_ood", "real_fa", "soak_fa", "soak_h", "p50_us", "speedup_x", "npz_bytes"):
         assert h[k] is None, k
     metrics["lstm_rf"]["alarm_rule"].update(faulty_flights=0, detection_delay_ms_median=None,
                                             false_alarms_per_hour=float("nan"))
     h = headline(metrics, {"ood_mean": {}, "real_logs": {"flights": [], "false_alarm_flights": 0}}, {}, {})
     assert h["right_motor"] is None and h["delay_ms"] is None and h["fa_per_h"] is None
-    assert h["bal_acc_ood"] is None and (h["real_fa"], h["real_logs"]) == (0, 0)
+    assert h["bal_acc_ood"] is None and h["real_fa"] == 0
     assert tuple(headline({})) == HEADLINE_KEYS and set(headline({}).values()) == {None}
 
 

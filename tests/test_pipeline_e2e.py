@@ -18,7 +18,8 @@ def test_dvc_repro_end_to_end(pipeline_repo):
     project = pipeline_repo.path
     out1 = pipeline_repo.first_repro
     for stage in ("simulate", "ingest", "validate", "window", "weights", "augment", "pretrain", "fit", "baselines",
-                  "evaluate", "export", "profile", "simulate_tests", "generalize", "report", "track"):
+                  "evaluate", "export", "profile", "simulate_tests", "generalize", "simulate_soak", "soak", "report",
+                  "track"):
         assert f"Running stage '{stage}'" in out1, stage
 
     # The NaN flight is quarantined with its reason; the rest went on.
@@ -53,6 +54,18 @@ def test_dvc_repro_end_to_end(pipeline_repo):
     assert gen["in_distribution_fresh_flights"] == 7 and "balanced_accuracy" in gen["in_distribution_fresh"]["lstm_rf"]
     assert "in_distribution_fresh" in (project / "reports/generalization.md").read_text()
     assert gen["real_logs"]["refused"] and "4 motors" in gen["real_logs"]["refused"][0]["reason"]
+
+    # The soak: the detector and every baseline on healthy flight, the simulated hours among the conditions.
+    soak = json.loads((project / "reports/soak.json").read_text())
+    sim = soak["models"]["lstm_rf"]["conditions"]["simulated"]
+    assert sim["flights"] == 2 and 0.005 < sim["hours"] < 0.02 and sim["false_alarms_per_hour_upper"] > 0
+    assert {"in_distribution_fresh", "heavy", "slow_motors", "noisy_gyro", "real_logs"} <= set(soak["conditions"])
+    assert soak["conditions"]["real_logs"]["flights"] == 1     # the Typhoon H480 log; the quadrotor logs are refused
+    assert set(soak["models"]) == set(json.loads((project / "reports/metrics.json").read_text()))
+    assert "| lstm_rf |" in (project / "reports/soak.md").read_text()
+    assert (project / "reports/soak_worst.png").stat().st_size > 1000
+    head = json.loads((project / "reports/headline.json").read_text())
+    assert head["soak_h"] == pytest.approx(soak["models"]["lstm_rf"]["all"]["hours"], abs=0.01)
 
     # Second repro: nothing to do.
     out2 = pipeline_repo.run("dvc", "repro")

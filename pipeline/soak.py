@@ -1,0 +1,187 @@
+"""The soak test: hours of healthy flight on which every alarm is false.
+
+A detector that raises a false alarm once every few hours gets switched off, and a test split of
+a few healthy minutes cannot tell 0.1 false alarms per hour from 30. The soak flies many long
+healthy flights (held-out seed, params ``soak``), adds every real healthy log of the detector's
+motor count and the healthy flights of each ood set, and counts, per model and condition:
+
+- flight hours (airborne, the windows' time) and **alarm events**: every time a run of windows
+  naming one motor reaches the alarm rule's ``k`` (params ``alarm``). Unlike the latched alarm of
+  the test metrics (at most one per flight), a long flight can hold several events;
+- false alarms per hour and its one-sided Poisson upper confidence bound (:func:`poisson_upper`),
+  the figure that says what "0 false alarms in 2 hours" is worth;
+- the longest run of windows naming one motor: the margin to ``k`` (a detector at k - 1 on a
+  healthy flight is one window from a false alarm);
+- every false alarm: flight, time, motor named, manoeuvre (the mission) and flight phase.
+
+The detector is the exported runtime (:class:`pipeline.runtime.Detector`, the alarm rule as
+shipped); the baselines give per-window verdicts under the same rule (probability 1). All
+functions here are pure: data in, data out.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+import numpy as np
+import pandas as pd
+
+from pipeline.metrics import SAMPLE_RATE_HZ
+from pipeline.runtime import alarm_runs
+from pipeline.sources.table import SIGNALS
+
+SIM = "simulated"
+"""The condition of the soak's own simulated flights."""
+
+
+def poisson_upper(count: int, confidence: float = 0.95) -> float:
+    """One-sided upper confidence bound on a Poisson mean after observing ``count`` events: the
+    mean whose chance of giving ``count`` or fewer events is ``1 - confidence``, i.e.
+    ``chi2.ppf(confidence, 2 (count + 1)) / 2`` (for 0 events at 95 %: -ln 0.05 = 2.996). Divide
+    by the hours for a rate per hour."""
+    from scipy.stats import chi2
+
+    if count < 0 or int(count) != count:
+        raise ValueError(f"count must be a whole number >= 0, got {count}")
+    if not 0.0 < confidence < 1.0:
+        raise ValueError(f"confidence must be in (0, 1), got {confidence}")
+    return float(chi2.ppf(confidence, 2 * (int(count) + 1)) / 2.0)
+
+
+def alarm_events(cls: np.ndarray, prob: np.ndarray, k: int, min_probability: float) -> tuple[np.ndarray, int]:
+    """(window indices where a run of windows naming one motor reaches ``k`` -- one per event --,
+    the longest such run). cls (n,) the windows' classes in time order, prob (n,) their
+    probabilities (:func:`pipeline.runtime.alarm_runs`)."""
+    if len(cls) == 0:
+        return np.zeros(0, np.intp), 0
+    run, _ = alarm_runs(cls, prob, k, min_probability)
+    return np.flatnonzero(run == k), int(run.max())
+
+
+def flight_phase(t_s: float, meta: Mapping[str, Any], mission: Mapping[str, Any]) -> str:
+    """``take-off`` (from lift-off until the climb and the settling hover are over), ``mission``,
+    or ``airborne`` for a flight without a known lift-off (a real log)."""
+    liftoff = meta.get("liftoff_s")
+    if liftoff is None or not np.isfinite(float(liftoff)):
+        return "airborne"
+    climb_s = float(meta.get("altitude_m") or 0.0) / max(float(mission.get("takeoff_speed_ms", 1.0)), 1e-6)
+    return "take-off" if t_s < float(liftoff) + climb_s + float(mission.get("hover_settle_s", 0.0)) else "mission"
+
+
+def summarize(events: list[dict], hours: float, longest: int, flights: int, k: int, confidence: float) -> dict:
+    """One model on one condition: the soak table's numbers."""
+    n = len(events)
+    ub = poisson_upper(n, confidence)
+    return {"flights": flights, "hours": hours, "false_alarms": n,
+            "false_alarms_per_hour": n / hours if hours > 0 else None,
+            "false_alarms_per_hour_upper": ub / hours if hours > 0 else None,
+            "longest_run": longest, "margin_to_k": int(k) - longest, "events": events}
+
+
+def score_runtime(det, table: pd.DataFrame, meta: pd.DataFrame, condition: str,
+                  mission: Mapping[str, Any], confidence: float) -> dict:
+    """The exported runtime, flight by flight (each flight's context from its first row), on
+    healthy flights. Flights of another motor count are left out (``refused``)."""
+    k, pmin = int(det.alarm_config["k"]), float(det.alarm_config["min_probability"])
+    groups = {str(f): g.sort_values("t") for f, g in table.groupby("flight_id", sort=False)}
+    events, windows, longest, flights, refused, longest_at = [], 0, 0, 0, [], None
+    for m in meta.to_dict("records"):
+        fid = str(m["flight_id"])
+        n_motors = m.get("n_motors")
+        if n_motors is not None and not pd.isna(n_motors) and int(n_motors) != det.n_motors:
+            refused.append(fid)
+            continue
+        g = groups.get(fid)
+        if g is None or len(g) <= det.P:
+            continue
+        scan = det.scan_arrays(g[SIGNALS].to_numpy(np.float64), exact_probability=False)
+        ev, run = alarm_events(scan.cls, scan.probability, k, pmin)
+        t = g["t"].to_numpy()
+        flights += 1
+        windows += len(scan.cls)
+        if run > longest or longest_at is None:
+            j = int(np.argmax(scan.run)) if len(scan.run) else 0
+            longest, longest_at = run, {"flight_id": fid, "t_s": round(float(t[min(det.P + j, len(t) - 1)]), 3)}
+        for j in ev:
+            ts = float(t[det.P + j])
+            events.append({"condition": condition, "flight_id": fid, "t_s": round(ts, 3),
+                           "motor": int(scan.cls[j]), "mission": str(m.get("mission") or "unknown"),
+                           "phase": flight_phase(ts, m, mission)})
+    out = summarize(events, windows / SAMPLE_RATE_HZ / 3600.0, longest, flights, k, confidence)
+    out["refused"] = refused
+    out["longest_at"] = longest_at   # where the longest run ends: the case to look at when there is no event
+    return out
+
+
+def score_windows(pred: np.ndarray, flight: np.ndarray, step: np.ndarray, t_s: np.ndarray, meta: pd.DataFrame,
+                  condition: str, mission: Mapping[str, Any], k: int, confidence: float) -> dict:
+    """A baseline's per-window verdicts ``pred`` (n,) on healthy windows (flight ids, steps and
+    end times t_s, s) under the alarm rule (every verdict counts with probability 1)."""
+    pred, flight, step, t_s = map(np.asarray, (pred, flight, step, t_s))
+    rows = {str(r["flight_id"]): r for r in meta.to_dict("records")}
+    events, longest = [], 0
+    order = np.lexsort((step, flight))
+    pred, flight, step, t_s = pred[order], flight[order], step[order], t_s[order]
+    cuts = np.flatnonzero(flight[1:] != flight[:-1]) + 1
+    for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(pred)]):
+        if b <= a:
+            continue
+        ev, run = alarm_events(pred[a:b], np.ones(b - a), k, 0.0)
+        longest = max(longest, run)
+        fid = str(flight[a])
+        m = rows.get(fid, {})
+        for j in ev:
+            ts = float(t_s[a + j])
+            events.append({"condition": condition, "flight_id": fid, "t_s": round(ts, 3),
+                           "motor": int(pred[a + j]), "mission": str(m.get("mission") or "unknown"),
+                           "phase": flight_phase(ts, m, mission)})
+    n_flights = len(np.unique(flight)) if len(flight) else 0
+    return summarize(events, len(pred) / SAMPLE_RATE_HZ / 3600.0, longest, n_flights, k, confidence)
+
+
+def totals(conditions: Mapping[str, Mapping[str, Any]], confidence: float) -> dict:
+    """One model over every condition: hours, events, rate and its bound, the longest run."""
+    hours = sum(c["hours"] for c in conditions.values())
+    n = sum(c["false_alarms"] for c in conditions.values())
+    longest = max((c["longest_run"] for c in conditions.values()), default=0)
+    ub = poisson_upper(n, confidence)
+    return {"hours": hours, "false_alarms": n, "false_alarms_per_hour": n / hours if hours > 0 else None,
+            "false_alarms_per_hour_upper": ub / hours if hours > 0 else None, "longest_run": longest}
+
+
+def table_md(report: Mapping[str, Any]) -> str:
+    """reports/soak.md: per model and condition, false alarms / hours, the upper bound and the margin."""
+    conds = list(report["conditions"])
+    k, conf = report["alarm"]["k"], report["confidence"]
+    lines = [f"## Soak: false alarms on healthy flight (alarm rule k = {k}; upper bound: one-sided "
+             f"{100 * conf:.0f} % Poisson, per hour; longest run of windows naming one motor)", "",
+             "| model | " + " | ".join(conds) + " | all |", "|---" * (len(conds) + 2) + "|"]
+
+    def cell(c):
+        if not c or c.get("hours") is None:
+            return "n/a"
+        if not c["hours"]:
+            return "0 h"
+        return (f"{c['false_alarms']} in {c['hours']:.2f} h (<= {c['false_alarms_per_hour_upper']:.2f}/h), "
+                f"run {c['longest_run']}")
+
+    for model, per in report["models"].items():
+        if "error" in per:
+            lines.append(f"| {model} | failed: {per['error']} |")
+            continue
+        lines.append(f"| {model} | " + " | ".join(cell(per["conditions"].get(c)) for c in conds)
+                     + f" | {cell(per['all'])} |")
+    det = report["models"].get("lstm_rf", {})
+    evs = [e for c in det.get("conditions", {}).values() for e in c["events"]]
+    lines += ["", f"Conditions: " + "; ".join(f"**{c}**: {v['flights']} flights, {v['hours']:.2f} h"
+                                             for c, v in report["conditions"].items()), ""]
+    if evs:
+        lines += ["lstm_rf false alarms:", "", "| condition | flight | t (s) | motor | mission | phase |",
+                  "|---|---|---|---|---|---|"]
+        lines += [f"| {e['condition']} | {e['flight_id']} | {e['t_s']:.2f} | {e['motor']} | {e['mission']} | "
+                  f"{e['phase']} |" for e in evs[:50]]
+        if len(evs) > 50:
+            lines.append(f"\n... and {len(evs) - 50} more (reports/soak.json).")
+    else:
+        lines.append("lstm_rf: no false alarm.")
+    return "\n".join(lines) + "\n"

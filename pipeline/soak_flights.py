@@ -1,0 +1,43 @@
+"""Which healthy flights the soak flies (stage simulate_soak): the training settings with long
+mission parts, params ``soak``. Kept apart from :mod:`pipeline.soak` (the scoring) so that the
+simulated hours depend on the simulator and the params only."""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping
+
+from pipeline.errors import ParamError
+
+SOAK_KEYS = ["seed", "hours", "flight_s", "mission_weights", "confidence", "ood_sets", "real_logs"]
+"""The keys of params ``soak`` (read by the simulate_soak and soak stages)."""
+
+
+def soak_simulate_params(simulate: Mapping[str, Any], soak: Mapping[str, Any]) -> tuple[dict, int]:
+    """The simulate block of the soak's flights and how many of them: the training settings with
+    each mission part lasting ``soak.flight_s`` (s, drawn per flight; there is no fault, the
+    flight ends there) and the missions of ``soak.mission_weights``; as many flights as give
+    ``soak.hours`` at the mean length."""
+    s = dict(soak)
+    hours = float(s.get("hours", 0))
+    if not hours > 0:
+        raise ParamError("soak.hours", f"must be > 0, got {s.get('hours')}")
+    fs = s.get("flight_s")
+    if not (isinstance(fs, (list, tuple)) and len(fs) == 2 and 0 < float(fs[0]) <= float(fs[1])):
+        raise ParamError("soak.flight_s", f"must be [min, max] seconds with 0 < min <= max, got {fs!r}")
+    sim = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in simulate.items()}
+    mission = dict(sim.get("mission") or {})
+    post = float(mission.get("post_fault_s", 0.0))
+    mission["onset_s"] = [float(fs[0]) - post, float(fs[1]) - post] if float(fs[0]) > post else \
+        [float(fs[0]), float(fs[1])]
+    lead = float(mission.get("arm_idle_s", 0.0)) + float(mission.get("hover_settle_s", 0.0)) + \
+        max(mission.get("altitude_m") or [0.0]) / max(float(mission.get("takeoff_speed_ms", 1.0)), 1e-6)
+    mission["max_duration_s"] = float(fs[1]) + post + lead + 1.0
+    if s.get("mission_weights"):
+        mission["weights"] = dict(s["mission_weights"])
+    sim["mission"] = mission
+    n = max(1, math.ceil(hours * 3600.0 / (0.5 * (float(fs[0]) + float(fs[1])))))
+    # a batch is one task: a few batches let the parallel workers share the hours (each flight's
+    # draws are its own, whatever the batch)
+    sim["batch_size"] = max(1, min(int(sim.get("batch_size", 128)), math.ceil(n / 4)))
+    return sim, n

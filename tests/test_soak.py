@@ -1,0 +1,101 @@
+"""The soak's pieces: the Poisson bound against known values, alarm events in a long flight,
+a baseline's verdicts under the rule, the soak's flight settings and its table."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipeline.errors import ParamError
+from pipeline.soak import alarm_events, flight_phase, poisson_upper, score_windows, summarize, table_md, totals
+from pipeline.soak_flights import soak_simulate_params
+
+
+def test_poisson_upper_bound_known_values():
+    # one-sided 95 %: 0 events -> -ln(0.05) = 2.9957; 1 -> 4.7439; 5 -> 10.5130 (Garwood's table);
+    # 90 %: 0 -> -ln(0.1) = 2.3026
+    assert poisson_upper(0) == pytest.approx(-math.log(0.05), rel=1e-9)
+    assert poisson_upper(1) == pytest.approx(4.7439, abs=1e-4)
+    assert poisson_upper(5) == pytest.approx(10.5130, abs=1e-4)
+    assert poisson_upper(0, 0.90) == pytest.approx(math.log(10), rel=1e-9)
+    # its definition: P(X <= k | mean = bound) = 1 - confidence
+    from scipy.stats import poisson
+
+    for k in (0, 3, 12):
+        assert poisson.cdf(k, poisson_upper(k)) == pytest.approx(0.05, abs=1e-9)
+    for bad in (-1, 1.5):
+        with pytest.raises(ValueError):
+            poisson_upper(bad)
+    with pytest.raises(ValueError):
+        poisson_upper(0, 1.0)
+
+
+def test_alarm_events_count_every_run_that_reaches_k():
+    cls = np.array([0, 2, 2, 2, 2, 0, 3, 3, 3, 0, 2, 2, 2, 2, 2, 2, 0])
+    prob = np.ones(len(cls))
+    ev, longest = alarm_events(cls, prob, k=3, min_probability=0.0)
+    assert ev.tolist() == [3, 8, 12] and longest == 6      # a latched alarm would count one
+    prob[7] = 0.5                                             # below the floor: motor 3's run breaks
+    ev, _ = alarm_events(cls, prob, k=3, min_probability=0.7)
+    assert ev.tolist() == [3, 12]
+    assert alarm_events(np.zeros(0, int), np.zeros(0), 3, 0.0)[1] == 0
+
+
+def test_baseline_verdicts_under_the_rule_per_flight():
+    # two flights, windows shuffled: runs never continue across flights
+    pred = np.array([1, 1, 1, 0, 1, 1, 1, 1])
+    flight = np.array(["a", "a", "a", "a", "b", "b", "b", "b"])
+    step = np.array([3, 4, 5, 6, 3, 4, 5, 6])
+    t = step * 0.02 + 10.0
+    perm = np.array([7, 0, 5, 2, 1, 6, 3, 4])
+    meta = pd.DataFrame({"flight_id": ["a", "b"], "mission": ["hover", "waypoints"], "liftoff_s": [0.0, np.nan],
+                         "altitude_m": [2.0, 2.0]})
+    r = score_windows(pred[perm], flight[perm], step[perm], t[perm], meta, "simulated",
+                      {"takeoff_speed_ms": 1.0, "hover_settle_s": 1.0}, k=3, confidence=0.95)
+    assert r["false_alarms"] == 2 and r["longest_run"] == 4 and r["margin_to_k"] == -1 and r["flights"] == 2
+    assert [(e["flight_id"], e["t_s"], e["mission"], e["phase"]) for e in r["events"]] == \
+        [("a", 10.1, "hover", "mission"), ("b", 10.1, "waypoints", "airborne")]
+    assert r["hours"] == pytest.approx(8 / 50 / 3600)
+    assert r["false_alarms_per_hour_upper"] == pytest.approx(poisson_upper(2) / r["hours"])
+
+
+def test_flight_phase():
+    m = {"liftoff_s": 1.0, "altitude_m": 3.0}
+    mission = {"takeoff_speed_ms": 1.5, "hover_settle_s": 1.0}
+    assert flight_phase(2.0, m, mission) == "take-off"        # climb ends at 3 s, settling at 4 s
+    assert flight_phase(4.5, m, mission) == "mission"
+    assert flight_phase(0.5, {"liftoff_s": float("nan")}, mission) == "airborne"
+
+
+def test_soak_flight_settings():
+    sim = {"seed": 1, "batch_size": 128, "mission": {"onset_s": [2.0, 5.0], "post_fault_s": 3.0,
+                                                   "max_duration_s": 120.0, "weights": {"hover": 1.0},
+                                                   "altitude_m": [2.5, 5.0], "takeoff_speed_ms": 1.5,
+                                                   "hover_settle_s": 1.0, "arm_idle_s": 0.5}}
+    out, n = soak_simulate_params(sim, {"hours": 1.0, "flight_s": [100.0, 200.0],
+                                        "mission_weights": {"waypoints": 1.0}})
+    assert n == 24 and out["mission"]["onset_s"] == [97.0, 197.0]          # + post_fault_s 3 = 100 .. 200 s
+    assert out["mission"]["max_duration_s"] > 200.0 + 3.0 and out["mission"]["weights"] == {"waypoints": 1.0}
+    assert out["batch_size"] == 6 and sim["mission"]["onset_s"] == [2.0, 5.0]   # the input is not changed
+    for bad, key in (({"hours": 0, "flight_s": [1, 2]}, "soak.hours"),
+                     ({"hours": 1, "flight_s": [5, 2]}, "soak.flight_s"),
+                     ({"hours": 1, "flight_s": 10}, "soak.flight_s")):
+        with pytest.raises(ParamError, match=key.replace(".", r"\.")):
+            soak_simulate_params(sim, bad)
+
+
+def test_totals_and_table():
+    ev = [{"condition": "real_logs", "flight_id": "x", "t_s": 0.64, "motor": 5, "mission": "unknown",
+           "phase": "airborne"}]
+    conds = {"simulated": summarize([], 2.0, 5, 35, 6, 0.95), "real_logs": summarize(ev, 0.01, 7, 1, 6, 0.95)}
+    all_ = totals(conds, 0.95)
+    assert all_["false_alarms"] == 1 and all_["hours"] == pytest.approx(2.01) and all_["longest_run"] == 7
+    report = {"alarm": {"k": 6}, "confidence": 0.95,
+              "conditions": {c: {"flights": v["flights"], "hours": v["hours"]} for c, v in conds.items()},
+              "models": {"lstm_rf": {"conditions": conds, "all": all_}, "svm": {"error": "ValueError: boom"}}}
+    md = table_md(report)
+    assert "| lstm_rf | 0 in 2.00 h (<= 1.50/h), run 5 |" in md
+    assert "| real_logs | x | 0.64 | 5 | unknown | airborne |" in md and "failed: ValueError: boom" in md
