@@ -447,6 +447,7 @@ stages:
   track:
     cmd: python -m pipeline.stages.track
     deps:
+      - data/soak
       - data/processed/windows.npz
       - reports/metrics.json
       - reports/noise.json
@@ -475,6 +476,7 @@ stages:
       - pipeline/runtime.py
       - pipeline/sources/table.py
       - pipeline/windowing.py
+      - pipeline/soak.py
     params:
       - params.yaml:
     outs:

@@ -93,6 +93,15 @@ simulate:
                                       # grid (real PX4 logs in data/real: 20-31 Hz attitude, 47-55 Hz rates)
     log_noise_rad_s: [0.0, 0.6]       # vibration noise on the logged rates (the v1.9 log in data/real: about
                                       # 0.55 rad/s on roll; the simulated filtered gyro: about 0.02)
+  flyability:                     # every drawn vehicle must fly like a tuned one (pipeline/sim/flyability.py): from
+    enabled: true                 # hover, kicked, its attitude + rate loops must damp the rate-loop ringing; a draw
+    kick_rad_s: [0.5, 0.5, 0.3]   # that fails is redrawn on the flight's domain stream (manifest domain_redraws).
+    early_s: [0.25, 0.5]          # Ringing = RMS of the body rate's step-to-step change in each window (s after the
+    late_s: [0.75, 1.0]           # kick); decay rate = ln(early / late) / 0.5 s, in 1/s.
+    min_decay_per_s: 2.0          # `python -m pipeline.sim.flyability_study`: of 1024 default draws flown 15 s
+                                  # in hover, the 156 above 0.3 rad/s rate RMS (limit cycles near 10 Hz, 8 ms latency)
+                                  # all decay at <= 0.26 1/s; at >= 2.0, 79 % pass and their hovers stay <= 0.19 rad/s
+    max_draws: 20                 # draws per flight before giving up with an error
 
 # Airframes (REFERENCE.md sections 3-4). A new planar layout: give `rotors: [{x, y, spin}, ...]`
 # in PX4 motor order (m, spin +1 = CW seen from above) instead of `layout` and `arm_m`.
@@ -293,4 +302,5 @@ track:
   gate:                           # the challenger replaces the champion only if, on the same windows
     balanced_accuracy_margin: 0.002   # (champion's + challenger's test flights) it is worse by at most this,
     no_more_false_alarms: true        # raises no more alarm-rule false alarms per flight hour,
-    latency_budget_ms: 1.0            # and its runtime streaming p50 (reports/latency.json) is within this
+    latency_budget_ms: 1.0            # and its runtime streaming p50 (reports/latency.json) is within this,
+    no_more_soak_false_alarms: true   # and it raises no more alarm events per hour on the soak's healthy flights

@@ -244,36 +244,43 @@ class GateConfig:
 
     balanced_accuracy_margin: the challenger may be worse than the champion by at most this much
     (balanced accuracy, on the same windows); false alarms per flight hour (the alarm rule, same
-    flights) must not be higher when ``no_more_false_alarms``; the challenger's runtime streaming
-    latency p50 (reports/latency.json, ms) must be <= ``latency_budget_ms`` (null: no budget)."""
+    flights) must not be higher when ``no_more_false_alarms``, nor its alarm events per hour on
+    the soak's healthy flights (both models on the same flights, data/soak) when
+    ``no_more_soak_false_alarms``; the challenger's runtime streaming latency p50
+    (reports/latency.json, ms) must be <= ``latency_budget_ms`` (null: no budget)."""
 
     balanced_accuracy_margin: float = 0.0
     no_more_false_alarms: bool = True
     latency_budget_ms: float | None = None
+    no_more_soak_false_alarms: bool = True
 
     @classmethod
     def from_params(cls, p: Mapping[str, Any] | None) -> "GateConfig":
         from pipeline.params import ParamError, check_keys
 
-        p = check_keys(dict(p or {}), ["balanced_accuracy_margin", "no_more_false_alarms", "latency_budget_ms"],
-                       "track.gate")
+        p = check_keys(dict(p or {}), ["balanced_accuracy_margin", "no_more_false_alarms", "latency_budget_ms",
+                                       "no_more_soak_false_alarms"], "track.gate")
         m = p.get("balanced_accuracy_margin", 0.0)
         if isinstance(m, bool) or not isinstance(m, (int, float)) or not 0.0 <= m < 1.0:
             raise ParamError("track.gate.balanced_accuracy_margin", f"must be a number in [0, 1), got {m!r}")
         fa = p.get("no_more_false_alarms", True)
         if not isinstance(fa, bool):
             raise ParamError("track.gate.no_more_false_alarms", f"must be true or false, got {fa!r}")
+        soak = p.get("no_more_soak_false_alarms", True)
+        if not isinstance(soak, bool):
+            raise ParamError("track.gate.no_more_soak_false_alarms", f"must be true or false, got {soak!r}")
         lat = p.get("latency_budget_ms")
         if lat is not None and (isinstance(lat, bool) or not isinstance(lat, (int, float)) or lat <= 0):
             raise ParamError("track.gate.latency_budget_ms", f"must be a positive number (ms) or null, got {lat!r}")
-        return cls(float(m), fa, None if lat is None else float(lat))
+        return cls(float(m), fa, None if lat is None else float(lat), soak)
 
 
 def champion_gate(challenger: Mapping[str, Any], champion: Mapping[str, Any] | None,
                   cfg: GateConfig = GateConfig()) -> tuple[bool, str]:
     """Promote the challenger? Both dicts hold ``balanced_accuracy`` and ``false_alarms_per_hour``
-    measured on the same windows; the challenger also ``latency_p50_ms`` (None when unknown).
-    Returns (promote, reason) with every check in the reason."""
+    measured on the same windows, and ``soak_false_alarms_per_hour`` on the same soak flights
+    (None: no soak); the challenger also ``latency_p50_ms`` (None when unknown). Returns
+    (promote, reason) with every check in the reason."""
     checks: list[tuple[bool, str]] = []
     lat = challenger.get("latency_p50_ms")
     if cfg.latency_budget_ms is not None:
@@ -296,6 +303,11 @@ def champion_gate(challenger: Mapping[str, Any], champion: Mapping[str, Any] | N
             else:
                 ok = fn <= fo + 1e-12
                 checks.append((ok, f"false alarms {fn:.3g}/h {'<=' if ok else '>'} champion {fo:.3g}/h"))
+        if cfg.no_more_soak_false_alarms:
+            sn, so = challenger.get("soak_false_alarms_per_hour"), champion.get("soak_false_alarms_per_hour")
+            if sn is not None and so is not None:
+                ok = sn <= so + 1e-12
+                checks.append((ok, f"soak false alarms {sn:.3g}/h {'<=' if ok else '>'} champion {so:.3g}/h"))
     promote = all(ok for ok, _ in checks)
     failed = [msg for ok, msg in checks if not ok]
     reason = "; ".join(msg for _, msg in checks) if promote else "not promoted: " + "; ".join(failed)
@@ -320,6 +332,29 @@ def gate_scores(model, windows, n_classes: int, alarm: Mapping[str, Any]) -> dic
             "correct_flights": rule["correct_flights"], "faulty_flights": rule["faulty_flights"]}
 
 
+def soak_scores(model, windows, alarm: Mapping[str, Any]) -> dict:
+    """Alarm events per hour of an MLflow pyfunc detector on the soak's healthy raw windows
+    (``windows`` as :class:`pipeline.windowing.Windows`; every event is false,
+    :func:`pipeline.soak.alarm_events`)."""
+    from pipeline.metrics import SAMPLE_RATE_HZ
+    from pipeline.soak import alarm_events
+
+    inner = model.unwrap_python_model()
+    if len(windows.X) == 0:
+        return {"soak_false_alarms": None, "soak_hours": 0.0, "soak_false_alarms_per_hour": None}
+    proba = np.asarray(inner.predict_proba({"windows": windows.X, "context": windows.C}))
+    k = np.argmax(proba, axis=1)
+    pred, prob = np.asarray(inner.detector.classes_)[k].astype(int), proba[np.arange(len(k)), k]
+    order = np.lexsort((windows.step, windows.flight))
+    flight = np.asarray(windows.flight)[order]
+    cuts = np.flatnonzero(flight[1:] != flight[:-1]) + 1
+    events = sum(len(alarm_events(pred[order][a:b], prob[order][a:b], int(alarm.get("k", 3)),
+                                  float(alarm.get("min_probability", 0.0)))[0])
+                 for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(order)]))
+    hours = len(order) / SAMPLE_RATE_HZ / 3600.0
+    return {"soak_false_alarms": int(events), "soak_hours": hours, "soak_false_alarms_per_hour": events / hours}
+
+
 TEST_FLIGHTS_ARTIFACT = "gate/test_flights.json"
 
 
@@ -341,7 +376,8 @@ def track_run(*, root: str | os.PathLike, params: Mapping[str, Any], metrics: Ma
               test_flights: list[str], n_classes: int, experiment: str, model_name: str,
               alias: str = "champion", gate: GateConfig = GateConfig(), alarm: Mapping[str, Any] | None = None,
               latency_p50_ms: float | None = None, extra_tags: Mapping[str, str] | None = None,
-              headline: Mapping[str, Any] | None = None, name: str | None = None) -> dict:
+              headline: Mapping[str, Any] | None = None, name: str | None = None,
+              soak_windows_of: Callable[[int, Any], Any] | None = None) -> dict:
     """Log one run and gate the champion.
 
     ``headline`` (reports/headline.json) goes to the metrics ``headline.<key>`` (None values are
@@ -353,8 +389,10 @@ def track_run(*, root: str | os.PathLike, params: Mapping[str, Any], metrics: Ma
     of those flights from the current flight table, with the flight context a model reads
     (:class:`pipeline.windowing.Context`). The gate compares challenger and champion on the same
     windows: the union of the champion's test flights (logged with its run) and the challenger's
-    ``test_flights``, as far as they are in the table. The comparison goes to the new model
-    version's tags (``gate.*``)."""
+    ``test_flights``, as far as they are in the table. ``soak_windows_of(L, context)`` (optional)
+    gives the soak's healthy raw windows: both models' alarm events per hour on them enter the
+    gate too (:func:`soak_scores`). The comparison goes to the new model version's tags
+    (``gate.*``)."""
     import mlflow
     from mlflow.exceptions import MlflowException
     from mlflow.tracking import MlflowClient
@@ -406,6 +444,9 @@ def track_run(*, root: str | os.PathLike, params: Mapping[str, Any], metrics: Ma
         W = windows_of(L, flights, new_model.unwrap_python_model().context)
         new_scores = gate_scores(new_model, W, n_classes, alarm)
         new_scores["latency_p50_ms"] = latency_p50_ms
+        if soak_windows_of is not None:
+            new_scores.update(soak_scores(new_model, soak_windows_of(L, new_model.unwrap_python_model().context),
+                                          alarm))
         new_classes = list(new_model.unwrap_python_model().detector.classes_)
         champ_classes = None if champ_model is None else list(champ_model.unwrap_python_model().detector.classes_)
         if champ_model is not None and champ_classes != new_classes:
@@ -417,6 +458,9 @@ def track_run(*, root: str | os.PathLike, params: Mapping[str, Any], metrics: Ma
         else:
             champ_scores = None if champ_model is None else gate_scores(
                 champ_model, windows_of(L, flights, champ_model.unwrap_python_model().context), n_classes, alarm)
+            if champ_scores is not None and soak_windows_of is not None:
+                champ_scores.update(soak_scores(
+                    champ_model, soak_windows_of(L, champ_model.unwrap_python_model().context), alarm))
             promote, reason = champion_gate(new_scores, champ_scores, gate)
         if promote:
             client.set_registered_model_alias(model_name, alias, version)
@@ -430,6 +474,9 @@ def track_run(*, root: str | os.PathLike, params: Mapping[str, Any], metrics: Ma
                                                             else champ_scores["balanced_accuracy"]),
                      "gate.champion_false_alarms_per_hour": fmt(None if champ_scores is None
                                                                 else champ_scores["false_alarms_per_hour"]),
+                     "gate.challenger_soak_false_alarms_per_hour": fmt(new_scores.get("soak_false_alarms_per_hour")),
+                     "gate.champion_soak_false_alarms_per_hour": fmt(None if champ_scores is None
+                                                                     else champ_scores.get("soak_false_alarms_per_hour")),
                      "gate.champion_version": "" if champ is None else str(champ.version),
                      "gate.margin": f"{gate.balanced_accuracy_margin:g}",
                      "gate.latency_budget_ms": fmt(gate.latency_budget_ms),

@@ -60,10 +60,22 @@ def test_champion_gate_margin_false_alarms_and_latency():
     assert champion_gate(score(0.95, fa=None), score(0.9, fa=1.0))[0] is True  # no healthy time: not comparable
 
 
+def test_champion_gate_refuses_more_soak_false_alarms():
+    """Better on the test flights, but more alarm events per hour on the soak's healthy flights."""
+    new, old = {**score(0.95), "soak_false_alarms_per_hour": 1.5}, {**score(0.90), "soak_false_alarms_per_hour": 0.5}
+    ok, why = champion_gate(new, old)
+    assert not ok and "soak false alarms 1.5/h > champion 0.5/h" in why
+    assert champion_gate({**new, "soak_false_alarms_per_hour": 0.5}, old)[0] is True
+    assert champion_gate(new, old, GateConfig(no_more_soak_false_alarms=False))[0] is True
+    assert champion_gate(new, {**old, "soak_false_alarms_per_hour": None})[0] is True   # no soak: not compared
+    assert GateConfig.from_params({"no_more_soak_false_alarms": False}).no_more_soak_false_alarms is False
+
+
 @pytest.mark.parametrize("bad, key", [({"balanced_accuracy_margin": -0.1}, "balanced_accuracy_margin"),
                                       ({"balanced_accuracy_margin": "x"}, "balanced_accuracy_margin"),
                                       ({"latency_budget_ms": 0}, "latency_budget_ms"),
                                       ({"no_more_false_alarms": "yes"}, "no_more_false_alarms"),
+                                      ({"no_more_soak_false_alarms": 1}, "no_more_soak_false_alarms"),
                                       ({"margin": 0.1}, "margin")])
 def test_gate_params_are_checked(bad, key):
     with pytest.raises(ParamError, match=key):

@@ -122,6 +122,20 @@ class Domain:
 
 
 @dataclass(frozen=True)
+class Flyability:
+    """The check every drawn vehicle must pass (:mod:`pipeline.sim.flyability`): from hover, after a
+    kick on the body rates, the attitude and rate loops must damp the rate-loop ringing at least
+    ``min_decay_per_s``. Applies when ``domain`` draws anything; a draw that fails is redrawn."""
+
+    enabled: bool = True
+    kick_rad_s: tuple = (0.5, 0.5, 0.3)    # body-rate kick (roll, pitch, yaw) at the start of the check
+    early_s: tuple = (0.25, 0.5)           # window (s after the kick) where the ringing is measured first ...
+    late_s: tuple = (0.75, 1.0)            # ... and again; the check flies until late_s[1]
+    min_decay_per_s: float = 2.0           # ln(ringing early / ringing late) / (time between the windows' centres)
+    max_draws: int = 20                    # draws per flight before giving up with an error
+
+
+@dataclass(frozen=True)
 class SimConfig:
     timing: Timing = field(default_factory=Timing)
     control: ControlGains = field(default_factory=ControlGains)
@@ -130,11 +144,13 @@ class SimConfig:
     mission: Mission = field(default_factory=Mission)
     faults: Faults = field(default_factory=Faults)
     domain: Domain = field(default_factory=Domain)
+    flyability: Flyability = field(default_factory=Flyability)
     batch_size: int = 128  # flights integrated together as arrays
 
 
 _SECTIONS = {"timing": Timing, "control": ControlGains, "sensors": Sensors, "wind": Wind,
-             "mission": Mission, "faults": Faults, "domain": Domain}
+             "mission": Mission, "faults": Faults, "domain": Domain,
+             "flyability": Flyability}
 
 
 def _coerce(path: str, default: Any, value: Any) -> Any:
@@ -237,3 +253,20 @@ def _check(cfg: SimConfig, path: str) -> None:
     if not ((lo, hi) == (0.0, 0.0) or 1.0 <= lo <= hi):
         raise ParamError(f"{path}.domain.topic_rate_hz", f"must be [low, high] Hz with 1 <= low <= high, or [0, 0] "
                                                          f"(off), got {[lo, hi]}")
+    _check_flyability(cfg.flyability, f"{path}.flyability", 1.0 / t.rate_loop_hz)
+
+
+def _check_flyability(fl: Flyability, path: str, dt_s: float) -> None:
+    if not any(fl.kick_rad_s) or max(abs(k) for k in fl.kick_rad_s) > 10.0:
+        raise ParamError(f"{path}.kick_rad_s", f"needs a kick on at least one axis, each within +-10 rad/s, "
+                                               f"got {list(fl.kick_rad_s)}")
+    for name in ("early_s", "late_s"):
+        lo, hi = getattr(fl, name)
+        if not 0.0 <= lo or hi - lo < 2 * dt_s:
+            raise ParamError(f"{path}.{name}", f"must be [start, end] s with 0 <= start and end - start >= two "
+                                               f"rate-loop steps ({2 * dt_s:g} s), got {[lo, hi]}")
+    if fl.early_s[1] > fl.late_s[0] or fl.late_s[1] > 10.0:
+        raise ParamError(f"{path}.late_s", f"must start at or after early_s ends ({fl.early_s[1]} s) and end within "
+                                           f"10 s, got {list(fl.late_s)}")
+    if isinstance(fl.max_draws, bool) or not isinstance(fl.max_draws, int) or fl.max_draws < 1:
+        raise ParamError(f"{path}.max_draws", f"must be a whole number >= 1, got {fl.max_draws!r}")

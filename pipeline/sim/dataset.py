@@ -17,13 +17,14 @@ from pipeline.errors import ParamError
 from pipeline.parallel import ParallelConfig
 from pipeline.sim.airframes import airframe_from_params
 from pipeline.sim.config import sim_config_from_params
+from pipeline.sim.flyability import flyable_specs
 from pipeline.sim.scenario import dataset_specs, mixed_specs
 from pipeline.sim.simulator import FlightResult, simulate_flights
 
 FLOAT_FORMAT = "%.9g"  # enough digits to round-trip float32 rates exactly
 MANIFEST = "manifest.csv"
 _DATASET_KEYS = {"seed", "airframe", "flights_per_motor", "healthy_flights", "severity", "format", "batch_size",
-                 "timing", "control", "sensors", "wind", "mission", "faults", "domain"}
+                 "timing", "control", "sensors", "wind", "mission", "faults", "domain", "flyability"}
 
 
 def simulate_dataset(params: Mapping[str, Any], airframes: Mapping[str, Any] | None = None, *,
@@ -35,7 +36,8 @@ def simulate_dataset(params: Mapping[str, Any], airframes: Mapping[str, Any] | N
     Without ``flights``: the default dataset (``healthy_flights`` + ``flights_per_motor`` per
     motor). With ``flights``: that many flights, all with ``fault_motor`` if given (0 = healthy),
     else cycling healthy, motor 1, ..., N. ``severity`` (remaining thrust fraction, 0 = stop)
-    replaces the drawn severity of every faulty flight. ``parallel`` (the ``parallel`` block)
+    replaces the drawn severity of every faulty flight. Every drawn vehicle passes the flyability
+    check (``flyability``; :mod:`pipeline.sim.flyability`). ``parallel`` (the ``parallel`` block)
     says where the batches of flights run; the flights are the same wherever they run.
     """
     params = dict(params or {})
@@ -55,6 +57,7 @@ def simulate_dataset(params: Mapping[str, Any], airframes: Mapping[str, Any] | N
             raise ParamError("fault_motor", "needs --flights (the default dataset has its own mix)")
     else:
         specs = mixed_specs(seed, af.n_motors, cfg, int(flights), fault_motor, severity)
+    specs = flyable_specs(specs, af, cfg)
     return simulate_flights(specs, af, cfg, progress=progress, parallel=parallel)
 
 

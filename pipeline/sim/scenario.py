@@ -1,14 +1,15 @@
 """Flight scenarios: what each simulated flight does (mission, fault, wind, payload) and the
 time series it is driven by (setpoints, wind, gyro noise), all drawn from per-flight seeds.
 
-Each flight draws from its own generator ``np.random.default_rng([seed, index])``, so a flight
-is the same whichever batch it is simulated in.
+Each flight draws from its own generators ``np.random.default_rng([seed, index, stream])``
+(:func:`flight_rng`), so a flight is the same whichever batch it is simulated in.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Iterator
 
 import numpy as np
 from scipy.signal import lfilter
@@ -28,6 +29,9 @@ class FlightSpec:
         been; the flight has the same length).
     severity: remaining thrust fraction of the faulty motor (0 = stopped, 1 = healthy).
     end_s: planned end (onset + post-fault duration); impact ends it earlier.
+    domain_redraws: how many earlier draws of the flight's domain stream failed the flyability
+        check (:mod:`pipeline.sim.flyability`); domain_ring_decay_per_s: the decay rate (1/s)
+        the check measured on ``domain`` (NaN: not checked).
     """
 
     flight_id: str
@@ -42,6 +46,8 @@ class FlightSpec:
     end_s: float
     mission_start_s: float
     domain: "DomainDraw" = None  # type: ignore[assignment]  # the nominal vehicle when None
+    domain_redraws: int = 0
+    domain_ring_decay_per_s: float = float("nan")
 
     def __post_init__(self):
         if self.domain is None:
@@ -86,9 +92,27 @@ class DomainDraw:
 
 def draw_domain(seed: int, index: int, n_motors: int, cfg: SimConfig) -> DomainDraw:
     """One flight's vehicle, sensors, controller and wind draw (its own random stream, 2, so the
-    scenario and tracks of a flight do not change when randomisation is switched on or off)."""
-    d = cfg.domain
+    scenario and tracks of a flight do not change when randomisation is switched on or off): the
+    first of :func:`domain_draws`."""
+    return next(domain_draws(seed, index, n_motors, cfg))
+
+
+def domain_draws(seed: int, index: int, n_motors: int, cfg: SimConfig) -> Iterator[DomainDraw]:
+    """The successive draws of one flight's domain stream (2), without end: the first is the flight's
+    draw, the flyability check takes the next one each time a draw fails."""
     rng = flight_rng(seed, index, 2)
+    while True:
+        yield _draw_domain(rng, n_motors, cfg)
+
+
+def domain_is_on(cfg: SimConfig) -> bool:
+    """True when ``cfg.domain`` is not every range off ([1, 1] scales, [0, 0] others): its draws can
+    differ from the nominal vehicle."""
+    return type(cfg.domain)() != cfg.domain
+
+
+def _draw_domain(rng: np.random.Generator, n_motors: int, cfg: SimConfig) -> DomainDraw:
+    d = cfg.domain
     u = lambda lohi: _u(rng, lohi)
     steps = lambda lohi: int(round(u(lohi) * cfg.timing.rate_loop_hz))
     return DomainDraw(
@@ -129,7 +153,8 @@ class Tracks:
 
 
 def flight_rng(seed: int, index: int, stream: int) -> np.random.Generator:
-    """The generator of one flight's stream (0: scenario draw, 1: tracks, 2: domain draw, 3: logged-rate noise)."""
+    """The generator of one flight's stream (0: scenario draw, 1: tracks, 2: domain draws, the first
+    and any the flyability check asks for, 3: logged-rate noise)."""
     return np.random.default_rng([int(seed), int(index), int(stream)])
 
 

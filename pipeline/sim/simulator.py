@@ -89,7 +89,9 @@ class FlightResult:
             "liftoff_s": round(self.liftoff_s, 6) if np.isfinite(self.liftoff_s) else float("nan"),
             "altitude_m": round(s.altitude_m, 6),
             "payload_kg": round(s.payload_kg, 6),
-            **({} if s.domain == type(s.domain)() else s.domain.as_dict()),   # the randomised draw
+            **({} if s.domain == type(s.domain)() else {                     # the randomised draw
+                **s.domain.as_dict(), "domain_redraws": s.domain_redraws,
+                "domain_ring_decay_per_s": round(s.domain_ring_decay_per_s, 6)}),
             **self.extra,
         }
 
@@ -109,8 +111,9 @@ def simulate_flights(specs: Sequence[FlightSpec], airframe: Airframe, cfg: SimCo
     return [r for batch in map_tasks(task, batches, parallel) for r in batch]
 
 
-def _randomise(phys: Physics, ctrl: Px4LikeController, dom: list, af: Airframe, cfg: SimConfig, dt_c: float) -> None:
-    """Apply each flight's :class:`DomainDraw` to the batch's physics and controller arrays."""
+def apply_domain(phys: Physics, ctrl: Px4LikeController, dom: list, af: Airframe, cfg: SimConfig, dt_c: float) -> None:
+    """Apply each flight's :class:`DomainDraw` to the batch's physics and controller arrays (the
+    vehicle and the rate loop; latencies, wind and log quirks are applied where they act)."""
     import math as _m
 
     phys.J = phys.J * np.array([d.inertia_scale for d in dom])
@@ -148,7 +151,7 @@ def _simulate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
     phys = Physics(af, mass, 1.0 / tm.physics_hz)
     ctrl = Px4LikeController(af, cfg.control, dt_c, cfg.sensors.gyro_cutoff_hz)
     if any(d != dom[0] for d in dom) or dom[0] != type(dom[0])():   # domain randomisation on
-        _randomise(phys, ctrl, dom, af, cfg, dt_c)
+        apply_domain(phys, ctrl, dom, af, cfg, dt_c)
     delay_c = np.array([d.control_latency_steps for d in dom])      # rate-loop steps
     delay_l = np.array([d.log_latency_steps for d in dom])
     hist_len = int(max(delay_c.max(), delay_l.max())) + 1

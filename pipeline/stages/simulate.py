@@ -10,6 +10,7 @@ from pipeline.io import run_stage
 from pipeline.parallel import ParallelConfig
 from pipeline.params import block, load_params
 from pipeline.sim.dataset import simulate_dataset, write_dataset
+from pipeline.sim.flyability import describe_redraws, redraw_summary
 
 OUT = "data/raw/sim"
 
@@ -29,6 +30,7 @@ def main() -> int:
     dt = time.perf_counter() - t0
     print(f"simulate: {len(manifest)} flights ({manifest['fault_motor'].value_counts().sort_index().to_dict()}) "
           f"-> {OUT} in {dt:.1f} s", file=sys.stderr)
+    print(describe_redraws(redraw_summary([r.spec for r in results])), file=sys.stderr)
     return 0
 
 

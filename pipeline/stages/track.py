@@ -28,6 +28,13 @@ def _windows_of(L: int, flight_ids: list[str], context=None):
     return w.subset(w.y >= 0)
 
 
+def _soak_windows_of(L: int, context=None):
+    """The soak's healthy raw windows (length L, data/soak from stage simulate_soak) with the flight
+    context a model reads: the gate's false-alarm check on hours of healthy flight."""
+    table = pd.read_parquet("data/soak/flights.parquet")
+    return make_windows(table, table["flight_id"].astype(str).unique().tolist(), L - 1, context)
+
+
 def _test_flights() -> list[str]:
     splits = pd.read_csv("data/processed/splits.csv")
     return splits.loc[splits["split"] == "test", "flight_id"].astype(str).tolist()
@@ -68,7 +75,8 @@ def main() -> int:
         metrics = {"eval": read_json("reports/metrics.json"), "pretrain": read_json("reports/pretrain.json")}
         n_classes = int(np.load("data/processed/windows.npz")["n_classes"])
         res = track_run(root=root, params=params, metrics=metrics, curves=curves, reports_dir="reports",
-                        log_detector=log_detector, windows_of=_windows_of, test_flights=_test_flights(),
+                        log_detector=log_detector, windows_of=_windows_of, soak_windows_of=_soak_windows_of,
+                        test_flights=_test_flights(),
                         n_classes=n_classes, experiment=p.get("experiment", "hexfdi"), model_name=name,
                         alias=p.get("champion_alias", "champion"), gate=gate, alarm=alarm,
                         latency_p50_ms=_latency_p50_ms(), headline=read_json(HEADLINE))
