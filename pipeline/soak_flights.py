@@ -17,7 +17,9 @@ def soak_simulate_params(simulate: Mapping[str, Any], soak: Mapping[str, Any]) -
     """The simulate block of the soak's flights and how many of them: the training settings with
     each mission part lasting ``soak.flight_s`` (s, drawn per flight; there is no fault, the
     flight ends there) and the missions of ``soak.mission_weights``; as many flights as give
-    ``soak.hours`` at the mean length."""
+    ``soak.hours`` at the mean length. The batch size stays ``simulate.batch_size``: the
+    flights' numbers depend (in the last bits) on which flights share a batch, and must not depend
+    on how many workers run them."""
     s = dict(soak)
     hours = float(s.get("hours", 0))
     if not hours > 0:
@@ -37,7 +39,4 @@ def soak_simulate_params(simulate: Mapping[str, Any], soak: Mapping[str, Any]) -
         mission["weights"] = dict(s["mission_weights"])
     sim["mission"] = mission
     n = max(1, math.ceil(hours * 3600.0 / (0.5 * (float(fs[0]) + float(fs[1])))))
-    # a batch is one task: a few batches let the parallel workers share the hours (each flight's
-    # draws are its own, whatever the batch)
-    sim["batch_size"] = max(1, min(int(sim.get("batch_size", 128)), math.ceil(n / 4)))
     return sim, n

@@ -79,7 +79,7 @@ def test_soak_flight_settings():
                                         "mission_weights": {"waypoints": 1.0}})
     assert n == 24 and out["mission"]["onset_s"] == [97.0, 197.0]          # + post_fault_s 3 = 100 .. 200 s
     assert out["mission"]["max_duration_s"] > 200.0 + 3.0 and out["mission"]["weights"] == {"waypoints": 1.0}
-    assert out["batch_size"] == 6 and sim["mission"]["onset_s"] == [2.0, 5.0]   # the input is not changed
+    assert out["batch_size"] == 128 and sim["mission"]["onset_s"] == [2.0, 5.0]   # the input is not changed
     for bad, key in (({"hours": 0, "flight_s": [1, 2]}, "soak.hours"),
                      ({"hours": 1, "flight_s": [5, 2]}, "soak.flight_s"),
                      ({"hours": 1, "flight_s": 10}, "soak.flight_s")):
