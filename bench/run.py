@@ -1,6 +1,7 @@
 """`make bench`: the speed and size numbers, each against its target below, measured in one run.
 
 - simulator: simulated seconds per wall second, the default dataset's wall time (target < 60 s);
+  the soak's long healthy flights: flight hours per wall minute (target 10 h in 60 s);
 - runtime: per-window streaming latency of the exported detector, single thread (target p50
   <= 50 us, >= 10x faster than the torch + sklearn reference path timed in the same run);
 - scoring a one-hour flight log in batch (target < 1 s): a log of simulated healthy flights and a
@@ -45,6 +46,24 @@ def bench_simulator() -> dict:
     return {"default_dataset_flights": len(results), "default_dataset_wall_s": round(wall, 2),
             "default_dataset_simulated_s": round(flown, 1), "batched_sim_s_per_wall_s": round(flown / wall, 1),
             "single_flight_sim_s_per_wall_s": round(float(single[0].t_s[-1]) / wall1, 1)}
+
+
+def bench_soak(hours: float = 0.5) -> dict:
+    """The soak's long healthy flights (params ``soak``, ``hours`` of them here): healthy flight
+    hours simulated per wall minute, with the parallel block of params (target: 10 h in 60 s)."""
+    from pipeline.parallel import ParallelConfig
+    from pipeline.soak_flights import soak_simulate_params
+
+    params = load_params()
+    sim, n = soak_simulate_params(block(params, "simulate"), {**block(params, "soak"), "hours": hours})
+    t0 = time.perf_counter()
+    results = simulate_dataset(sim, block(params, "airframes"), flights=n, seed=int(block(params, "soak")["seed"]),
+                               fault_motor=0, progress=False,
+                               parallel=ParallelConfig.from_params(block(params, "parallel")))
+    wall = time.perf_counter() - t0
+    flown_h = float(sum(r.t_s[-1] for r in results)) / 3600.0
+    return {"flights": len(results), "simulated_h": round(flown_h, 2), "wall_s": round(wall, 1),
+            "hours_per_wall_minute": round(60.0 * flown_h / wall, 2)}
 
 
 SIGNAL_COLUMNS = ["roll_rate", "pitch_rate", "yaw_rate", "roll_rate_sp", "pitch_rate_sp", "yaw_rate_sp"]
@@ -148,6 +167,8 @@ def main() -> None:
           f"numpy {m['numpy']}")
     for k, v in bench_simulator().items():
         print(f"simulator.{k}: {v}")
+    for k, v in bench_soak().items():
+        print(f"soak_flights.{k}: {v}")
     npz = Path("models/detector.npz")
     if not npz.exists():
         print("detector: models/detector.npz not found; run `make run` first for the detector benchmarks")

@@ -8,7 +8,7 @@ Each flight draws from its own generators ``np.random.default_rng([seed, index, 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Iterator
 
 import numpy as np
@@ -47,7 +47,8 @@ class FlightSpec:
     mission_start_s: float
     domain: "DomainDraw" = None  # type: ignore[assignment]  # the nominal vehicle when None
     domain_redraws: int = 0
-    domain_ring_decay_per_s: float = float("nan")
+    # a measurement of ``domain`` (compared through it): left out of ==, as NaN never equals itself
+    domain_ring_decay_per_s: float = field(default=float("nan"), compare=False)
 
     def __post_init__(self):
         if self.domain is None:
