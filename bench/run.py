@@ -48,14 +48,17 @@ def bench_simulator() -> dict:
             "single_flight_sim_s_per_wall_s": round(float(single[0].t_s[-1]) / wall1, 1)}
 
 
-def bench_soak(hours: float = 0.5) -> dict:
-    """The soak's long healthy flights (params ``soak``, ``hours`` of them here): healthy flight
-    hours simulated per wall minute, with the parallel block of params (target: 10 h in 60 s)."""
+def bench_soak(hours: float | None = None) -> dict:
+    """The soak's long healthy flights (params ``soak``; ``hours`` of them, default the params'):
+    healthy flight hours simulated per wall minute, with the parallel block of params (target:
+    10 h in 60 s). The rate grows with the number of flights integrated together (the cost per
+    step is mostly fixed), so a shorter soak here would understate it."""
     from pipeline.parallel import ParallelConfig
     from pipeline.soak_flights import soak_simulate_params
 
     params = load_params()
-    sim, n = soak_simulate_params(block(params, "simulate"), {**block(params, "soak"), "hours": hours})
+    soak = block(params, "soak")
+    sim, n = soak_simulate_params(block(params, "simulate"), {**soak, "hours": hours or soak["hours"]})
     t0 = time.perf_counter()
     results = simulate_dataset(sim, block(params, "airframes"), flights=n, seed=int(block(params, "soak")["seed"]),
                                fault_motor=0, progress=False,
