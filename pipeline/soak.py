@@ -68,14 +68,19 @@ def flight_phase(t_s: float, meta: Mapping[str, Any], mission: Mapping[str, Any]
     return "take-off" if t_s < float(liftoff) + climb_s + float(mission.get("hover_settle_s", 0.0)) else "mission"
 
 
+MAX_EVENTS = 50
+"""False alarms listed per model and condition (all are counted): a weak baseline raises hundreds."""
+
+
 def summarize(events: list[dict], hours: float, longest: int, flights: int, k: int, confidence: float) -> dict:
-    """One model on one condition: the soak table's numbers."""
+    """One model on one condition: the soak table's numbers; the first :data:`MAX_EVENTS` events."""
     n = len(events)
     ub = poisson_upper(n, confidence)
     return {"flights": flights, "hours": hours, "false_alarms": n,
             "false_alarms_per_hour": n / hours if hours > 0 else None,
             "false_alarms_per_hour_upper": ub / hours if hours > 0 else None,
-            "longest_run": longest, "margin_to_k": int(k) - longest, "events": events}
+            "longest_run": longest, "margin_to_k": int(k) - longest, "events": events[:MAX_EVENTS],
+            "events_listed": min(n, MAX_EVENTS)}
 
 
 def score_runtime(det, table: pd.DataFrame, meta: pd.DataFrame, condition: str,

@@ -58,7 +58,9 @@ def test_baseline_verdicts_under_the_rule_per_flight():
     assert r["false_alarms"] == 2 and r["longest_run"] == 4 and r["margin_to_k"] == -1 and r["flights"] == 2
     assert [(e["flight_id"], e["t_s"], e["mission"], e["phase"]) for e in r["events"]] == \
         [("a", 10.1, "hover", "mission"), ("b", 10.1, "waypoints", "airborne")]
-    assert r["hours"] == pytest.approx(8 / 50 / 3600)
+    assert r["hours"] == pytest.approx(8 / 50 / 3600) and r["events_listed"] == 2
+    many = summarize([{"t_s": i} for i in range(120)], 1.0, 9, 3, 6, 0.95)
+    assert many["false_alarms"] == 120 and len(many["events"]) == many["events_listed"] == 50
     assert r["false_alarms_per_hour_upper"] == pytest.approx(poisson_upper(2) / r["hours"])
 
 
