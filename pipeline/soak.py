@@ -48,14 +48,45 @@ def poisson_upper(count: int, confidence: float = 0.95) -> float:
     return float(chi2.ppf(confidence, 2 * (int(count) + 1)) / 2.0)
 
 
-def alarm_events(cls: np.ndarray, prob: np.ndarray, k: int, min_probability: float) -> tuple[np.ndarray, int]:
+def run_events(run: np.ndarray, k: int) -> tuple[np.ndarray, int]:
     """(window indices where a run of windows naming one motor reaches ``k`` -- one per event --,
-    the longest such run). cls (n,) the windows' classes in time order, prob (n,) their
-    probabilities (:func:`pipeline.runtime.alarm_runs`)."""
+    the longest run), from the runs (n,) of :func:`pipeline.runtime.alarm_runs` (or a
+    :class:`pipeline.runtime.Scan`'s ``run``)."""
+    run = np.asarray(run)
+    return np.flatnonzero(run == k), int(run.max()) if len(run) else 0
+
+
+def alarm_events(cls: np.ndarray, prob: np.ndarray, k: int, min_probability: float) -> tuple[np.ndarray, int]:
+    """:func:`run_events` of windows in time order: cls (n,) their classes, prob (n,) their
+    probabilities."""
     if len(cls) == 0:
         return np.zeros(0, np.intp), 0
-    run, _ = alarm_runs(cls, prob, k, min_probability)
-    return np.flatnonzero(run == k), int(run.max())
+    return run_events(alarm_runs(cls, prob, k, min_probability)[0], k)
+
+
+def flight_events(pred: np.ndarray, prob: np.ndarray, flight: np.ndarray, step: np.ndarray, k: int,
+                  min_probability: float) -> list[tuple[str, np.ndarray, np.ndarray, int]]:
+    """:func:`alarm_events` flight by flight over windows in any order (a run never continues
+    from one flight into the next): per flight (id, its windows' positions in the inputs in step
+    order, the event windows' positions in the inputs, the longest run)."""
+    flight, step = np.asarray(flight), np.asarray(step)
+    pred, prob = np.asarray(pred), np.asarray(prob)
+    order = np.lexsort((step, flight))
+    cuts = np.flatnonzero(flight[order][1:] != flight[order][:-1]) + 1
+    out = []
+    for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(order)]):
+        if b > a:
+            idx = order[a:b]
+            ev, longest = alarm_events(pred[idx], prob[idx], k, min_probability)
+            out.append((str(flight[idx[0]]), idx, idx[ev], longest))
+    return out
+
+
+def _event(condition: str, flight_id: str, t_s: float, motor: int, meta: Mapping[str, Any],
+           mission: Mapping[str, Any]) -> dict:
+    """One false alarm as the report lists it."""
+    return {"condition": condition, "flight_id": flight_id, "t_s": round(t_s, 3), "motor": int(motor),
+            "mission": str(meta.get("mission") or "unknown"), "phase": flight_phase(t_s, meta, mission)}
 
 
 def flight_phase(t_s: float, meta: Mapping[str, Any], mission: Mapping[str, Any]) -> str:
@@ -87,7 +118,7 @@ def score_runtime(det, table: pd.DataFrame, meta: pd.DataFrame, condition: str,
                   mission: Mapping[str, Any], confidence: float) -> dict:
     """The exported runtime, flight by flight (each flight's context from its first row), on
     healthy flights. Flights of another motor count are left out (``refused``)."""
-    k, pmin = int(det.alarm_config["k"]), float(det.alarm_config["min_probability"])
+    k = int(det.alarm_config["k"])
     groups = {str(f): g.sort_values("t") for f, g in table.groupby("flight_id", sort=False)}
     events, windows, longest, flights, refused, longest_at = [], 0, 0, 0, [], None
     for m in meta.to_dict("records"):
@@ -100,18 +131,14 @@ def score_runtime(det, table: pd.DataFrame, meta: pd.DataFrame, condition: str,
         if g is None or len(g) <= det.P:
             continue
         scan = det.scan_arrays(g[SIGNALS].to_numpy(np.float64), exact_probability=False)
-        ev, run = alarm_events(scan.cls, scan.probability, k, pmin)
+        ev, run = run_events(scan.run, k)         # the runs of the detector's own alarm rule
         t = g["t"].to_numpy()
         flights += 1
         windows += len(scan.cls)
         if run > longest or longest_at is None:
             j = int(np.argmax(scan.run)) if len(scan.run) else 0
             longest, longest_at = run, {"flight_id": fid, "t_s": round(float(t[min(det.P + j, len(t) - 1)]), 3)}
-        for j in ev:
-            ts = float(t[det.P + j])
-            events.append({"condition": condition, "flight_id": fid, "t_s": round(ts, 3),
-                           "motor": int(scan.cls[j]), "mission": str(m.get("mission") or "unknown"),
-                           "phase": flight_phase(ts, m, mission)})
+        events += [_event(condition, fid, float(t[det.P + j]), scan.cls[j], m, mission) for j in ev]
     out = summarize(events, windows / SAMPLE_RATE_HZ / 3600.0, longest, flights, k, confidence)
     out["refused"] = refused
     out["longest_at"] = longest_at   # where the longest run ends: the case to look at when there is no event
@@ -122,26 +149,13 @@ def score_windows(pred: np.ndarray, flight: np.ndarray, step: np.ndarray, t_s: n
                   condition: str, mission: Mapping[str, Any], k: int, confidence: float) -> dict:
     """A baseline's per-window verdicts ``pred`` (n,) on healthy windows (flight ids, steps and
     end times t_s, s) under the alarm rule (every verdict counts with probability 1)."""
-    pred, flight, step, t_s = map(np.asarray, (pred, flight, step, t_s))
+    pred, t_s = np.asarray(pred), np.asarray(t_s)
     rows = {str(r["flight_id"]): r for r in meta.to_dict("records")}
-    events, longest = [], 0
-    order = np.lexsort((step, flight))
-    pred, flight, step, t_s = pred[order], flight[order], step[order], t_s[order]
-    cuts = np.flatnonzero(flight[1:] != flight[:-1]) + 1
-    for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(pred)]):
-        if b <= a:
-            continue
-        ev, run = alarm_events(pred[a:b], np.ones(b - a), k, 0.0)
-        longest = max(longest, run)
-        fid = str(flight[a])
-        m = rows.get(fid, {})
-        for j in ev:
-            ts = float(t_s[a + j])
-            events.append({"condition": condition, "flight_id": fid, "t_s": round(ts, 3),
-                           "motor": int(pred[a + j]), "mission": str(m.get("mission") or "unknown"),
-                           "phase": flight_phase(ts, m, mission)})
-    n_flights = len(np.unique(flight)) if len(flight) else 0
-    return summarize(events, len(pred) / SAMPLE_RATE_HZ / 3600.0, longest, n_flights, k, confidence)
+    per_flight = flight_events(pred, np.ones(len(pred)), flight, step, k, 0.0)
+    events = [_event(condition, fid, float(t_s[j]), pred[j], rows.get(fid, {}), mission)
+              for fid, _, ev, _ in per_flight for j in ev]
+    longest = max((run for *_, run in per_flight), default=0)
+    return summarize(events, len(pred) / SAMPLE_RATE_HZ / 3600.0, longest, len(per_flight), k, confidence)
 
 
 def totals(conditions: Mapping[str, Mapping[str, Any]], confidence: float) -> dict:

@@ -337,7 +337,7 @@ def soak_scores(model, windows, alarm: Mapping[str, Any]) -> dict:
     (``windows`` as :class:`pipeline.windowing.Windows`; every event is false,
     :func:`pipeline.soak.alarm_events`)."""
     from pipeline.metrics import SAMPLE_RATE_HZ
-    from pipeline.soak import alarm_events
+    from pipeline.soak import flight_events
 
     inner = model.unwrap_python_model()
     if len(windows.X) == 0:
@@ -345,13 +345,10 @@ def soak_scores(model, windows, alarm: Mapping[str, Any]) -> dict:
     proba = np.asarray(inner.predict_proba({"windows": windows.X, "context": windows.C}))
     k = np.argmax(proba, axis=1)
     pred, prob = np.asarray(inner.detector.classes_)[k].astype(int), proba[np.arange(len(k)), k]
-    order = np.lexsort((windows.step, windows.flight))
-    flight = np.asarray(windows.flight)[order]
-    cuts = np.flatnonzero(flight[1:] != flight[:-1]) + 1
-    events = sum(len(alarm_events(pred[order][a:b], prob[order][a:b], int(alarm.get("k", 3)),
-                                  float(alarm.get("min_probability", 0.0)))[0])
-                 for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(order)]))
-    hours = len(order) / SAMPLE_RATE_HZ / 3600.0
+    events = sum(len(ev) for _, _, ev, _ in flight_events(pred, prob, windows.flight, windows.step,
+                                                          int(alarm.get("k", 3)),
+                                                          float(alarm.get("min_probability", 0.0))))
+    hours = len(pred) / SAMPLE_RATE_HZ / 3600.0
     return {"soak_false_alarms": int(events), "soak_hours": hours, "soak_false_alarms_per_hour": events / hours}
 
 
