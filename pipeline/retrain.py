@@ -455,13 +455,8 @@ def dvc_add(repo: Path, path: Path, run: Runner) -> None:
 def _flock_free(path: Path) -> bool:
     """True when no process holds an ``flock`` on ``path`` (DVC's ``zc.lockfile`` locks are flocks,
     released by the kernel when their process dies)."""
-    with open(path, "a") as fh:
-        try:
-            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            return False
-        fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
-        return True
+    with _holding(path) as free:
+        return free
 
 
 @contextmanager
