@@ -11,6 +11,13 @@ from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 from pipeline.errors import ParamError
+from pipeline.sim.manual import STICK_KINDS
+
+MISSIONS = ("hover", "waypoints", "yaw_turns", "survey", "manual_position", "manual_stabilized", "manual_acro")
+"""The missions a flight can fly (params ``simulate.mission.weights``); the manual ones are a pilot's
+stick manoeuvres in PX4's Position, Stabilized and Acro modes (pipeline/sim/pilot.py)."""
+MANOEUVRES = STICK_KINDS
+"""The stick manoeuvres of manual flight (the kinds of :func:`pipeline.sim.manual.stick_profile`)."""
 
 
 @dataclass(frozen=True)
@@ -79,6 +86,24 @@ class Mission:
     yaw_rate_deg_s: tuple = (20.0, 60.0)  # yaw-turn rate
     yaw_step_deg: tuple = (45.0, 180.0)  # yaw-turn size
     payload_kg: tuple = (0.0, 0.3)  # extra mass carried, drawn per flight
+    # survey: a lawn-mower pattern of lines at a drawn speed, spacing and length (MPC_ACC_HOR ramps)
+    survey_speed_ms: tuple = (2.0, 12.0)
+    survey_line_m: tuple = (30.0, 120.0)
+    survey_spacing_m: tuple = (5.0, 20.0)
+    acc_hor_ms2: float = 3.0  # MPC_ACC_HOR: the speed ramps of survey lines
+    # manual flight (pipeline/sim/pilot.py): a pilot's stick manoeuvres in one of PX4's manual modes
+    manoeuvre_weights: Mapping[str, float] = field(default_factory=lambda: {
+        "roll_snap": 1.0, "pitch_snap": 1.0, "yaw_spin": 1.0, "stop": 1.0, "climb": 0.5, "descend": 0.5,
+        "figure_eight": 0.5, "hover": 0.5})
+    stick_amplitude: tuple = (0.4, 1.0)  # fraction of full stick of each manoeuvre
+    manoeuvre_gap_s: tuple = (0.3, 1.5)  # sticks centred between manoeuvres
+    position_mode_tau_s: tuple = (0.2, 1.7)  # Position mode's stick-to-velocity lag, drawn per flight (1.7 s:
+                                             # PX4's acceleration mode, MPC_VEL_MANUAL / (2 MPC_ACC_HOR))
+    pilot_level_per_s: float = 3.0  # Acro: the pilot's levelling, body rate (rad/s) per rad of tilt
+    land_at_end: bool = False  # end with a descent at land_speed_ms to touchdown (no fault flights)
+    land_speed_ms: float = 0.7  # MPC_LAND_SPEED
+    log_start_s: tuple = (0.0, 0.0)  # the log starts this long after lift-off (drawn; 0: at arming)
+    log_start_fraction: float = 0.0  # the share of flights whose log starts in flight
 
 
 @dataclass(frozen=True)
@@ -136,6 +161,28 @@ class Flyability:
 
 
 @dataclass(frozen=True)
+class Drift:
+    """Slow healthy changes over a flight, drawn per flight (none of them is a fault).
+
+    Battery: the thrust constant falls as the battery empties, ``1 - battery_sag (1 - charge)``,
+    the charge starting at a drawn fraction and falling linearly over ``endurance_s``. Payload:
+    with ``payload_event_probability`` a mass of ``payload_event_kg`` is picked up or dropped at a
+    drawn time of the mission part. Rotor wear: with ``rotor_wear_probability`` one rotor loses a
+    drawn fraction of its thrust over ``rotor_wear_ramp_s``. Vibration: the logged rates' noise
+    grows with thrust, ``log_noise * (thrust / hover) ** exponent``."""
+
+    battery_sag: tuple = (0.0, 0.0)           # thrust constant lost from full to empty
+    start_charge: tuple = (1.0, 1.0)          # charge at arming (fraction)
+    endurance_s: tuple = (900.0, 900.0)       # full to empty
+    payload_event_probability: float = 0.0
+    payload_event_kg: tuple = (0.1, 0.4)
+    rotor_wear_probability: float = 0.0
+    rotor_wear: tuple = (0.0, 0.05)           # fraction of one rotor's thrust lost (healthy: a few %)
+    rotor_wear_ramp_s: tuple = (1.0, 30.0)
+    vibration_exponent: tuple = (0.0, 0.0)    # 0: the logged noise does not depend on thrust
+
+
+@dataclass(frozen=True)
 class SimConfig:
     timing: Timing = field(default_factory=Timing)
     control: ControlGains = field(default_factory=ControlGains)
@@ -145,12 +192,13 @@ class SimConfig:
     faults: Faults = field(default_factory=Faults)
     domain: Domain = field(default_factory=Domain)
     flyability: Flyability = field(default_factory=Flyability)
+    drift: Drift = field(default_factory=Drift)
     batch_size: int = 128  # flights integrated together as arrays
 
 
 _SECTIONS = {"timing": Timing, "control": ControlGains, "sensors": Sensors, "wind": Wind,
              "mission": Mission, "faults": Faults, "domain": Domain,
-             "flyability": Flyability}
+             "flyability": Flyability, "drift": Drift}
 
 
 def _coerce(path: str, default: Any, value: Any) -> Any:
@@ -210,10 +258,17 @@ def _check(cfg: SimConfig, path: str) -> None:
     m = cfg.mission
     if not m.weights or any(v < 0 for v in m.weights.values()) or sum(m.weights.values()) <= 0:
         raise ParamError(f"{path}.mission.weights", "needs non-negative weights with a positive sum")
-    bad = set(m.weights) - {"hover", "waypoints", "yaw_turns"}
+    bad = set(m.weights) - set(MISSIONS)
     if bad:
-        raise ParamError(f"{path}.mission.weights", f"unknown missions {sorted(bad)} (known: hover, waypoints, yaw_turns)")
-    for name in ("altitude_m", "onset_s", "speed_ms", "leg_m", "yaw_rate_deg_s", "yaw_step_deg", "payload_kg"):
+        raise ParamError(f"{path}.mission.weights", f"unknown missions {sorted(bad)} (known: {', '.join(MISSIONS)})")
+    bad = set(m.manoeuvre_weights) - set(MANOEUVRES)
+    if bad or not m.manoeuvre_weights or any(v < 0 for v in m.manoeuvre_weights.values()) \
+            or sum(m.manoeuvre_weights.values()) <= 0:
+        raise ParamError(f"{path}.mission.manoeuvre_weights", f"needs non-negative weights with a positive sum of "
+                         f"known manoeuvres ({', '.join(MANOEUVRES)}), got {dict(m.manoeuvre_weights)}")
+    for name in ("altitude_m", "onset_s", "speed_ms", "leg_m", "yaw_rate_deg_s", "yaw_step_deg", "payload_kg",
+                 "survey_speed_ms", "survey_line_m", "survey_spacing_m", "manoeuvre_gap_s", "log_start_s",
+                 "position_mode_tau_s"):
         lo, hi = getattr(m, name)
         if lo > hi or lo < 0:
             raise ParamError(f"{path}.mission.{name}", f"must be [low, high] with 0 <= low <= high, got {[lo, hi]}")
@@ -221,8 +276,19 @@ def _check(cfg: SimConfig, path: str) -> None:
         raise ParamError(f"{path}.mission.altitude_m", "must be above the ground (> 0 m)")
     if m.post_fault_s <= 0:
         raise ParamError(f"{path}.mission.post_fault_s", "must be > 0")
-    if m.takeoff_speed_ms <= 0:
-        raise ParamError(f"{path}.mission.takeoff_speed_ms", "must be > 0")
+    for name in ("takeoff_speed_ms", "acc_hor_ms2", "land_speed_ms"):
+        if getattr(m, name) <= 0:
+            raise ParamError(f"{path}.mission.{name}", "must be > 0")
+    if m.survey_speed_ms[0] <= 0 or m.survey_line_m[0] <= 0:
+        raise ParamError(f"{path}.mission.survey_speed_ms", "survey speeds and line lengths must be > 0")
+    lo, hi = m.stick_amplitude
+    if not 0.0 < lo <= hi <= 1.0:
+        raise ParamError(f"{path}.mission.stick_amplitude", f"must be [low, high] within (0, 1], got {[lo, hi]}")
+    if not 0.0 <= m.log_start_fraction <= 1.0:
+        raise ParamError(f"{path}.mission.log_start_fraction", f"must be in [0, 1], got {m.log_start_fraction}")
+    if m.pilot_level_per_s < 0:
+        raise ParamError(f"{path}.mission.pilot_level_per_s", "must be >= 0")
+    _check_drift(cfg.drift, f"{path}.drift")
     latest_onset = m.arm_idle_s + m.altitude_m[1] / m.takeoff_speed_ms + m.hover_settle_s + m.onset_s[1]
     if latest_onset >= m.max_duration_s:
         raise ParamError(f"{path}.mission.onset_s", f"the latest fault onset ({latest_onset:.2f} s after arming) "
@@ -254,6 +320,21 @@ def _check(cfg: SimConfig, path: str) -> None:
         raise ParamError(f"{path}.domain.topic_rate_hz", f"must be [low, high] Hz with 1 <= low <= high, or [0, 0] "
                                                          f"(off), got {[lo, hi]}")
     _check_flyability(cfg.flyability, f"{path}.flyability", 1.0 / t.rate_loop_hz)
+
+
+def _check_drift(d: Drift, path: str) -> None:
+    for name, lo_min, hi_max in (("battery_sag", 0.0, 0.5), ("start_charge", 0.0, 1.0), ("rotor_wear", 0.0, 0.2),
+                                 ("payload_event_kg", 0.0, 5.0), ("vibration_exponent", 0.0, 4.0)):
+        lo, hi = getattr(d, name)
+        if not lo_min <= lo <= hi <= hi_max:
+            raise ParamError(f"{path}.{name}", f"must be [low, high] within [{lo_min}, {hi_max}], got {[lo, hi]}")
+    for name in ("endurance_s", "rotor_wear_ramp_s"):
+        lo, hi = getattr(d, name)
+        if not 0.0 < lo <= hi:
+            raise ParamError(f"{path}.{name}", f"must be [low, high] s with 0 < low <= high, got {[lo, hi]}")
+    for name in ("payload_event_probability", "rotor_wear_probability"):
+        if not 0.0 <= getattr(d, name) <= 1.0:
+            raise ParamError(f"{path}.{name}", f"must be in [0, 1], got {getattr(d, name)}")
 
 
 def _check_flyability(fl: Flyability, path: str, dt_s: float) -> None:

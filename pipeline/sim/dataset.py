@@ -24,7 +24,7 @@ from pipeline.sim.simulator import FlightResult, simulate_flights
 FLOAT_FORMAT = "%.9g"  # enough digits to round-trip float32 rates exactly
 MANIFEST = "manifest.csv"
 _DATASET_KEYS = {"seed", "airframe", "flights_per_motor", "healthy_flights", "severity", "format", "batch_size",
-                 "timing", "control", "sensors", "wind", "mission", "faults", "domain", "flyability"}
+                 "timing", "control", "sensors", "wind", "mission", "faults", "domain", "flyability", "drift"}
 
 
 def simulate_dataset(params: Mapping[str, Any], airframes: Mapping[str, Any] | None = None, *,

@@ -15,9 +15,7 @@ import numpy as np
 from scipy.signal import lfilter
 
 from pipeline.errors import ParamError
-from pipeline.sim.config import SimConfig
-
-MISSIONS = ("hover", "waypoints", "yaw_turns")
+from pipeline.sim.config import MISSIONS, SimConfig
 
 
 @dataclass(frozen=True)
@@ -142,6 +140,9 @@ class Tracks:
 
     pos_sp_m (T, 3) NED, vel_ff_ms (T, 3), yaw_sp_rad (T,), yawrate_ff_rad_s (T,),
     wind_ms (T, 3) NED, gyro_noise_rad_s (T, 3) (white noise plus random walk), gyro_bias_rad_s (3,).
+    Manual Stabilized / Acro flights also have ``sticks`` (T, 4) [roll, pitch, yaw, throttle], else
+    None; ``manoeuvres`` the manual plan (:class:`pipeline.sim.pilot.Manoeuvre` list). ``drift``:
+    the slow changes (:class:`Drift`); ``land_s`` when the landing starts (NaN: no landing).
     """
 
     pos_sp_m: np.ndarray
@@ -151,11 +152,36 @@ class Tracks:
     wind_ms: np.ndarray
     gyro_noise_rad_s: np.ndarray
     gyro_bias_rad_s: np.ndarray
+    sticks: np.ndarray | None = None
+    manoeuvres: list = field(default_factory=list)
+    drift: "Drift | None" = None
+    land_s: float = float("nan")
+
+
+@dataclass
+class Drift:
+    """One flight's slow changes, per rate-loop step (T,): ``thrust_factor`` (battery sag, 1 =
+    full), ``mass_delta_kg`` (payload picked up > 0 or dropped < 0 after its time), ``rotor_wear``
+    (T,) the thrust fraction the worn rotor has lost (None: no wear), on rotor ``wear_draw % N``
+    (0-based); ``vibration_exponent`` of the logged noise's growth with thrust; ``row`` the
+    manifest's values of the draws."""
+
+    thrust_factor: np.ndarray
+    mass_delta_kg: np.ndarray
+    rotor_wear: np.ndarray | None
+    wear_draw: int
+    vibration_exponent: float
+    row: dict
+
+    def wear_motor(self, n_motors: int) -> int:
+        """The worn rotor, 0-based."""
+        return self.wear_draw % n_motors
 
 
 def flight_rng(seed: int, index: int, stream: int) -> np.random.Generator:
     """The generator of one flight's stream (0: scenario draw, 1: tracks, 2: domain draws, the first
-    and any the flyability check asks for, 3: logged-rate noise)."""
+    and any the flyability check asks for, 3: logged-rate noise, 4: slow changes, 5: the manual
+    plan and the Position mode lag, 6: the manoeuvres' sticks, 7: where the log starts)."""
     return np.random.default_rng([int(seed), int(index), int(stream)])
 
 
@@ -266,6 +292,9 @@ def make_tracks(spec: FlightSpec, cfg: SimConfig, t_end_s: float) -> Tracks:
             yk_t.append(tt)
             yk.append(yaw)
             x, y = x2, y2
+    elif spec.mission == "survey":
+        _survey_knots(flight_rng(spec.seed, spec.index, 5), m, spec.mission_start_s, horizon, yaw0, h,
+                      pk_t, pk, yk_t, yk)
     elif spec.mission == "yaw_turns":
         tt, yaw = spec.mission_start_s, yaw0
         while tt < horizon:
@@ -288,6 +317,12 @@ def make_tracks(spec: FlightSpec, cfg: SimConfig, t_end_s: float) -> Tracks:
         pos[:, a], vel[:, a] = _knot_series(t, kt, kp[:, a])
     ykt = np.asarray(yk_t) + np.arange(len(yk_t)) * 1e-9
     yaw_sp, yawrate = _knot_series(t, ykt, np.asarray(yk))
+    sticks, plan = None, []
+    if spec.mission.startswith("manual_"):
+        sticks, plan = _manual(spec, cfg, t, dt, pos, vel, yaw_sp, yawrate, yaw0)
+    land_s = float("nan")
+    if m.land_at_end and spec.fault_motor == 0:
+        land_s = _land(spec, m, t, pos, vel, yaw_sp, yawrate, sticks)
 
     # Wind: mean + Gauss-Markov turbulence + one (1 - cos) gust, NED, horizontal mean.
     w_speed = _u(rng, (0.0, wc.mean_max_ms))
@@ -316,4 +351,145 @@ def make_tracks(spec: FlightSpec, cfg: SimConfig, t_end_s: float) -> Tracks:
     bias = rng.uniform(-sc.gyro_bias_max_rad_s, sc.gyro_bias_max_rad_s, 3) * dom.gyro_bias_scale
     white = rng.standard_normal((T, 3)) * sc.gyro_noise_density * math.sqrt(cfg.timing.rate_loop_hz)
     walk = np.cumsum(rng.standard_normal((T, 3)) * sc.gyro_random_walk * math.sqrt(dt), axis=0)
-    return Tracks(pos, vel, yaw_sp, yawrate, wind, (white + walk) * dom.gyro_noise_scale, bias)
+    return Tracks(pos, vel, yaw_sp, yawrate, wind, (white + walk) * dom.gyro_noise_scale, bias,
+                  sticks=sticks, manoeuvres=plan, drift=make_drift(spec, cfg, t), land_s=land_s)
+
+
+def _land(spec: FlightSpec, m, t: np.ndarray, pos: np.ndarray, vel: np.ndarray, yaw_sp: np.ndarray,
+          yawrate: np.ndarray, sticks: np.ndarray | None) -> float:
+    """End the flight with a landing (in place): from the landing time on, hold the horizontal
+    position and the heading, centre the sticks, and descend at ``land_speed_ms`` to below the ground
+    so the touchdown ends the flight before ``spec.end_s``. Returns the landing time (s)."""
+    t_land = spec.end_s
+    for _ in range(3):                           # the descent's length depends on the height then
+        i = min(int(np.searchsorted(t, t_land)), len(t) - 1)
+        t_land = max(spec.end_s - (-pos[i, 2]) / m.land_speed_ms - 2.0, spec.mission_start_s)
+    i = min(int(np.searchsorted(t, t_land)), len(t) - 1)
+    # brake to a stop at MPC_ACC_HOR (an exponential decay from the speed of the track then)
+    v0 = vel[i, :2].copy()
+    tau = max(float(np.linalg.norm(v0)) / m.acc_hor_ms2, 1e-3)
+    decay = np.exp(-(t[i:] - t[i]) / tau)
+    pos[i:, :2] = pos[i, :2] + v0 * tau * (1.0 - decay)[:, None]
+    vel[i:, :2] = v0 * decay[:, None]
+    z = np.minimum(pos[i, 2] + m.land_speed_ms * (t[i:] - t[i]), 0.5)
+    pos[i:, 2] = z
+    vel[i:, 2] = np.where(z < 0.5, m.land_speed_ms, 0.0)
+    yaw_sp[i:], yawrate[i:] = yaw_sp[i], 0.0
+    if sticks is not None:
+        sticks[i:] = 0.0
+    return float(t[i])
+
+
+def _survey_knots(rng, m, t0: float, horizon: float, yaw0: float, h: float, pk_t: list, pk: list, yk_t: list,
+                  yk: list) -> None:
+    """A lawn-mower survey from the take-off point: lines of a drawn length, spacing and speed, the
+    heading along each line (turns at the drawn yaw rate between lines), the speed ramped up and
+    down at ``acc_hor_ms2`` (the ramp sampled every 0.25 s, so the knots' linear pieces follow it).
+    Appends to the knot lists in place."""
+    v = _u(rng, m.survey_speed_ms)
+    line, spacing = _u(rng, m.survey_line_m), _u(rng, m.survey_spacing_m)
+    heading = float(rng.uniform(-math.pi, math.pi))
+    side = 1.0 if rng.random() < 0.5 else -1.0
+    yaw_rate = math.radians(_u(rng, m.yaw_rate_deg_s))
+    tt, (x, y), yaw, i = t0, (0.0, 0.0), yaw0, 0
+    while tt < horizon:
+        # a line (even i: along the heading, odd: back), then a step sideways of the spacing
+        for length, direction in ((line, heading + (math.pi if i % 2 else 0.0)), (spacing, heading + side * math.pi / 2)):
+            dyaw = (direction - yaw + math.pi) % (2 * math.pi) - math.pi
+            yaw += dyaw
+            tt += abs(dyaw) / yaw_rate
+            yk_t.append(tt)
+            yk.append(yaw)
+            pk_t.append(tt)
+            pk.append((x, y, -h))
+            c, sn = math.cos(direction), math.sin(direction)
+            for ts, d in _ramp(length, v, m.acc_hor_ms2):
+                pk_t.append(tt + ts)
+                pk.append((x + d * c, y + d * sn, -h))
+            tt = pk_t[-1] + 0.5
+            x, y = x + length * c, y + length * sn
+            pk_t.append(tt)
+            pk.append((x, y, -h))
+            yk_t.append(tt)
+            yk.append(yaw)
+        i += 1
+
+
+def _ramp(length: float, v: float, acc: float, step_s: float = 0.25) -> list[tuple[float, float]]:
+    """(time s, distance m) samples of a trapezoidal speed profile over ``length`` at cruise speed
+    ``v`` and acceleration ``acc`` (triangular when the line is too short to reach ``v``)."""
+    t_acc = min(v / acc, math.sqrt(length / acc))
+    v_top = acc * t_acc
+    d_acc = 0.5 * acc * t_acc ** 2
+    t_cruise = max(length - 2 * d_acc, 0.0) / v_top
+    total = 2 * t_acc + t_cruise
+    out = []
+    for ts in list(np.arange(step_s, total, step_s)) + [total]:
+        if ts <= t_acc:
+            d = 0.5 * acc * ts ** 2
+        elif ts <= t_acc + t_cruise:
+            d = d_acc + v_top * (ts - t_acc)
+        else:
+            r = total - ts
+            d = length - 0.5 * acc * r ** 2
+        out.append((float(ts), float(d)))
+    return out
+
+
+def _manual(spec: FlightSpec, cfg: SimConfig, t: np.ndarray, dt: float, pos: np.ndarray, vel: np.ndarray,
+            yaw_sp: np.ndarray, yawrate: np.ndarray, yaw0: float):
+    """A manual flight's tracks from the mission start on (in place on pos, vel, yaw_sp, yawrate):
+    the plan and sticks (:mod:`pipeline.sim.pilot`); Position mode writes its setpoints, Stabilized
+    and Acro keep the altitude track and return the sticks the loop turns into attitude / rates."""
+    from pipeline.sim import manual as M
+    from pipeline.sim import pilot
+
+    m = cfg.mission
+    rng = flight_rng(spec.seed, spec.index, 5)
+    tau = _u(rng, m.position_mode_tau_s)
+    plan = pilot.schedule(rng, spec.mission_start_s, float(t[-1]), m)
+    sticks = pilot.stick_track(plan, t, flight_rng(spec.seed, spec.index, 6))
+    params = M.DEFAULT_PARAMS
+    i0 = int(np.searchsorted(t, spec.mission_start_s))
+    acro = spec.mission == "manual_acro"
+    ys, yr = pilot.yaw_track(sticks[i0:], dt, yaw0, params, acro=acro)
+    yaw_sp[i0:], yawrate[i0:] = ys, yr
+    if spec.mission == "manual_position":
+        p, v = pilot.position_tracks(sticks[i0:], dt, pos[i0].copy(), ys, tau, spec.altitude_m, params)
+        pos[i0:], vel[i0:] = p, v
+        return None, plan
+    # Stabilized / Acro: the pilot's throttle holds the altitude track (climbs and descents on it)
+    p, v = pilot.position_tracks(sticks[i0:] * np.array([0.0, 0.0, 0.0, 1.0]), dt, pos[i0].copy(), ys, tau,
+                                 spec.altitude_m, params)
+    pos[i0:, 2], vel[i0:, 2] = p[:, 2], v[:, 2]
+    return sticks, plan
+
+
+def make_drift(spec: FlightSpec, cfg: SimConfig, t: np.ndarray) -> Drift | None:
+    """The flight's slow changes (stream 4), or None when ``cfg.drift`` draws none."""
+    d = cfg.drift
+    if type(d)() == d:
+        return None
+    rng = flight_rng(spec.seed, spec.index, 4)
+    sag, charge0, endurance = _u(rng, d.battery_sag), _u(rng, d.start_charge), _u(rng, d.endurance_s)
+    charge = np.maximum(charge0 - t / endurance, 0.0)
+    thrust_factor = 1.0 - sag * (1.0 - charge)
+    has_payload = rng.random() < d.payload_event_probability
+    kg = _u(rng, d.payload_event_kg) * (1.0 if rng.random() < 0.5 else -1.0)
+    t_pay = float(rng.uniform(spec.mission_start_s, max(spec.mission_start_s, spec.end_s)))
+    mass_delta = np.where(t >= t_pay, kg, 0.0) if has_payload else np.zeros_like(t)
+    has_wear = rng.random() < d.rotor_wear_probability
+    motor = int(rng.integers(0, 720720))     # any motor count divides it evenly enough (lcm of 1..16)
+    wear = _u(rng, d.rotor_wear)
+    t_wear = float(rng.uniform(spec.mission_start_s, max(spec.mission_start_s, spec.end_s)))
+    ramp = _u(rng, d.rotor_wear_ramp_s)
+    vib = _u(rng, d.vibration_exponent)
+    row = {"drift_battery_sag": round(sag, 6), "drift_start_charge": round(charge0, 6),
+           "drift_endurance_s": round(endurance, 3),
+           "drift_payload_kg": round(kg, 6) if has_payload else 0.0,
+           "drift_payload_s": round(t_pay, 6) if has_payload else float("nan"),
+           "drift_rotor_wear": round(wear, 6) if has_wear else 0.0,
+           "drift_rotor_wear_s": round(t_wear, 6) if has_wear else float("nan"),
+           "drift_vibration_exponent": round(vib, 6)}
+    return Drift(thrust_factor, mass_delta, np.clip((t - t_wear) / ramp, 0.0, 1.0) * wear if has_wear else None,
+                 motor, vib, row)

@@ -147,11 +147,16 @@ def _simulate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
     bias = np.stack([tr.gyro_bias_rad_s for tr in tracks])  # (B, 3)
 
     dom = [s.domain for s in specs]
-    mass = np.array([af.mass_kg * d.mass_scale + s.payload_kg for s, d in zip(specs, dom)])
+    drifts = [tr.drift for tr in tracks]
+    # a payload dropped in flight was carried from the start
+    carried = np.array([-min(float(dr.mass_delta_kg.min()), 0.0) if dr is not None else 0.0 for dr in drifts])
+    mass = np.array([af.mass_kg * d.mass_scale + s.payload_kg for s, d in zip(specs, dom)]) + carried
     phys = Physics(af, mass, 1.0 / tm.physics_hz)
     ctrl = Px4LikeController(af, cfg.control, dt_c, cfg.sensors.gyro_cutoff_hz)
     if any(d != dom[0] for d in dom) or dom[0] != type(dom[0])():   # domain randomisation on
         apply_domain(phys, ctrl, dom, af, cfg, dt_c)
+    drift = _batch_drift(drifts, n_ctrl, N, phys, mass)
+    manual = _batch_manual(specs, tracks, n_ctrl, cfg)
     delay_c = np.array([d.control_latency_steps for d in dom])      # rate-loop steps
     delay_l = np.array([d.log_latency_steps for d in dom])
     hist_len = int(max(delay_c.max(), delay_l.max())) + 1
@@ -186,9 +191,13 @@ def _simulate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
         rate_f = ctrl.filter_gyro(st, gyro, rate_f)
         on_ground = body.on_ground & ~body.airborne_once
         q_sp, thrust = ctrl.position(st, body.pos, body.vel, pos_sp[k], vel_ff[k], yaw_sp[k], on_ground)
+        if manual is not None:
+            q_sp, thrust = manual.attitude(k, t, q_sp, thrust, body.q, yaw_sp[k], cfg.control)
         if t < idle_until:
             thrust = np.full(B, cfg.control.thr_min)
         rate_sp = ctrl.attitude(body.q, q_sp, yawrate_ff[k])
+        if manual is not None:
+            rate_sp = manual.rates(k, t, rate_sp, body.q)
         torque = ctrl.rate(st, rate_f, rate_sp, on_ground)
         u = ctrl.allocate(torque, thrust)
         w_ref = phys.rotor_ref(u)
@@ -207,6 +216,8 @@ def _simulate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
             L["w"][i], L["u"][i], L["pos_sp"][i] = body.rotor_w, u, pos_sp[k]
             L_ground[i] = body.on_ground
         frozen = body.impact | (t > end)
+        if drift is not None:
+            drift.apply(k, phys)
         for _ in range(n_sub):
             body_was_air = body.airborne_once.copy()
             phys.step(body, w_ref, wind[k], frozen)
@@ -225,19 +236,148 @@ def _simulate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
         label = np.where((s.fault_motor > 0) & (tt >= s.onset_s - 1e-9), s.fault_motor, 0).astype(np.int8)
         rate, rate_sp = L["rate"][:n, b], L["rate_sp"][:n, b]
         if s.domain.log_noise_rad_s:
-            rate = rate + flight_rng(s.seed, s.index, 3).normal(0.0, s.domain.log_noise_rad_s, rate.shape)
+            noise = flight_rng(s.seed, s.index, 3).normal(0.0, s.domain.log_noise_rad_s, rate.shape)
+            if drifts[b] is not None and drifts[b].vibration_exponent > 0:   # vibration grows with thrust
+                thrust_rel = L["u"][:n, b].mean(axis=1) / ctrl.hover_u
+                noise *= (np.maximum(thrust_rel, 0.0) ** drifts[b].vibration_exponent)[:, None]
+            rate = rate + noise
         if s.domain.topic_rate_hz:
             rate = topic_hold(rate, tm.log_hz, s.domain.topic_rate_hz, s.domain.topic_phase[0])
             rate_sp = topic_hold(rate_sp, tm.log_hz, s.domain.topic_rate_hz, s.domain.topic_phase[1])
+        first = _log_start(s, cfg, float(liftoff_t[b]), tt)
+        if first:
+            tt, label, rate, rate_sp = tt[first:], label[first:], rate[first:], rate_sp[first:]
+        land_s = tracks[b].land_s
+        landed = np.isfinite(land_s) and np.isfinite(impact_t[b]) and impact_t[b] >= land_s
+        extra = {}
+        if tracks[b].manoeuvres:
+            from pipeline.sim.pilot import plan_json
+
+            extra["manoeuvres"] = plan_json(tracks[b].manoeuvres)
+        if drifts[b] is not None:
+            extra.update(drifts[b].row, drift_rotor_wear_motor=drifts[b].wear_motor(N) + 1
+                         if drifts[b].rotor_wear is not None else 0)
+        if np.isfinite(land_s):
+            extra["land_s"] = round(land_s, 6)
+        if cfg.mission.log_start_fraction > 0:
+            extra["log_start_s"] = round(float(tt[0]), 6)
+        keep = slice(first, n)
         results.append(FlightResult(
             spec=s, airframe=af.name, n_motors=N, t_s=tt,
             rates_rad_s=rate.astype(np.float32), rates_sp_rad_s=rate_sp.astype(np.float32),
-            label=label, pos_m=L["pos"][:n, b], vel_ms=L["vel"][:n, b], euler_rad=L["euler"][:n, b],
-            rotor_w_rad_s=L["w"][:n, b], u=L["u"][:n, b], pos_sp_m=L["pos_sp"][:n, b], on_ground=L_ground[:n, b],
-            end_reason="impact" if np.isfinite(impact_t[b]) and impact_t[b] <= s.end_s else "post_fault_elapsed",
-            end_s=float(tt[-1]), liftoff_s=float(liftoff_t[b]),
+            label=label, pos_m=L["pos"][keep, b], vel_ms=L["vel"][keep, b], euler_rad=L["euler"][keep, b],
+            rotor_w_rad_s=L["w"][keep, b], u=L["u"][keep, b], pos_sp_m=L["pos_sp"][keep, b],
+            on_ground=L_ground[keep, b],
+            end_reason="landed" if landed else
+            "impact" if np.isfinite(impact_t[b]) and impact_t[b] <= s.end_s else "post_fault_elapsed",
+            end_s=float(tt[-1]), liftoff_s=float(liftoff_t[b]), extra=extra,
         ))
     return results
+
+
+def _log_start(spec: FlightSpec, cfg: SimConfig, liftoff_s: float, t_s) -> int:
+    """The first logged row of a flight whose log starts in flight (stream 7: with probability
+    ``mission.log_start_fraction``, ``log_start_s`` after lift-off, at least 1 s before a fault and
+    2 s before the end), else 0."""
+    m = cfg.mission
+    if m.log_start_fraction <= 0 or not np.isfinite(liftoff_s):
+        return 0
+    rng = flight_rng(spec.seed, spec.index, 7)
+    if rng.random() >= m.log_start_fraction:
+        return 0
+    start = liftoff_s + float(rng.uniform(*m.log_start_s))
+    latest = (spec.onset_s - 1.0) if spec.fault_motor else float(t_s[-1]) - 2.0
+    start = min(start, latest)
+    return max(int(np.searchsorted(t_s, start - 1e-9)), 0) if start > t_s[0] else 0
+
+
+@dataclass
+class _BatchDrift:
+    """The batch's slow changes per rate-loop step: thrust factor (T, B), mass (T, B) kg, the worn
+    rotor's lost thrust fraction (T, B) on rotor ``wear_motor`` (B,) 0-based."""
+
+    thrust_factor: np.ndarray
+    mass_kg: np.ndarray
+    wear: np.ndarray
+    wear_motor: np.ndarray
+    k_thrust: np.ndarray
+    rotor_gain: np.ndarray
+
+    def apply(self, k: int, phys: Physics) -> None:
+        """Set the physics' thrust constants, masses and rotor factors of step k."""
+        phys.kT = self.k_thrust * self.thrust_factor[k]
+        phys.mass = self.mass_kg[k]
+        gain = self.rotor_gain.copy()
+        cols = np.arange(len(gain))
+        gain[cols, self.wear_motor] *= 1.0 - self.wear[k]
+        phys.rotor_gain = gain
+
+
+def _batch_drift(drifts: list, n_ctrl: int, N: int, phys: Physics, mass: np.ndarray) -> _BatchDrift | None:
+    if all(d is None for d in drifts):
+        return None
+    B = len(drifts)
+    tf, dm, wear = np.ones((n_ctrl, B)), np.zeros((n_ctrl, B)), np.zeros((n_ctrl, B))
+    motor = np.zeros(B, dtype=np.int64)
+    for b, d in enumerate(drifts):
+        if d is None:
+            continue
+        tf[:, b], dm[:, b] = d.thrust_factor[:n_ctrl], d.mass_delta_kg[:n_ctrl]
+        if d.rotor_wear is not None:
+            wear[:, b], motor[b] = d.rotor_wear[:n_ctrl], d.wear_motor(N)
+    gain = phys.rotor_gain if phys.rotor_gain is not None else np.ones((B, N))
+    return _BatchDrift(tf, mass[None, :] + dm, wear, motor, phys.kT.copy(), gain)
+
+
+@dataclass
+class _BatchManual:
+    """The batch's manual Stabilized / Acro flights: sticks (T, B, 4), which flights fly which mode
+    (B,), from when (mission start, s)."""
+
+    sticks: np.ndarray
+    stabilized: np.ndarray
+    acro: np.ndarray
+    start_s: np.ndarray
+    level_per_s: float
+
+    def attitude(self, k: int, t: float, q_sp, thrust, q, yaw_sp, gains):
+        """Stabilized: the stick attitude; both modes: the altitude-holding pilot's thrust."""
+        from pipeline.sim import pilot
+        from pipeline.sim.manual import DEFAULT_PARAMS
+
+        on = (self.stabilized | self.acro) & (t >= self.start_s)
+        if not on.any():
+            return q_sp, thrust
+        hold = pilot.attitude_hold_thrust(thrust, q_sp, q, gains.thr_min, gains.thr_max)
+        thrust = np.where(on, hold, thrust)
+        stab = on & self.stabilized
+        if stab.any():
+            q_sp = np.where(stab[:, None], pilot.stabilized_attitude(self.sticks[k], yaw_sp, DEFAULT_PARAMS), q_sp)
+        return q_sp, thrust
+
+    def rates(self, k: int, t: float, rate_sp, q):
+        """Acro: the stick rates plus the pilot's levelling."""
+        from pipeline.sim import pilot
+        from pipeline.sim.manual import DEFAULT_PARAMS
+
+        on = self.acro & (t >= self.start_s)
+        if not on.any():
+            return rate_sp
+        acro = pilot.acro_rates(self.sticks[k], Q.to_euler(q), self.level_per_s, DEFAULT_PARAMS)
+        return np.where(on[:, None], acro, rate_sp)
+
+
+def _batch_manual(specs, tracks, n_ctrl: int, cfg: SimConfig) -> _BatchManual | None:
+    stab = np.array([s.mission == "manual_stabilized" for s in specs])
+    acro = np.array([s.mission == "manual_acro" for s in specs])
+    if not (stab.any() or acro.any()):
+        return None
+    sticks = np.zeros((n_ctrl, len(specs), 4), dtype=np.float32)
+    for b, tr in enumerate(tracks):
+        if tr.sticks is not None:
+            sticks[:, b] = tr.sticks[:n_ctrl]
+    return _BatchManual(sticks, stab, acro, np.array([s.mission_start_s for s in specs]),
+                        cfg.mission.pilot_level_per_s)
 
 
 def topic_hold(x: np.ndarray, log_hz: float, rate_hz: float, phase: float) -> np.ndarray:

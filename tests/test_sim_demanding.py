@@ -1,0 +1,183 @@
+"""Demanding healthy flight in the simulator: manual modes, survey missions, landing, logs that
+start in flight, and the slow changes (battery sag, payload, rotor wear, vibration), each seen in
+the physics of short flights."""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+
+import numpy as np
+import pytest
+import yaml
+
+from pipeline.errors import ParamError
+from pipeline.sim import manual as M
+from pipeline.sim import pilot
+from pipeline.sim.airframes import airframe_from_params
+from pipeline.sim.config import sim_config_from_params
+from pipeline.sim.scenario import draw_spec, make_tracks
+from pipeline.sim.simulator import simulate_flights
+
+with open("params.yaml") as f:
+    PARAMS = yaml.safe_load(f)
+AF = airframe_from_params("typhoon_h480", PARAMS["airframes"])
+
+
+def _sim_block(mission: str, **mission_kw) -> dict:
+    """The default simulate block, one mission, no domain randomisation (a nominal vehicle)."""
+    sim = copy.deepcopy(PARAMS["simulate"])
+    sim.pop("domain", None)
+    sim["mission"].update({"weights": {mission: 1.0}, "onset_s": [8.0, 8.0], "post_fault_s": 4.0,
+                           "max_duration_s": 700.0}, **mission_kw)
+    return sim
+
+
+def _fly(sim: dict, n: int = 1, seed: int = 11):
+    cfg = sim_config_from_params(sim)
+    specs = [draw_spec(seed, i, 0, AF.n_motors, cfg) for i in range(n)]
+    return simulate_flights(specs, AF, cfg, progress=False), cfg
+
+
+def _mission_rows(r):
+    return r.t_s >= r.spec.mission_start_s + 0.5
+
+
+def test_position_mode_yaw_spin_holds_the_yaw_rate_limit():
+    sim = _sim_block("manual_position", manoeuvre_weights={"yaw_spin": 1.0}, stick_amplitude=[1.0, 1.0])
+    (r,), _ = _fly(sim)
+    yaw = r.rates_rad_s[_mission_rows(r), 2]
+    held = M.held_yaw_rate_rad_s()                      # min(MPC_MAN_Y_MAX, MC_YAWRATE_MAX) = 150 deg/s
+    assert held == pytest.approx(math.radians(150.0))
+    assert np.max(np.abs(yaw)) == pytest.approx(held, rel=0.1)
+    assert (r.label == 0).all() and r.end_reason == "post_fault_elapsed"
+    plan = json.loads(r.manifest_row()["manoeuvres"])
+    assert plan and all(k == "yaw_spin" for _, k, _ in plan)
+
+
+def test_stabilized_full_roll_stick_tilts_to_the_manual_tilt_limit():
+    sim = _sim_block("manual_stabilized", manoeuvre_weights={"roll_snap": 1.0}, stick_amplitude=[1.0, 1.0])
+    (r,), _ = _fly(sim)
+    roll = r.euler_rad[_mission_rows(r), 0]
+    assert np.max(np.abs(roll)) == pytest.approx(math.radians(35.0), abs=math.radians(4.0))   # MPC_MAN_TILT_MAX
+    assert np.min(-r.pos_m[_mission_rows(r), 2]) > 1.0                   # the pilot holds the altitude
+
+
+def test_acro_roll_snap_commands_the_acro_rate_and_the_pilot_levels():
+    sim = _sim_block("manual_acro", manoeuvre_weights={"roll_snap": 1.0}, stick_amplitude=[1.0, 1.0])
+    (r,), _ = _fly(sim)
+    rows = _mission_rows(r)
+    p = np.abs(r.rates_sp_rad_s[rows, 0])
+    # full stick gives MC_ACRO_R_MAX (100 deg/s); the pilot's levelling takes a little off
+    assert math.radians(70.0) < p.max() <= math.radians(100.0) + 1e-6
+    roll = np.abs(r.euler_rad[rows, 0])
+    assert np.median(roll) < math.radians(20.0) and roll.max() < math.radians(70.0)  # levelled between snaps
+    assert r.end_reason == "post_fault_elapsed"                         # no crash
+
+
+def test_survey_is_long_fast_and_deterministic():
+    sim = _sim_block("survey", survey_speed_ms=[10.0, 10.0], onset_s=[600.0, 600.0])
+    cfg = sim_config_from_params(sim)
+    spec = draw_spec(3, 0, 0, AF.n_motors, cfg)
+    tr = make_tracks(spec, cfg, spec.end_s)
+    speed = np.linalg.norm(tr.vel_ff_ms[:, :2], axis=1)
+    assert spec.end_s > 600.0
+    assert speed.max() == pytest.approx(10.0, rel=1e-6)
+    assert (speed > 9.9).mean() > 0.15                                  # cruising along the lines
+    stride = int(cfg.timing.rate_loop_hz)                               # speed change over 1 s
+    acc = np.abs(speed[stride:] - speed[:-stride])
+    assert acc.max() < 3.0 * 1.2                                        # ramps at MPC_ACC_HOR (3 m/s^2)
+    tr2 = make_tracks(draw_spec(3, 0, 0, AF.n_motors, cfg), cfg, spec.end_s)
+    np.testing.assert_array_equal(tr.pos_sp_m, tr2.pos_sp_m)
+
+
+def test_long_manual_flight_has_many_manoeuvres_healthy_labels_and_is_deterministic():
+    sim = _sim_block("manual_position", onset_s=[120.0, 120.0])
+    cfg = sim_config_from_params(sim)
+    spec = draw_spec(5, 1, 0, AF.n_motors, cfg)
+    tr = make_tracks(spec, cfg, spec.end_s)
+    kinds = {mv.kind for mv in tr.manoeuvres}
+    assert len(tr.manoeuvres) > 20 and len(kinds) >= 5
+    assert tr.manoeuvres[-1].start_s + tr.manoeuvres[-1].duration_s >= spec.end_s - 5.0
+    assert make_tracks(spec, cfg, spec.end_s).manoeuvres == tr.manoeuvres
+    assert pilot.manoeuvre_at(pilot.plan_json(tr.manoeuvres), tr.manoeuvres[3].start_s + 0.01) == tr.manoeuvres[3].kind
+
+
+def test_landing_ends_on_the_ground_and_logs_can_start_in_flight():
+    sim = _sim_block("hover", land_at_end=True, log_start_fraction=1.0, log_start_s=[3.0, 3.0])
+    (r,), _ = _fly(sim)
+    row = r.manifest_row()
+    assert r.end_reason == "landed"
+    assert -r.pos_m[-1, 2] < 0.05 and abs(r.vel_ms[-1, 2]) < 1.0          # touched down at the land speed
+    assert r.t_s[0] == pytest.approx(r.liftoff_s + 3.0, abs=0.03) and row["log_start_s"] == r.t_s[0]
+    assert row["land_s"] < r.t_s[-1]
+
+
+def _hover_u(sim, **drift):
+    sim = copy.deepcopy(sim)
+    sim["drift"] = drift
+    (r,), _ = _fly(sim)
+    return r
+
+
+def test_battery_sag_payload_and_rotor_wear_show_in_the_motor_commands():
+    base = _sim_block("hover", onset_s=[20.0, 20.0])
+    calm = dict(battery_sag=[0.0, 0.0])
+    r0 = _hover_u(base, **calm)
+    rows = lambda r, a, b: (r.t_s > a) & (r.t_s < b)
+    # battery: 20 % sag from a 30 % charge, empty in 15 s -> thrust constant 0.86 -> 0.8
+    sag = _hover_u(base, battery_sag=[0.2, 0.2], start_charge=[0.3, 0.3], endurance_s=[15.0, 15.0])
+    w = lambda r, sel: r.rotor_w_rad_s[sel].mean()
+    late = rows(sag, 20.0, 24.0)
+    assert w(sag, late) / w(r0, late) == pytest.approx(1 / math.sqrt(0.8), rel=0.02)   # F = kT w^2
+    assert sag.manifest_row()["drift_battery_sag"] == 0.2
+    # payload: 0.4 kg picked up during the mission part
+    pay = _hover_u(base, payload_event_probability=1.0, payload_event_kg=[0.4, 0.4])
+    row = pay.manifest_row()
+    t_pay, kg = row["drift_payload_s"], row["drift_payload_kg"]
+    assert abs(kg) == pytest.approx(0.4)
+    before, after = rows(pay, t_pay - 2.0, t_pay - 0.1), rows(pay, t_pay + 2.0, t_pay + 4.0)
+    m0 = AF.mass_kg + pay.spec.payload_kg + (0.4 if kg < 0 else 0.0)
+    ratio = math.sqrt((m0 + kg) / m0)
+    if after.any() and before.any():
+        assert w(pay, after) / w(pay, before) == pytest.approx(ratio, rel=0.02)
+    # rotor wear: the worn rotor is commanded faster than its twin across the hexa
+    wear = _hover_u(base, rotor_wear_probability=1.0, rotor_wear=[0.05, 0.05], rotor_wear_ramp_s=[1.0, 1.0])
+    row = wear.manifest_row()
+    i = row["drift_rotor_wear_motor"] - 1
+    sel = rows(wear, row["drift_rotor_wear_s"] + 2.0, wear.t_s[-1])
+    if sel.sum() > 10:
+        share = wear.rotor_w_rad_s[sel, i].mean() / wear.rotor_w_rad_s[sel].mean()
+        share0 = r0.rotor_w_rad_s[sel, i].mean() / r0.rotor_w_rad_s[sel].mean()
+        assert share > share0 + 0.005
+    assert (wear.label == 0).all()
+
+
+def test_vibration_noise_grows_with_thrust():
+    sim = _sim_block("manual_position", manoeuvre_weights={"climb": 1.0, "hover": 1.0}, stick_amplitude=[1.0, 1.0])
+    sim["domain"] = {"log_noise_rad_s": [0.3, 0.3]}
+    sim["flyability"] = {"enabled": False}
+    sim["drift"] = {"vibration_exponent": [3.0, 3.0]}
+    (r,), _ = _fly(sim)
+    thrust = r.u.mean(axis=1)
+    noisy = np.abs(np.diff(r.rates_rad_s[:, 0]))
+    hi, lo = thrust[1:] > np.quantile(thrust, 0.9), thrust[1:] < np.quantile(thrust, 0.3)
+    assert noisy[hi].mean() > 1.2 * noisy[lo].mean()
+
+
+@pytest.mark.parametrize("key,value", [
+    ("mission.weights", {"acrobatics": 1.0}),
+    ("mission.manoeuvre_weights", {"loop_the_loop": 1.0}),
+    ("mission.stick_amplitude", [0.0, 1.0]),
+    ("mission.log_start_fraction", 1.5),
+    ("drift.battery_sag", [0.0, 0.9]),
+    ("drift.payload_event_probability", -0.1),
+    ("drift.endurance_s", [0.0, 10.0]),
+])
+def test_bad_demanding_params_are_refused_by_name(key, value):
+    sim = copy.deepcopy(PARAMS["simulate"])
+    section, name = key.split(".")
+    sim.setdefault(section, {})[name] = value
+    with pytest.raises(ParamError, match=f"simulate.{section}.{name}"):
+        sim_config_from_params(sim)
