@@ -447,6 +447,10 @@ stages:
   track:
     cmd: python -m pipeline.stages.track
     deps:
+      - pipeline/sim/config.py
+      - pipeline/sim/manual.py
+      - pipeline/sim/pilot.py
+      - pipeline/sim/quaternion.py
       - data/soak
       - data/processed/windows.npz
       - reports/metrics.json

@@ -55,7 +55,9 @@ simulate:
     gust_max_ms: 3.0
     gust_duration_s: [1.0, 3.0]
   mission:
-    weights: {hover: 0.5, waypoints: 0.3, yaw_turns: 0.2}
+    weights: {hover: 0.2, waypoints: 0.15, yaw_turns: 0.1, survey: 0.1, manual_position: 0.2, manual_stabilized: 0.15,
+              manual_acro: 0.1}           # manual_*: a pilot's stick manoeuvres in PX4's modes (pipeline/sim/pilot.py);
+                                          # faults happen during them (snaps, spins, stops)
     arm_idle_s: 0.5
     takeoff_speed_ms: 1.5         # MPC_TKO_SPEED
     altitude_m: [2.5, 5.0]
@@ -68,6 +70,31 @@ simulate:
     yaw_rate_deg_s: [20.0, 60.0]
     yaw_step_deg: [45.0, 180.0]
     payload_kg: [0.0, 0.3]
+    survey_speed_ms: [2.0, 12.0]
+    survey_line_m: [30.0, 120.0]
+    survey_spacing_m: [5.0, 20.0]
+    acc_hor_ms2: 3.0              # MPC_ACC_HOR
+    manoeuvre_weights: {roll_snap: 1.0, pitch_snap: 1.0, yaw_spin: 1.0, stop: 1.0, climb: 0.5, descend: 0.5,
+                        figure_eight: 0.5, hover: 0.5}
+    stick_amplitude: [0.4, 1.0]   # of full stick; >= 0.95 is pushed into the end stop
+    manoeuvre_gap_s: [0.3, 1.5]
+    position_mode_tau_s: [0.2, 1.7]   # stick-to-velocity lag: 1.7 s is PX4's acceleration mode (MPC_VEL_MANUAL / 2
+                                      # MPC_ACC_HOR), a few tenths the older direct velocity mode
+    pilot_level_per_s: 3.0        # Acro: the pilot levels at this body rate (rad/s) per rad of tilt
+    land_at_end: false            # the soak's flights land (pipeline/soak_flights.py)
+    land_speed_ms: 0.7            # MPC_LAND_SPEED
+    log_start_fraction: 0.2       # a fifth of the logs start in flight, 1-10 s after lift-off (before the fault)
+    log_start_s: [1.0, 10.0]
+  drift:                          # slow healthy changes over a flight (none is a fault; pipeline/sim/config.py Drift)
+    battery_sag: [0.0, 0.15]      # thrust constant lost from full to empty
+    start_charge: [0.3, 1.0]      # battery charge at arming
+    endurance_s: [600.0, 1200.0]  # full to empty
+    payload_event_probability: 0.3    # a payload picked up or dropped in flight ...
+    payload_event_kg: [0.1, 0.4]
+    rotor_wear_probability: 0.3   # one rotor losing a few percent of its thrust (not a fault)
+    rotor_wear: [0.0, 0.05]
+    rotor_wear_ramp_s: [1.0, 30.0]
+    vibration_exponent: [0.0, 1.5]    # logged noise * (thrust / hover) ** this
   faults:
     stop_fraction: 0.75           # complete stops; the rest are partial thrust losses. Commit 25b4555 (rate-error
                                   # inputs, 20-60 Hz topics): 0.75 with partials in [0.05, 0.4] gave in-dist
@@ -236,6 +263,11 @@ alarm:
                                   # steps, all 24 faulty test flights right (k 5 / p 0.8: 10.9 steps)
   min_probability: 0.7            # reports/study.md at 82e3fcd: 0.0 (alarm_p0) gives ood false alarms 96/h and right-motor
                                   # flights 0.81; 0.7 gives 9.6/h and 0.98, for 1 step more delay
+  startup_s: 1.0                  # windows ending in the first 1 s of a sequence (take-off, a log starting in flight) name
+                                  # no motor for the rule: the real Typhoon H480 log in tests/data/ulog starts airborne with
+                                  # its rates held at 0 against a 0.97 rad/s pitch setpoint for 0.3 s (ground contact), which
+                                  # latched motor 5 at 0.6 s (reports/soak.md before this rule); a fault in that first second
+                                  # is alarmed at >= 1 s + k windows
 
 export:
   parity_windows: 5000            # test windows the exported file is checked on against torch + sklearn
@@ -272,8 +304,9 @@ generalize:
 soak:
   seed: 5150                      # held out: never simulate.seed nor generalize.seed
   hours: 2.0                      # simulated healthy flight hours (stage simulate_soak prints its wall time)
-  flight_s: [120.0, 300.0]        # each flight's mission part, s, drawn per flight (after take-off)
-  mission_weights: {hover: 0.2, waypoints: 0.5, yaw_turns: 0.3}
+  flight_s: [120.0, 300.0]        # each flight's mission part, s, drawn per flight (after take-off); it ends with a landing
+  mission_weights: {hover: 0.05, waypoints: 0.15, yaw_turns: 0.1, survey: 0.2, manual_position: 0.25,
+                    manual_stabilized: 0.15, manual_acro: 0.1}
   confidence: 0.95                # one-sided Poisson upper bound on false alarms per hour
   ood_sets: true                  # also each ood set's healthy flights (data/test_sets)
   real_logs: true                 # also the real healthy logs of generalize.real_logs of the detector's motor count

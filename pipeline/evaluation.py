@@ -6,7 +6,8 @@ import time
 
 import numpy as np
 
-from pipeline.metrics import alarm_rule_metrics, balanced_accuracy, classification_metrics, confusion_matrix
+from pipeline.metrics import (alarm_rule_metrics, alarm_startup_steps, balanced_accuracy, classification_metrics,
+                              confusion_matrix)
 from pipeline.windowing import Windows
 
 
@@ -29,7 +30,8 @@ def evaluate(model, test: Windows, n_classes: int, alarm: dict | None = None,
         keep = test.y >= 0
         m["alarm_rule"] = alarm_rule_metrics(test.y[keep], pred[keep], proba[np.arange(len(k)), k][keep],
                                              test.flight[keep], test.step[keep], int(alarm.get("k", 3)),
-                                             float(alarm.get("min_probability", 0.0)))
+                                             float(alarm.get("min_probability", 0.0)),
+                                             startup_steps=alarm_startup_steps(alarm))
     return m, pred
 
 

@@ -134,6 +134,7 @@ def detector_arrays(detector: LstmForestDetector, normalizer: Normalizer, P: int
         "alarm_rule": np.array(str(cfg["rule"])),
         "alarm_k": np.array(int(cfg["k"]), np.int64),
         "alarm_min_probability": np.array(float(cfg["min_probability"]), np.float64),
+        "alarm_startup_s": np.array(float(cfg.get("startup_s", 0.0)), np.float64),
         "producer": np.array(producer),
     }
     for k, v in arrays.items():

@@ -24,7 +24,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.errors import ParamError
-from pipeline.metrics import SAMPLE_RATE_HZ, alarm_rule_metrics, balanced_accuracy, confusion_matrix
+from pipeline.metrics import SAMPLE_RATE_HZ, alarm_rule_metrics, alarm_startup_steps, balanced_accuracy, confusion_matrix
 from pipeline.sources.table import TABLE_COLUMNS, as_table
 
 
@@ -115,7 +115,8 @@ def evaluate_windows(y: np.ndarray, pred: np.ndarray, proba: np.ndarray, flight:
     ba = balanced_accuracy(confusion_matrix(y[keep], pred[keep], n_classes)) if keep.any() else None
     rule = alarm_rule_metrics(y[keep], pred[keep], np.asarray(proba)[keep], np.asarray(flight)[keep],
                               np.asarray(step)[keep], k=int(alarm.get("k", 3)),
-                              min_probability=float(alarm.get("min_probability", 0.0)))
+                              min_probability=float(alarm.get("min_probability", 0.0)),
+                              startup_steps=alarm_startup_steps(alarm))
     faulty = rule["faulty_flights"]
     return {"balanced_accuracy": ba,
             "right_motor_rate": rule["correct_flights"] / faulty if faulty else None,

@@ -125,17 +125,25 @@ def classification_metrics(y_true: np.ndarray, y_pred: np.ndarray, flight: np.nd
     }
 
 
-def latch_alarm(pred: np.ndarray, proba: np.ndarray, step: np.ndarray, k: int, min_probability: float = 0.0):
+def alarm_startup_steps(alarm) -> int:
+    """The alarm rule's start-up hold in samples (steps): ``alarm["startup_s"]`` (s, default 0) at
+    the sample rate."""
+    return int(round(float((alarm or {}).get("startup_s", 0.0)) * SAMPLE_RATE_HZ))
+
+
+def latch_alarm(pred: np.ndarray, proba: np.ndarray, step: np.ndarray, k: int, min_probability: float = 0.0,
+                startup_steps: int = 0):
     """The streaming alarm rule on one flight's windows in time order: the first window that ends
     a run of ``k`` consecutive windows (consecutive steps) naming the same motor, each with
-    probability >= ``min_probability``. Returns (index, motor) or (None, 0). Same semantics as
+    probability >= ``min_probability``; windows ending before step ``startup_steps`` (the start-up
+    hold) name no motor. Returns (index, motor) or (None, 0). Same semantics as
     :class:`pipeline.runtime.Detector`'s latched alarm."""
     run, run_motor, prev_step = 0, 0, None
     for i, (c, p, s) in enumerate(zip(pred.tolist(), proba.tolist(), step.tolist())):
         if prev_step is not None and s != prev_step + 1:
             run, run_motor = 0, 0  # a gap in the windows restarts the stream
         prev_step = s
-        if c > 0 and p >= min_probability:
+        if c > 0 and p >= min_probability and s >= startup_steps:
             run = run + 1 if c == run_motor else 1
             run_motor = c
         else:
@@ -146,7 +154,7 @@ def latch_alarm(pred: np.ndarray, proba: np.ndarray, step: np.ndarray, k: int, m
 
 
 def alarm_rule_metrics(y_true, pred, proba, flight, step, k: int, min_probability: float = 0.0,
-                       rate_hz: float = SAMPLE_RATE_HZ) -> dict:
+                       rate_hz: float = SAMPLE_RATE_HZ, startup_steps: int = 0) -> dict:
     """Detection delay and false alarms of the latched alarm rule, per flight.
 
     A flight's alarm is right when it latches at or after the first faulty window and names the
@@ -162,7 +170,7 @@ def alarm_rule_metrics(y_true, pred, proba, flight, step, k: int, min_probabilit
         faulty = np.flatnonzero(yt > 0)
         onset_i = int(faulty[0]) if len(faulty) else None
         healthy_windows += int(np.sum(yt == 0))
-        i, motor = latch_alarm(yp, pp, st, k, min_probability)
+        i, motor = latch_alarm(yp, pp, st, k, min_probability, startup_steps)
         rec = {"flight_id": str(fid), "alarm_step": None if i is None else int(st[i]), "alarm_motor": motor}
         if onset_i is not None:
             n_faulty += 1
@@ -185,6 +193,7 @@ def alarm_rule_metrics(y_true, pred, proba, flight, step, k: int, min_probabilit
     hours = healthy_windows / rate_hz / 3600.0
     med = float(np.median(delays)) if delays else None
     return {"rule": "consecutive", "k": int(k), "min_probability": float(min_probability),
+            "startup_s": startup_steps / rate_hz,
             "detection_delay_steps_median": med,
             "detection_delay_ms_median": None if med is None else 1000.0 * med / rate_hz,
             "detection_delay_steps_q25": float(np.percentile(delays, 25)) if delays else None,

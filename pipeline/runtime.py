@@ -53,6 +53,8 @@ forest_mean_depth       (T,), float64     optional: mean leaf depth over the tra
 alarm_rule              (), <U            "consecutive"
 alarm_k                 (), int64         windows in a row naming the same motor
 alarm_min_probability   (), float64       ... each with probability >= this
+alarm_startup_s         (), float64       optional (0): windows ending in the first this many s of a sequence
+                                          name no motor for the rule (take-off; the context's start-up)
 producer                (), <U            optional: versions that wrote the file
 ======================  ================  =====================================================
 """
@@ -72,7 +74,7 @@ import numpy as np
 FORMAT = "hexfdi-lstm-rf"
 FORMAT_VERSION = 1
 ALARM_RULES = ("consecutive",)
-DEFAULT_ALARM = {"rule": "consecutive", "k": 3, "min_probability": 0.0}
+DEFAULT_ALARM = {"rule": "consecutive", "k": 3, "min_probability": 0.0, "startup_s": 0.0}
 
 __all__ = ["ALARM_RULES", "DEFAULT_ALARM", "Detector", "DetectorFileError", "FORMAT", "FORMAT_VERSION",
            "Scan", "Verdict", "alarm_runs", "profile_latency", "sliding_windows"]
@@ -113,15 +115,22 @@ class Verdict:
     steps_since_alarm: int
 
 
+def startup_steps(startup_s: float, rate_hz: float = 1.0 / 0.02) -> int:
+    """The samples (steps) of the alarm rule's start-up hold: ``round(startup_s * rate_hz)``."""
+    return int(round(float(startup_s) * rate_hz))
+
+
 class _Alarm:
     """The alarm rule: ``k`` consecutive windows naming the same motor, each with probability
-    >= ``min_probability``, latch an alarm for that motor."""
+    >= ``min_probability``, latch an alarm for that motor. Windows ending before step ``hold``
+    (the start-up: the first ``startup_s`` of the sequence) count as naming no motor."""
 
-    __slots__ = ("k", "min_probability", "run", "run_motor", "alarm", "alarm_motor", "alarm_step")
+    __slots__ = ("k", "min_probability", "hold", "run", "run_motor", "alarm", "alarm_motor", "alarm_step")
 
-    def __init__(self, k: int, min_probability: float):
+    def __init__(self, k: int, min_probability: float, hold: int = 0):
         self.k = k
         self.min_probability = min_probability
+        self.hold = hold
         self.reset()
 
     def reset(self) -> None:
@@ -132,7 +141,7 @@ class _Alarm:
         self.alarm_step = -1
 
     def verdict(self, step: int, cls: int, prob: float) -> Verdict:
-        if cls > 0 and prob >= self.min_probability:
+        if cls > 0 and prob >= self.min_probability and step >= self.hold:
             if cls == self.run_motor:
                 self.run += 1
             else:
@@ -163,16 +172,19 @@ def sliding_windows(signals: np.ndarray, P: int) -> np.ndarray:
     return np.lib.stride_tricks.sliding_window_view(signals, P + 1, axis=0).transpose(0, 2, 1)
 
 
-def alarm_runs(cls: np.ndarray, prob: np.ndarray, k: int, min_probability: float) -> tuple[np.ndarray, int]:
+def alarm_runs(cls: np.ndarray, prob: np.ndarray, k: int, min_probability: float,
+               first_window: int = 0) -> tuple[np.ndarray, int]:
     """The alarm rule over a sequence of window verdicts, vectorised.
 
     cls (n,): each window's class (0 healthy, i motor i); prob (n,): its probability. Returns the
     run (n,) -- windows in a row, ending at each one, naming the same motor with probability >=
     ``min_probability`` (0 where the window names no motor) -- and the index of the first window
-    whose run reaches ``k`` (the alarm latches there), or -1."""
+    whose run reaches ``k`` (the alarm latches there), or -1. Windows before ``first_window``
+    (the alarm's start-up hold) count as naming no motor."""
     cls = np.asarray(cls, np.int64)
     n = len(cls)
     motor = np.where((cls > 0) & (np.asarray(prob) >= min_probability), cls, 0)
+    motor[:max(int(first_window), 0)] = 0
     idx = np.arange(n)
     start = np.ones(n, bool)
     start[1:] = motor[1:] != motor[:-1]
@@ -584,6 +596,8 @@ def _check_arrays(a: dict[str, np.ndarray], src: str) -> None:
         bad(f"alarm_rule {str(a['alarm_rule'])!r} is not one of {ALARM_RULES}")
     if int(a["alarm_k"]) < 1 or not 0.0 <= float(a["alarm_min_probability"]) <= 1.0:
         bad("alarm_k must be >= 1 and alarm_min_probability in [0, 1]")
+    if "alarm_startup_s" in a and not (a["alarm_startup_s"].shape == () and 0.0 <= float(a["alarm_startup_s"]) <= 60.0):
+        bad(f"alarm_startup_s must be a number of seconds in [0, 60], got {a['alarm_startup_s']!r}")
 
 
 def _check_alarm(alarm: dict) -> dict:
@@ -597,6 +611,8 @@ def _check_alarm(alarm: dict) -> dict:
         raise ValueError(f"alarm.k must be an integer >= 1, got {out['k']!r}")
     if "min_probability" in out and not 0.0 <= float(out["min_probability"]) <= 1.0:
         raise ValueError(f"alarm.min_probability must be in [0, 1], got {out['min_probability']!r}")
+    if "startup_s" in out and not 0.0 <= float(out["startup_s"]) <= 60.0:
+        raise ValueError(f"alarm.startup_s must be in [0, 60] s, got {out['startup_s']!r}")
     return out
 
 
@@ -643,10 +659,13 @@ class Detector:
         self.n_classes = len(self.classes_)
         self.producer = str(a.get("producer", ""))
         cfg = {"rule": str(a["alarm_rule"]), "k": int(a["alarm_k"]),
-               "min_probability": float(a["alarm_min_probability"])}
+               "min_probability": float(a["alarm_min_probability"]),
+               "startup_s": float(a["alarm_startup_s"]) if "alarm_startup_s" in a else 0.0}
         if alarm:
             cfg.update(_check_alarm(alarm))
-        self.alarm_config = {"rule": cfg["rule"], "k": int(cfg["k"]), "min_probability": float(cfg["min_probability"])}
+        self.alarm_config = {"rule": cfg["rule"], "k": int(cfg["k"]), "min_probability": float(cfg["min_probability"]),
+                             "startup_s": float(cfg["startup_s"])}
+        self.startup_steps = startup_steps(self.alarm_config["startup_s"])   # the alarm's start-up hold, samples
 
         # ---- inputs and normaliser (float64, as Normalizer.transform)
         self.input_transform = str(a["input_transform"]) if "input_transform" in a else "rates_and_setpoints"
@@ -1107,7 +1126,8 @@ class Detector:
         else:
             k, prob = self._scan_windows(signals, exact_probability, ctx)
         cls = self.classes_[k]
-        run, alarm_j = alarm_runs(cls, prob, self.alarm_config["k"], self.alarm_config["min_probability"])
+        run, alarm_j = alarm_runs(cls, prob, self.alarm_config["k"], self.alarm_config["min_probability"],
+                                  first_window=self.startup_steps - self.P)
         if alarm_j >= 0 and not exact_probability:  # the alarm window's exact probability
             FT = self._features_T(self.normalize(signals[alarm_j:alarm_j + self.window_length][None]),
                                   None if ctx is None else ctx[self.P + alarm_j][None])
@@ -1154,7 +1174,7 @@ class Detector:
         self._ctx_step = _compile_context([ema_coefficient(t) for t in self.context_error_tau_s for _ in CONTEXT_AXES],
                                           [ema_coefficient(t) for t in self.context_noise_tau_s for _ in CONTEXT_AXES])
         self._ctx_state_len = self.n_context + (4 if self.context_noise_tau_s else 0)
-        self._alarm = _Alarm(self.alarm_config["k"], self.alarm_config["min_probability"])
+        self._alarm = _Alarm(self.alarm_config["k"], self.alarm_config["min_probability"], self.startup_steps)
         self.reset()
 
     def reset(self) -> None:

@@ -56,19 +56,21 @@ def run_events(run: np.ndarray, k: int) -> tuple[np.ndarray, int]:
     return np.flatnonzero(run == k), int(run.max()) if len(run) else 0
 
 
-def alarm_events(cls: np.ndarray, prob: np.ndarray, k: int, min_probability: float) -> tuple[np.ndarray, int]:
+def alarm_events(cls: np.ndarray, prob: np.ndarray, k: int, min_probability: float,
+                 first_window: int = 0) -> tuple[np.ndarray, int]:
     """:func:`run_events` of windows in time order: cls (n,) their classes, prob (n,) their
-    probabilities."""
+    probabilities; windows before ``first_window`` are in the alarm's start-up hold."""
     if len(cls) == 0:
         return np.zeros(0, np.intp), 0
-    return run_events(alarm_runs(cls, prob, k, min_probability)[0], k)
+    return run_events(alarm_runs(cls, prob, k, min_probability, first_window)[0], k)
 
 
 def flight_events(pred: np.ndarray, prob: np.ndarray, flight: np.ndarray, step: np.ndarray, k: int,
-                  min_probability: float) -> list[tuple[str, np.ndarray, np.ndarray, int]]:
+                  min_probability: float, startup_steps: int = 0) -> list[tuple[str, np.ndarray, np.ndarray, int]]:
     """:func:`alarm_events` flight by flight over windows in any order (a run never continues
-    from one flight into the next): per flight (id, its windows' positions in the inputs in step
-    order, the event windows' positions in the inputs, the longest run)."""
+    from one flight into the next; windows ending before step ``startup_steps`` are in the start-up
+    hold): per flight (id, its windows' positions in the inputs in step order, the event windows'
+    positions in the inputs, the longest run)."""
     flight, step = np.asarray(flight), np.asarray(step)
     pred, prob = np.asarray(pred), np.asarray(prob)
     order = np.lexsort((step, flight))
@@ -77,7 +79,8 @@ def flight_events(pred: np.ndarray, prob: np.ndarray, flight: np.ndarray, step: 
     for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(order)]):
         if b > a:
             idx = order[a:b]
-            ev, longest = alarm_events(pred[idx], prob[idx], k, min_probability)
+            ev, longest = alarm_events(pred[idx], prob[idx], k, min_probability,
+                                       int(np.searchsorted(step[idx], startup_steps)))
             out.append((str(flight[idx[0]]), idx, idx[ev], longest))
     return out
 
@@ -85,16 +88,25 @@ def flight_events(pred: np.ndarray, prob: np.ndarray, flight: np.ndarray, step: 
 def _event(condition: str, flight_id: str, t_s: float, motor: int, meta: Mapping[str, Any],
            mission: Mapping[str, Any]) -> dict:
     """One false alarm as the report lists it."""
+    from pipeline.sim.pilot import manoeuvre_at
+
+    plan = meta.get("manoeuvres")
     return {"condition": condition, "flight_id": flight_id, "t_s": round(t_s, 3), "motor": int(motor),
-            "mission": str(meta.get("mission") or "unknown"), "phase": flight_phase(t_s, meta, mission)}
+            "mission": str(meta.get("mission") or "unknown"),
+            "manoeuvre": manoeuvre_at(plan, t_s) if isinstance(plan, str) else "",
+            "phase": flight_phase(t_s, meta, mission)}
 
 
 def flight_phase(t_s: float, meta: Mapping[str, Any], mission: Mapping[str, Any]) -> str:
-    """``take-off`` (from lift-off until the climb and the settling hover are over), ``mission``,
-    or ``airborne`` for a flight without a known lift-off (a real log)."""
+    """``take-off`` (from lift-off until the climb and the settling hover are over), ``landing``
+    (from the manifest's ``land_s`` on), ``mission``, or ``airborne`` for a flight without a known
+    lift-off (a real log)."""
     liftoff = meta.get("liftoff_s")
     if liftoff is None or not np.isfinite(float(liftoff)):
         return "airborne"
+    land = meta.get("land_s")
+    if land is not None and np.isfinite(float(land)) and t_s >= float(land):
+        return "landing"
     climb_s = float(meta.get("altitude_m") or 0.0) / max(float(mission.get("takeoff_speed_ms", 1.0)), 1e-6)
     return "take-off" if t_s < float(liftoff) + climb_s + float(mission.get("hover_settle_s", 0.0)) else "mission"
 
@@ -146,12 +158,14 @@ def score_runtime(det, table: pd.DataFrame, meta: pd.DataFrame, condition: str,
 
 
 def score_windows(pred: np.ndarray, flight: np.ndarray, step: np.ndarray, t_s: np.ndarray, meta: pd.DataFrame,
-                  condition: str, mission: Mapping[str, Any], k: int, confidence: float) -> dict:
+                  condition: str, mission: Mapping[str, Any], k: int, confidence: float,
+                  startup_steps: int = 0) -> dict:
     """A baseline's per-window verdicts ``pred`` (n,) on healthy windows (flight ids, steps and
-    end times t_s, s) under the alarm rule (every verdict counts with probability 1)."""
+    end times t_s, s) under the alarm rule (every verdict counts with probability 1; the same
+    start-up hold of ``startup_steps``)."""
     pred, t_s = np.asarray(pred), np.asarray(t_s)
     rows = {str(r["flight_id"]): r for r in meta.to_dict("records")}
-    per_flight = flight_events(pred, np.ones(len(pred)), flight, step, k, 0.0)
+    per_flight = flight_events(pred, np.ones(len(pred)), flight, step, k, 0.0, startup_steps)
     events = [_event(condition, fid, float(t_s[j]), pred[j], rows.get(fid, {}), mission)
               for fid, _, ev, _ in per_flight for j in ev]
     longest = max((run for *_, run in per_flight), default=0)
@@ -195,10 +209,10 @@ def table_md(report: Mapping[str, Any]) -> str:
     lines += ["", f"Conditions: " + "; ".join(f"**{c}**: {v['flights']} flights, {v['hours']:.2f} h"
                                              for c, v in report["conditions"].items()), ""]
     if evs:
-        lines += ["lstm_rf false alarms:", "", "| condition | flight | t (s) | motor | mission | phase |",
-                  "|---|---|---|---|---|---|"]
+        lines += ["lstm_rf false alarms:", "", "| condition | flight | t (s) | motor | mission | manoeuvre | phase |",
+                  "|---|---|---|---|---|---|---|"]
         lines += [f"| {e['condition']} | {e['flight_id']} | {e['t_s']:.2f} | {e['motor']} | {e['mission']} | "
-                  f"{e['phase']} |" for e in evs[:50]]
+                  f"{e.get('manoeuvre') or '-'} | {e['phase']} |" for e in evs[:50]]
         if len(evs) > 50:
             lines.append(f"\n... and {len(evs) - 50} more (reports/soak.json).")
     else:

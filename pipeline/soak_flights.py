@@ -16,7 +16,7 @@ SOAK_KEYS = ["seed", "hours", "flight_s", "mission_weights", "confidence", "ood_
 def soak_simulate_params(simulate: Mapping[str, Any], soak: Mapping[str, Any]) -> tuple[dict, int]:
     """The simulate block of the soak's flights and how many of them: the training settings with
     each mission part lasting ``soak.flight_s`` (s, drawn per flight; there is no fault, the
-    flight ends there) and the missions of ``soak.mission_weights``; as many flights as give
+    flight ends there with a landing) and the missions of ``soak.mission_weights``; as many flights as give
     ``soak.hours`` at the mean length. The batch size stays ``simulate.batch_size``: the
     flights' numbers depend (in the last bits) on which flights share a batch, and must not depend
     on how many workers run them."""
@@ -37,6 +37,7 @@ def soak_simulate_params(simulate: Mapping[str, Any], soak: Mapping[str, Any]) -
     mission["max_duration_s"] = float(fs[1]) + post + lead + 1.0
     if s.get("mission_weights"):
         mission["weights"] = dict(s["mission_weights"])
+    mission["land_at_end"] = True                 # every soak flight ends with a landing and touchdown
     sim["mission"] = mission
     n = max(1, math.ceil(hours * 3600.0 / (0.5 * (float(fs[0]) + float(fs[1])))))
     return sim, n

@@ -91,6 +91,7 @@ def real_log_scores(det, norm: Normalizer, P: int, table: pd.DataFrame, alarm: M
     """One trained variant on real healthy flights (every alarm is false): flights with an alarm,
     airborne minutes scored, and the longest run of windows naming one motor (with the alarm's
     probability floor) -- how close the rule (k in a row) came to firing."""
+    from pipeline.metrics import alarm_startup_steps
     from pipeline.runtime import alarm_runs
 
     k, p_min = int(alarm.get("k", 3)), float(alarm.get("min_probability", 0.0))
@@ -101,7 +102,8 @@ def real_log_scores(det, norm: Normalizer, P: int, table: pd.DataFrame, alarm: M
             continue
         proba = det.predict_proba(norm.transform(w.X), w.C)
         j = np.argmax(proba, axis=1)
-        run, hit = alarm_runs(np.asarray(det.classes_)[j], proba[np.arange(len(j)), j], k, p_min)
+        run, hit = alarm_runs(np.asarray(det.classes_)[j], proba[np.arange(len(j)), j], k, p_min,
+                              int(np.searchsorted(w.step, alarm_startup_steps(alarm))))
         alarms += int(hit >= 0)
         windows += len(w)
         longest = max(longest, int(run.max()))

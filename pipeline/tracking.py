@@ -30,7 +30,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from pipeline.metrics import balanced_accuracy, confusion_matrix
+from pipeline.metrics import alarm_startup_steps, balanced_accuracy, confusion_matrix
 
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
 os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
@@ -326,7 +326,8 @@ def gate_scores(model, windows, n_classes: int, alarm: Mapping[str, Any]) -> dic
     pred = classes[k].astype(int)
     ba = balanced_accuracy(confusion_matrix(np.asarray(windows.y, int), pred, n_classes))
     rule = alarm_rule_metrics(windows.y, pred, proba[np.arange(len(k)), k], windows.flight, windows.step,
-                              k=int(alarm.get("k", 3)), min_probability=float(alarm.get("min_probability", 0.0)))
+                              k=int(alarm.get("k", 3)), min_probability=float(alarm.get("min_probability", 0.0)),
+                              startup_steps=alarm_startup_steps(alarm))
     return {"balanced_accuracy": ba, "false_alarms_per_hour": rule["false_alarms_per_hour"],
             "false_alarm_flights": rule["false_alarm_flights"], "healthy_hours": rule["healthy_hours"],
             "correct_flights": rule["correct_flights"], "faulty_flights": rule["faulty_flights"]}
@@ -347,7 +348,8 @@ def soak_scores(model, windows, alarm: Mapping[str, Any]) -> dict:
     pred, prob = np.asarray(inner.detector.classes_)[k].astype(int), proba[np.arange(len(k)), k]
     events = sum(len(ev) for _, _, ev, _ in flight_events(pred, prob, windows.flight, windows.step,
                                                           int(alarm.get("k", 3)),
-                                                          float(alarm.get("min_probability", 0.0))))
+                                                          float(alarm.get("min_probability", 0.0)),
+                                                          alarm_startup_steps(alarm)))
     hours = len(pred) / SAMPLE_RATE_HZ / 3600.0
     return {"soak_false_alarms": int(events), "soak_hours": hours, "soak_false_alarms_per_hour": events / hours}
 

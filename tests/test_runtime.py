@@ -271,13 +271,39 @@ def test_alarm_override_at_load(tmp_path):
     path = tmp_path / "toy.npz"
     write_npz(path, toy_arrays(alarm_k=3))
     rt = Detector.load(path, alarm={"k": 1})
-    assert rt.alarm_config == {"rule": "consecutive", "k": 1, "min_probability": 0.0}
+    assert rt.alarm_config == {"rule": "consecutive", "k": 1, "min_probability": 0.0, "startup_s": 0.0}
     v = [rt.update(s) for s in [HEALTHY] * P + [M2]]
     assert v[-1].alarm and v[-1].alarm_step == P
     with pytest.raises(ValueError, match="alarm"):
         Detector.load(path, alarm={"k": 0})
     with pytest.raises(ValueError, match="unknown"):
         Detector.load(path, alarm={"window": 3})
+
+
+def test_startup_hold_delays_the_alarm_the_same_in_stream_scan_and_metrics(tmp_path):
+    """alarm.startup_s: windows ending in the first startup_s of a sequence name no motor for the
+    rule, in the streaming detector, the batch scan and the evaluation's latch_alarm alike."""
+    from pipeline.metrics import alarm_startup_steps, latch_alarm
+
+    path = tmp_path / "toy.npz"
+    write_npz(path, toy_arrays(alarm_k=3))
+    hold = Detector.load(path, alarm={"startup_s": 0.2})            # 10 samples at 50 Hz
+    assert hold.startup_steps == 10 == alarm_startup_steps({"startup_s": 0.2})
+    seq = [M2] * 20                                                  # names motor 2 from the first window
+    v = [hold.update(s) for s in seq]
+    first = next(x for x in v if x.alarm)
+    assert first.alarm_step == 10 + 3 - 1                            # k = 3 windows from step 10 on
+    assert all(x.run == 0 for x in v[:10])
+    scan = hold.scan_arrays(np.array(seq), exact_probability=True)
+    assert scan.alarm_step == first.alarm_step
+    assert [x.run for x in v[P:]] == scan.run.tolist()
+    steps = np.arange(P, len(seq))
+    i, motor = latch_alarm(scan.cls, scan.probability, steps, 3, 0.0, startup_steps=10)
+    assert steps[i] == first.alarm_step and motor == 2
+    none = Detector.load(path)
+    assert none.alarm_config["startup_s"] == 0.0 and none.scan_arrays(np.array(seq)).alarm_step == P + 2
+    with pytest.raises(ValueError, match="startup_s"):
+        Detector.load(path, alarm={"startup_s": -1.0})
 
 
 def test_rate_error_inputs_in_batch_stream_and_scan(tmp_path):

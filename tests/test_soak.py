@@ -100,4 +100,4 @@ def test_totals_and_table():
               "models": {"lstm_rf": {"conditions": conds, "all": all_}, "svm": {"error": "ValueError: boom"}}}
     md = table_md(report)
     assert "| lstm_rf | 0 in 2.00 h (<= 1.50/h), run 5 |" in md
-    assert "| real_logs | x | 0.64 | 5 | unknown | airborne |" in md and "failed: ValueError: boom" in md
+    assert "| real_logs | x | 0.64 | 5 | unknown | - | airborne |" in md and "failed: ValueError: boom" in md

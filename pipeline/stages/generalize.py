@@ -93,7 +93,7 @@ def table_md(report: dict) -> str:
 def main() -> int:
     params = load_params()
     g = check_keys(block(params, "generalize"), GENERALIZE_KEYS, "generalize")
-    alarm = check_keys(block(params, "alarm"), ["rule", "k", "min_probability"], "alarm")
+    alarm = check_keys(block(params, "alarm"), ["rule", "k", "min_probability", "startup_s"], "alarm")
     with stage_timer("generalize"):
         from pipeline.runtime import Detector
 

@@ -75,7 +75,7 @@ def _worst_case(det, report: dict, data: dict) -> dict | None:
 def main() -> int:
     params = load_params()
     s = check_keys(block(params, "soak"), SOAK_KEYS, "soak")
-    alarm = check_keys(block(params, "alarm"), ["rule", "k", "min_probability"], "alarm")
+    alarm = check_keys(block(params, "alarm"), ["rule", "k", "min_probability", "startup_s"], "alarm")
     confidence = float(s.get("confidence", 0.95))
     mission = block(params, "simulate").get("mission") or {}
     with stage_timer("soak"):
@@ -87,7 +87,8 @@ def main() -> int:
         baselines = {p.stem: joblib.load(p) for p in sorted(Path(BASELINES).glob("*.joblib"))}
         data = _conditions(params, s, det)
         report = {"alarm": {**alarm, "k": int(det.alarm_config["k"]),
-                            "min_probability": float(det.alarm_config["min_probability"])},
+                            "min_probability": float(det.alarm_config["min_probability"]),
+                            "startup_s": float(det.alarm_config["startup_s"])},
                   "confidence": confidence, "conditions": {}, "models": {MODEL: {"conditions": {}}}}
         for name in baselines:
             report["models"][name] = {"conditions": {}}
@@ -107,7 +108,8 @@ def main() -> int:
                     report["models"][name] = {"error": f"{type(exc).__name__}: {exc}"}
                     continue
                 report["models"][name]["conditions"][cond] = score_windows(
-                    pred, w.flight, w.step, w.t, meta, cond, mission, int(alarm.get("k", 3)), confidence)
+                    pred, w.flight, w.step, w.t, meta, cond, mission, int(alarm.get("k", 3)), confidence,
+                    det.startup_steps)
             print(f"soak: {cond}: {r['flights']} flights, {r['hours']:.2f} h, lstm_rf {r['false_alarms']} false "
                   f"alarms, longest run {r['longest_run']}", file=sys.stderr)
         for per in report["models"].values():

@@ -50,7 +50,7 @@ def main() -> int:
     params = load_params()
     p = check_keys(block(params, "track"), ["experiment", "model_name", "champion_alias", "gate"], "track")
     gate = GateConfig.from_params(p.get("gate"))
-    alarm = check_keys(block(params, "alarm"), ["rule", "k", "min_probability"], "alarm")
+    alarm = check_keys(block(params, "alarm"), ["rule", "k", "min_probability", "startup_s"], "alarm")
     root = repo_root()
     with stage_timer("track"):
         import mlflow
