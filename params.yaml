@@ -4,7 +4,7 @@
 # files; the results are the same whatever is set here. local: n_jobs worker processes, one numpy
 # thread each (1 = in the stage's own process, no pool). dask: every worker of the Dask cluster
 # whose scheduler is at scheduler_address (its workers need this package and the data at the same
-# paths). With the default dataset (84 flights, one batch of batch_size 128) simulate has one task.
+# paths). With the default dataset (108 flights, one batch of batch_size 128) simulate has one task.
 parallel:
   backend: local                  # local or dask
   n_jobs: 2                       # this machine's cores
@@ -14,7 +14,8 @@ simulate:
   seed: 2024
   airframe: typhoon_h480          # a name from `airframes` below
   flights_per_motor: 12           # faulty flights per motor (the thesis: 10 missions per motor)
-  healthy_flights: 12
+  healthy_flights: 36             # demanding healthy flight (manual modes, surveys): the soak found false alarms in yaw
+                                 # turns of a noisy 20 Hz-topic vehicle with 12 (reports/soak.md)
   severity: null                  # null: drawn from `faults`; a number forces it (remaining thrust fraction)
   format: csv                     # csv, or ulog: PX4 logs with the fault as a failure-injection command
   batch_size: 128                 # flights integrated together as arrays

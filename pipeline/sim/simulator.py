@@ -278,7 +278,7 @@ def _simulate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
 def _log_start(spec: FlightSpec, cfg: SimConfig, liftoff_s: float, t_s) -> int:
     """The first logged row of a flight whose log starts in flight (stream 7: with probability
     ``mission.log_start_fraction``, ``log_start_s`` after lift-off, at least 1 s before a fault and
-    2 s before the end), else 0."""
+    4 s before the end: every log stays above validation's 2 s minimum), else 0."""
     m = cfg.mission
     if m.log_start_fraction <= 0 or not np.isfinite(liftoff_s):
         return 0
@@ -286,7 +286,7 @@ def _log_start(spec: FlightSpec, cfg: SimConfig, liftoff_s: float, t_s) -> int:
     if rng.random() >= m.log_start_fraction:
         return 0
     start = liftoff_s + float(rng.uniform(*m.log_start_s))
-    latest = (spec.onset_s - 1.0) if spec.fault_motor else float(t_s[-1]) - 2.0
+    latest = (spec.onset_s - 1.0) if spec.fault_motor else float(t_s[-1]) - 4.0
     start = min(start, latest)
     return max(int(np.searchsorted(t_s, start - 1e-9)), 0) if start > t_s[0] else 0
 
