@@ -14,8 +14,8 @@ simulate:
   seed: 2024
   airframe: typhoon_h480          # a name from `airframes` below
   flights_per_motor: 12           # faulty flights per motor (the thesis: 10 missions per motor)
-  healthy_flights: 36             # demanding healthy flight (manual modes, surveys): the soak found false alarms in yaw
-                                 # turns of a noisy 20 Hz-topic vehicle with 12 (reports/soak.md)
+  healthy_flights: 36             # demanding healthy flight (manual modes, surveys). With 12 the soak had 2 false alarms in
+                                  # 2.04 h (yaw turns of a noisy 20 Hz-topic vehicle), with 36 it has 1 (reports/soak.md)
   severity: null                  # null: drawn from `faults`; a number forces it (remaining thrust fraction)
   format: csv                     # csv, or ulog: PX4 logs with the fault as a failure-injection command
   batch_size: 128                 # flights integrated together as arrays
