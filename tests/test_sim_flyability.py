@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from pipeline.errors import ParamError
+from pipeline.sim.config import MISSIONS
 from pipeline.params import block, load_params
 from pipeline.sim.airframes import airframe_from_params
 from pipeline.sim.config import sim_config_from_params
@@ -108,11 +109,13 @@ def test_no_healthy_default_like_hover_exceeds_the_steady_rate_rms(tmp_path):
     STEADY_HOVER_MAX_RAD_S; without it the same flights hold one with a limit cycle (> 1 rad/s; seed
     2024, the default's, draws 8 ms latency with gains 1.03x for its flight 7).
     Logged-rate noise and topic hold are off: they are added to the log after the flight and would
-    only measure themselves."""
+    only measure themselves; so are payload events (a step, not a steady hover) and logs starting
+    in flight. Battery sag and rotor wear stay as drawn."""
     sim = _default_sim(seed=2024, healthy_flights=8, flights_per_motor=0,
-                       mission={"weights": {"hover": 1.0, "waypoints": 0.0, "yaw_turns": 0.0},
-                                "onset_s": [2.0, 2.0], "post_fault_s": 0.1},
-                       domain={"log_noise_rad_s": [0.0, 0.0], "topic_rate_hz": [0.0, 0.0]})
+                       mission={"weights": {**{m: 0.0 for m in MISSIONS}, "hover": 1.0},
+                                "onset_s": [2.0, 2.0], "post_fault_s": 0.1, "log_start_fraction": 0.0},
+                       domain={"log_noise_rad_s": [0.0, 0.0], "topic_rate_hz": [0.0, 0.0]},
+                       drift={"payload_event_probability": 0.0})
     results = simulate_dataset(sim, None, progress=False)
     rms = np.array([steady_rate_rms(r) for r in results])
     assert all(r.spec.fault_motor == 0 and r.spec.mission == "hover" for r in results)

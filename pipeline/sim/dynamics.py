@@ -65,62 +65,72 @@ class Physics:
 
     def rotor_ref(self, u: np.ndarray) -> np.ndarray:
         """Commanded rotor speed (rad/s) from u in [0, 1]: w_ref = slope u + offset."""
-        return np.clip(self.slope * u + self.offset, 0.0, self.w_max)
+        return np.minimum(np.maximum(self.slope * u + self.offset, 0.0), self.w_max)
 
     def step(self, s: BodyState, w_ref: np.ndarray, wind: np.ndarray, frozen: np.ndarray) -> None:
         """Advance the state by dt in place. ``frozen`` (B,) flights no longer move (ended)."""
         dt = self.dt
+        B = len(w_ref)
         # Motors: first-order lag, time constant depends on direction.
-        up = w_ref > s.rotor_w
-        a = np.where(up, self.a_up[:, None], self.a_down[:, None])
-        s.rotor_w = np.clip(s.rotor_w + a * (w_ref - s.rotor_w), 0.0, self.w_max)
+        a = np.where(w_ref > s.rotor_w, self.a_up[:, None], self.a_down[:, None])
+        rotor_w = np.minimum(np.maximum(s.rotor_w + a * (w_ref - s.rotor_w), 0.0), self.w_max)
+        s.rotor_w = rotor_w
 
         R = Q.to_dcm(s.q)
         v_air = s.vel - wind
         v_air_b = np.einsum("bji,bj->bi", R, v_air)  # R^T v
-        v_axial_up = -v_air_b[:, 2]
-        scale = np.clip(1.0 - v_axial_up / self.v_zero, 0.0, 1.0)
-        F = self.kT[:, None] * s.rotor_w**2 * scale[:, None]  # (B, N) N
+        # thrust fall-off with the axial climb speed -v_air_b[:, 2]: 1 - (-v_z) / v_zero
+        scale = np.minimum(np.maximum(1.0 + v_air_b[:, 2] / self.v_zero, 0.0), 1.0)
+        F = self.kT[:, None] * rotor_w**2 * scale[:, None]  # (B, N) N
         if self.rotor_gain is not None:  # rotor-to-rotor spread (domain randomisation)
             F = F * self.rotor_gain
-        thrust = F.sum(axis=1)
-        tau = np.stack([F @ -self.y, F @ self.x, -(self.kM[:, None] * F) @ self.spin], axis=1)
+        thrust = np.add.reduce(F, axis=1)
+        tau = np.empty((B, 3))
+        tau[:, 0] = F @ -self.y
+        tau[:, 1] = F @ self.x
+        tau[:, 2] = -(self.kM[:, None] * F) @ self.spin
         # Forces: thrust along -z body, in-plane rotor drag, body drag, gravity.
-        w_sum = np.abs(s.rotor_w).sum(axis=1)
-        f_b = np.zeros_like(v_air_b)
-        f_b[:, 0] = -self.c_rotor * w_sum * v_air_b[:, 0]
-        f_b[:, 1] = -self.c_rotor * w_sum * v_air_b[:, 1]
+        w_sum = np.add.reduce(rotor_w, axis=1)  # rotor speeds are >= 0: the sum of |w|
+        f_b = np.empty((B, 3))
+        f_b[:, :2] = (-self.c_rotor * w_sum)[:, None] * v_air_b[:, :2]
         f_b[:, 2] = -thrust
         f_w = np.einsum("bij,bj->bi", R, f_b)
-        speed = np.linalg.norm(v_air, axis=1, keepdims=True)
-        f_w = f_w - self.c_body * speed * v_air
+        speed = Q.norm3(v_air)
+        f_w = f_w - (self.c_body * speed)[:, None] * v_air
         acc = f_w / self.mass[:, None]
         acc[:, 2] += G
         # Rotation: J dw/dt = tau - w x (J w)
-        Jw = self.J * s.omega
-        domega = (tau - np.cross(s.omega, Jw)) / self.J
+        domega = (tau - Q.cross(s.omega, self.J * s.omega)) / self.J
 
-        live = ~frozen
         vel = s.vel + acc * dt
         pos = s.pos + vel * dt
         omega = s.omega + domega * dt
-        q = Q.normalize(Q.mul(s.q, Q.from_rotvec(omega * dt)))
+        q = np.ascontiguousarray(Q.normalize_t(Q.mul_t(s.q.T, Q.from_rotvec_t(omega.T * dt))).T)
 
         # Ground contact at z = 0 (NED, so z > 0 is below ground).
         below = pos[:, 2] >= 0.0
         hit = below & s.airborne_once  # back on the ground after take-off: the flight ends
         landed = below
-        vel = np.where(landed[:, None], np.stack([np.zeros(len(vel)), np.zeros(len(vel)),
-                                                   np.minimum(vel[:, 2], 0.0)], axis=1), vel)
-        pos[:, 2] = np.where(landed, 0.0, pos[:, 2])
-        omega = np.where((landed & ~s.airborne_once)[:, None], 0.0, omega)
-        q = np.where((landed & ~s.airborne_once)[:, None], s.q, q)
+        if below.any():
+            vel = np.where(landed[:, None], np.stack([np.zeros(len(vel)), np.zeros(len(vel)),
+                                                       np.minimum(vel[:, 2], 0.0)], axis=1), vel)
+            pos[:, 2] = np.where(landed, 0.0, pos[:, 2])
+            resting = (landed & ~s.airborne_once)[:, None]  # not yet taken off: held in place
+            omega = np.where(resting, 0.0, omega)
+            q = np.where(resting, s.q, q)
 
-        m = live[:, None]
-        s.pos = np.where(m, pos, s.pos)
-        s.vel = np.where(m, vel, s.vel)
-        s.omega = np.where(m, omega, s.omega)
-        s.q = np.where(m, q, s.q)
-        s.on_ground = np.where(live, landed, s.on_ground)
-        s.airborne_once = s.airborne_once | (live & (pos[:, 2] < -0.05))
-        s.impact = s.impact | (live & hit)
+        if frozen.any():
+            live = ~frozen
+            m = live[:, None]
+            pos = np.where(m, pos, s.pos)
+            vel = np.where(m, vel, s.vel)
+            omega = np.where(m, omega, s.omega)
+            q = np.where(m, q, s.q)
+            landed = np.where(live, landed, s.on_ground)
+            airborne = live & (pos[:, 2] < -0.05)
+            hit = live & hit
+        else:
+            airborne = pos[:, 2] < -0.05
+        s.pos, s.vel, s.omega, s.q, s.on_ground = pos, vel, omega, q, landed
+        s.airborne_once = s.airborne_once | airborne
+        s.impact = s.impact | hit
