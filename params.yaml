@@ -304,10 +304,12 @@ generalize:
 # for the shipped detector and every baseline under the alarm rule (reports/soak.md).
 soak:
   seed: 5150                      # held out: never simulate.seed nor generalize.seed
-  hours: 2.0                      # simulated healthy flight hours (stage simulate_soak prints its wall time)
-  flight_s: [120.0, 300.0]        # each flight's mission part, s, drawn per flight (after take-off); it ends with a landing
+  hours: 10.0                     # simulated healthy flight hours: 0 false alarms in 10 h bounds the rate at 0.3 per hour
+                                  # (95 %); `make bench` soak_flights.* gives the simulator's rate
+  flight_s: [180.0, 360.0]        # each flight's mission part (3-6 min), drawn per flight (after take-off); it ends with a landing
   mission_weights: {hover: 0.05, waypoints: 0.15, yaw_turns: 0.1, survey: 0.2, manual_position: 0.25,
                     manual_stabilized: 0.15, manual_acro: 0.1}
+  batches: 2                      # the flights integrated in this many batches of similar length (2: both cores busy)
   confidence: 0.95                # one-sided Poisson upper bound on false alarms per hour
   ood_sets: true                  # also each ood set's healthy flights (data/test_sets)
   real_logs: true                 # also the real healthy logs of generalize.real_logs of the detector's motor count

@@ -50,9 +50,10 @@ def bench_simulator() -> dict:
 
 def bench_soak(hours: float | None = None) -> dict:
     """The soak's long healthy flights (params ``soak``; ``hours`` of them, default the params'):
-    healthy flight hours simulated per wall minute, with the parallel block of params (target:
-    10 h in 60 s). The rate grows with the number of flights integrated together (the cost per
-    step is mostly fixed), so a shorter soak here would understate it."""
+    healthy flight hours simulated per wall minute, with the parallel block of params and the
+    stage's ``soak.batches`` (target: 10 h in 60 s). The rate grows with the number of flights
+    integrated together (the cost per step is mostly fixed), so a shorter soak here would
+    understate it."""
     from pipeline.parallel import ParallelConfig
     from pipeline.soak_flights import soak_simulate_params
 
@@ -62,7 +63,8 @@ def bench_soak(hours: float | None = None) -> dict:
     t0 = time.perf_counter()
     results = simulate_dataset(sim, block(params, "airframes"), flights=n, seed=int(block(params, "soak")["seed"]),
                                fault_motor=0, progress=False,
-                               parallel=ParallelConfig.from_params(block(params, "parallel")))
+                               parallel=ParallelConfig.from_params(block(params, "parallel")),
+                               batches=int(soak.get("batches", 2)))
     wall = time.perf_counter() - t0
     flown_h = float(sum(r.t_s[-1] for r in results)) / 3600.0
     return {"flights": len(results), "simulated_h": round(flown_h, 2), "wall_s": round(wall, 1),

@@ -9,7 +9,7 @@ from typing import Any, Mapping
 
 from pipeline.errors import ParamError
 
-SOAK_KEYS = ["seed", "hours", "flight_s", "mission_weights", "confidence", "ood_sets", "real_logs"]
+SOAK_KEYS = ["seed", "hours", "flight_s", "mission_weights", "batches", "confidence", "ood_sets", "real_logs"]
 """The keys of params ``soak`` (read by the simulate_soak and soak stages)."""
 
 
@@ -17,9 +17,10 @@ def soak_simulate_params(simulate: Mapping[str, Any], soak: Mapping[str, Any]) -
     """The simulate block of the soak's flights and how many of them: the training settings with
     each mission part lasting ``soak.flight_s`` (s, drawn per flight; there is no fault, the
     flight ends there with a landing) and the missions of ``soak.mission_weights``; as many flights as give
-    ``soak.hours`` at the mean length. The batch size stays ``simulate.batch_size``: the
-    flights' numbers depend (in the last bits) on which flights share a batch, and must not depend
-    on how many workers run them."""
+    ``soak.hours`` at the mean length. The stage integrates them in ``soak.batches`` batches of
+    flights of similar length (:func:`pipeline.sim.dataset.simulate_dataset`): a flight's numbers
+    depend (in the last bits) on which flights share its batch, so the split is a param, never the
+    number of workers."""
     s = dict(soak)
     hours = float(s.get("hours", 0))
     if not hours > 0:

@@ -181,3 +181,28 @@ def test_bad_demanding_params_are_refused_by_name(key, value):
     sim.setdefault(section, {})[name] = value
     with pytest.raises(ParamError, match=f"simulate.{section}.{name}"):
         sim_config_from_params(sim)
+
+
+def test_length_sorted_batches_keep_flight_order_and_are_deterministic():
+    from pipeline.sim.dataset import simulate_dataset
+
+    sim = _sim_block("hover", onset_s=[2.0, 12.0], post_fault_s=0.5)
+    a = simulate_dataset(sim, PARAMS["airframes"], flights=5, seed=9, fault_motor=0, progress=False, batches=2)
+    b = simulate_dataset(sim, PARAMS["airframes"], flights=5, seed=9, fault_motor=0, progress=False, batches=2)
+    assert [r.spec.flight_id for r in a] == [f"sim-9-{i}" for i in range(5)]
+    assert len({round(r.spec.end_s, 3) for r in a}) == 5                 # lengths differ, so the sort matters
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x.rates_rad_s, y.rates_rad_s)
+    with pytest.raises(ParamError, match="batches"):
+        simulate_dataset(sim, PARAMS["airframes"], flights=2, seed=9, fault_motor=0, progress=False, batches=0)
+
+
+def test_acro_fast_path_equals_px4_mapping():
+    rng = np.random.default_rng(4)
+    sticks, euler = rng.uniform(-1, 1, (50, 4)), rng.uniform(-0.8, 0.8, (50, 3))
+    fast = pilot.acro_rates(sticks, euler, 3.0, M.DEFAULT_PARAMS)
+    s = sticks[:, :3].copy()
+    rmax = M.DEFAULT_PARAMS.acro_rate_max_rad_s
+    s[:, 0] -= 3.0 * euler[:, 0] / rmax[0]
+    s[:, 1] += 3.0 * euler[:, 1] / rmax[1]
+    np.testing.assert_allclose(fast, M.acro_rate_setpoint(np.clip(s, -1, 1)), rtol=0, atol=1e-12)

@@ -7,6 +7,8 @@ one row of flight metadata per flight (``file`` names its CSV).
 
 from __future__ import annotations
 
+import dataclasses
+
 import os
 from pathlib import Path
 from typing import Any, Mapping
@@ -30,7 +32,8 @@ _DATASET_KEYS = {"seed", "airframe", "flights_per_motor", "healthy_flights", "se
 def simulate_dataset(params: Mapping[str, Any], airframes: Mapping[str, Any] | None = None, *,
                      flights: int | None = None, seed: int | None = None, airframe: str | None = None,
                      fault_motor: int | None = None, severity: float | None = None,
-                     progress: bool | None = None, parallel: ParallelConfig | None = None) -> list[FlightResult]:
+                     progress: bool | None = None, parallel: ParallelConfig | None = None,
+                     batches: int | None = None) -> list[FlightResult]:
     """Simulate the dataset that ``params`` (the ``simulate`` block) describes.
 
     Without ``flights``: the default dataset (``healthy_flights`` + ``flights_per_motor`` per
@@ -39,6 +42,9 @@ def simulate_dataset(params: Mapping[str, Any], airframes: Mapping[str, Any] | N
     replaces the drawn severity of every faulty flight. Every drawn vehicle passes the flyability
     check (``flyability``; :mod:`pipeline.sim.flyability`). ``parallel`` (the ``parallel`` block)
     says where the batches of flights run; the flights are the same wherever they run.
+    ``batches``: integrate the flights in this many batches of flights of similar planned length
+    (sorted by it) instead of ``batch_size`` in order -- long flights of different lengths waste
+    less of each batch's steps, and two batches keep two workers busy; results stay in flight order.
     """
     params = dict(params or {})
     unknown = set(params) - _DATASET_KEYS
@@ -58,7 +64,18 @@ def simulate_dataset(params: Mapping[str, Any], airframes: Mapping[str, Any] | N
     else:
         specs = mixed_specs(seed, af.n_motors, cfg, int(flights), fault_motor, severity)
     specs = flyable_specs(specs, af, cfg)
-    return simulate_flights(specs, af, cfg, progress=progress, parallel=parallel)
+    if batches is None:
+        return simulate_flights(specs, af, cfg, progress=progress, parallel=parallel)
+    if int(batches) < 1:
+        raise ParamError("batches", f"must be >= 1, got {batches}")
+    order = sorted(range(len(specs)), key=lambda i: (specs[i].end_s, i))
+    size = -(-len(specs) // int(batches))
+    res = simulate_flights([specs[i] for i in order], af, dataclasses.replace(cfg, batch_size=max(size, 1)),
+                           progress=progress, parallel=parallel)
+    out: list = [None] * len(specs)
+    for i, r in zip(order, res):
+        out[i] = r
+    return out
 
 
 def write_dataset(results: list[FlightResult], out_dir: str | os.PathLike, overwrite: bool = False) -> pd.DataFrame:

@@ -186,7 +186,11 @@ def acro_rates(sticks: np.ndarray, euler_rad: np.ndarray, level_per_s: float, pa
     rmax = params.acro_rate_max_rad_s
     s[:, 0] -= level_per_s * euler_rad[:, 0] / rmax[0]
     s[:, 1] += level_per_s * euler_rad[:, 1] / rmax[1]     # forward (positive) pitch stick pitches nose down
-    return M.acro_rate_setpoint(np.clip(s, -1.0, 1.0), params)
+    s = np.minimum(np.maximum(s, -1.0), 1.0)
+    if params.MC_ACRO_EXPO == params.MC_ACRO_SUPEXPO == params.MC_ACRO_EXPO_Y == params.MC_ACRO_SUPEXPOY == 0.0:
+        s[:, 1] = -s[:, 1]                                  # no expo (PX4 v1.15 defaults): the same, linear
+        return s * rmax
+    return M.acro_rate_setpoint(s, params)
 
 
 def manoeuvre_at(plan_json: str, t_s: float) -> str:

@@ -141,7 +141,8 @@ class Tracks:
     pos_sp_m (T, 3) NED, vel_ff_ms (T, 3), yaw_sp_rad (T,), yawrate_ff_rad_s (T,),
     wind_ms (T, 3) NED, gyro_noise_rad_s (T, 3) (white noise plus random walk), gyro_bias_rad_s (3,).
     Manual Stabilized / Acro flights also have ``sticks`` (T, 4) [roll, pitch, yaw, throttle], else
-    None; ``manoeuvres`` the manual plan (:class:`pipeline.sim.pilot.Manoeuvre` list). ``drift``:
+    None; Stabilized flights ``q_manual`` (T, 4) their stick attitude setpoint (PX4's ``q_yaw(yaw_sp)
+    * q_tilt``); ``manoeuvres`` the manual plan (:class:`pipeline.sim.pilot.Manoeuvre` list). ``drift``:
     the slow changes (:class:`Drift`); ``land_s`` when the landing starts (NaN: no landing).
     """
 
@@ -153,6 +154,7 @@ class Tracks:
     gyro_noise_rad_s: np.ndarray
     gyro_bias_rad_s: np.ndarray
     sticks: np.ndarray | None = None
+    q_manual: np.ndarray | None = None
     manoeuvres: list = field(default_factory=list)
     drift: "Drift | None" = None
     land_s: float = float("nan")
@@ -352,7 +354,19 @@ def make_tracks(spec: FlightSpec, cfg: SimConfig, t_end_s: float) -> Tracks:
     white = rng.standard_normal((T, 3)) * sc.gyro_noise_density * math.sqrt(cfg.timing.rate_loop_hz)
     walk = np.cumsum(rng.standard_normal((T, 3)) * sc.gyro_random_walk * math.sqrt(dt), axis=0)
     return Tracks(pos, vel, yaw_sp, yawrate, wind, (white + walk) * dom.gyro_noise_scale, bias,
-                  sticks=sticks, manoeuvres=plan, drift=make_drift(spec, cfg, t), land_s=land_s)
+                  sticks=sticks, q_manual=_stabilized_track(spec, sticks, yaw_sp), manoeuvres=plan,
+                  drift=make_drift(spec, cfg, t), land_s=land_s)
+
+
+def _stabilized_track(spec: FlightSpec, sticks: np.ndarray | None, yaw_sp: np.ndarray) -> np.ndarray | None:
+    """A Stabilized flight's attitude setpoint (T, 4) from its sticks and yaw track (the whole
+    flight at once; the loop reads row k), else None."""
+    if spec.mission != "manual_stabilized" or sticks is None:
+        return None
+    from pipeline.sim import manual as M
+    from pipeline.sim import pilot
+
+    return pilot.stabilized_attitude(sticks, yaw_sp, M.DEFAULT_PARAMS)
 
 
 def _land(spec: FlightSpec, m, t: np.ndarray, pos: np.ndarray, vel: np.ndarray, yaw_sp: np.ndarray,

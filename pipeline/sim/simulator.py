@@ -331,28 +331,32 @@ def _batch_drift(drifts: list, n_ctrl: int, N: int, phys: Physics, mass: np.ndar
 
 @dataclass
 class _BatchManual:
-    """The batch's manual Stabilized / Acro flights: sticks (T, B, 4), which flights fly which mode
-    (B,), from when (mission start, s)."""
+    """The batch's manual Stabilized / Acro flights: which flights (B,) fly which mode from when
+    (mission start, s); the Stabilized flights' attitude setpoints (T, n_stab, 4) and the Acro
+    flights' sticks (T, n_acro, 3) [roll, pitch, yaw], in the columns ``stab_cols`` / ``acro_cols``."""
 
-    sticks: np.ndarray
-    stabilized: np.ndarray
-    acro: np.ndarray
+    manual: np.ndarray
     start_s: np.ndarray
+    stab_cols: np.ndarray
+    q_stab: np.ndarray
+    acro_cols: np.ndarray
+    acro_sticks: np.ndarray
     level_per_s: float
 
     def attitude(self, k: int, t: float, q_sp, thrust, q, yaw_sp, gains):
         """Stabilized: the stick attitude; both modes: the altitude-holding pilot's thrust."""
         from pipeline.sim import pilot
-        from pipeline.sim.manual import DEFAULT_PARAMS
 
-        on = (self.stabilized | self.acro) & (t >= self.start_s)
+        on = self.manual & (t >= self.start_s)
         if not on.any():
             return q_sp, thrust
         hold = pilot.attitude_hold_thrust(thrust, q_sp, q, gains.thr_min, gains.thr_max)
         thrust = np.where(on, hold, thrust)
-        stab = on & self.stabilized
-        if stab.any():
-            q_sp = np.where(stab[:, None], pilot.stabilized_attitude(self.sticks[k], yaw_sp, DEFAULT_PARAMS), q_sp)
+        if len(self.stab_cols):
+            cols = self.stab_cols[on[self.stab_cols]]
+            if len(cols):
+                q_sp = q_sp.copy()
+                q_sp[cols] = self.q_stab[k][on[self.stab_cols]]
         return q_sp, thrust
 
     def rates(self, k: int, t: float, rate_sp, q):
@@ -360,23 +364,32 @@ class _BatchManual:
         from pipeline.sim import pilot
         from pipeline.sim.manual import DEFAULT_PARAMS
 
-        on = self.acro & (t >= self.start_s)
-        if not on.any():
+        if not len(self.acro_cols):
             return rate_sp
-        acro = pilot.acro_rates(self.sticks[k], Q.to_euler(q), self.level_per_s, DEFAULT_PARAMS)
-        return np.where(on[:, None], acro, rate_sp)
+        sel = t >= self.start_s[self.acro_cols]
+        if not sel.any():
+            return rate_sp
+        cols = self.acro_cols[sel]
+        rate_sp = rate_sp.copy()
+        rate_sp[cols] = pilot.acro_rates(self.acro_sticks[k][sel], Q.to_euler(q[cols]), self.level_per_s,
+                                         DEFAULT_PARAMS)
+        return rate_sp
 
 
 def _batch_manual(specs, tracks, n_ctrl: int, cfg: SimConfig) -> _BatchManual | None:
-    stab = np.array([s.mission == "manual_stabilized" for s in specs])
-    acro = np.array([s.mission == "manual_acro" for s in specs])
-    if not (stab.any() or acro.any()):
+    stab = np.flatnonzero([s.mission == "manual_stabilized" for s in specs])
+    acro = np.flatnonzero([s.mission == "manual_acro" for s in specs])
+    if not (len(stab) or len(acro)):
         return None
-    sticks = np.zeros((n_ctrl, len(specs), 4), dtype=np.float32)
-    for b, tr in enumerate(tracks):
-        if tr.sticks is not None:
-            sticks[:, b] = tr.sticks[:n_ctrl]
-    return _BatchManual(sticks, stab, acro, np.array([s.mission_start_s for s in specs]),
+    q_stab = np.zeros((n_ctrl, len(stab), 4))
+    for j, b in enumerate(stab):
+        q_stab[:, j] = tracks[b].q_manual[:n_ctrl]
+    acro_sticks = np.zeros((n_ctrl, len(acro), 3))
+    for j, b in enumerate(acro):
+        acro_sticks[:, j] = tracks[b].sticks[:n_ctrl, :3]
+    manual = np.zeros(len(specs), bool)
+    manual[stab], manual[acro] = True, True
+    return _BatchManual(manual, np.array([s.mission_start_s for s in specs]), stab, q_stab, acro, acro_sticks,
                         cfg.mission.pilot_level_per_s)
 
 

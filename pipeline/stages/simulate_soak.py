@@ -33,7 +33,8 @@ def main() -> int:
 
         sim, n = soak_simulate_params(block(params, "simulate"), s)
         res = simulate_dataset(sim, block(params, "airframes"), flights=n, seed=seed, fault_motor=0, progress=False,
-                               parallel=ParallelConfig.from_params(block(params, "parallel")))
+                               parallel=ParallelConfig.from_params(block(params, "parallel")),
+                               batches=int(s.get("batches", 2)))
         table, meta = flights_table(res)
         out = Path(OUT)
         out.mkdir(parents=True, exist_ok=True)

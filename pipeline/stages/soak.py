@@ -11,6 +11,7 @@ Writes reports/soak.json, reports/soak.md and reports/soak_worst.png (:mod:`pipe
 from __future__ import annotations
 
 import sys
+import time
 from pathlib import Path
 
 import joblib
@@ -92,8 +93,11 @@ def main() -> int:
                   "confidence": confidence, "conditions": {}, "models": {MODEL: {"conditions": {}}}}
         for name in baselines:
             report["models"][name] = {"conditions": {}}
+        seconds = {MODEL: 0.0, **{name: 0.0 for name in baselines}}
         for cond, (table, meta) in data.items():
+            t0 = time.perf_counter()
             r = score_runtime(det, table, meta, cond, mission, confidence)
+            seconds[MODEL] += time.perf_counter() - t0
             report["models"][MODEL]["conditions"][cond] = r
             report["conditions"][cond] = {"flights": r["flights"], "hours": r["hours"]}
             ids = [f for f in meta["flight_id"].astype(str) if f not in set(r["refused"])]
@@ -103,7 +107,9 @@ def main() -> int:
                 if "error" in report["models"][name]:
                     continue
                 try:
+                    t0 = time.perf_counter()
                     pred = np.asarray(model.predict(Xn)).astype(int) if len(w) else np.zeros(0, int)
+                    seconds[name] += time.perf_counter() - t0
                 except Exception as exc:   # a failing baseline is reported, the others go on
                     report["models"][name] = {"error": f"{type(exc).__name__}: {exc}"}
                     continue
@@ -115,6 +121,7 @@ def main() -> int:
         for per in report["models"].values():
             if "error" not in per:
                 per["all"] = totals(per["conditions"], confidence)
+        print("soak: scoring time " + ", ".join(f"{k} {v:.1f} s" for k, v in seconds.items()), file=sys.stderr)
         worst = _worst_case(det, report, data)
         report["worst_case"] = None if worst is None else worst["title"]
         write_json(REPORT, report)
