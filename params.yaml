@@ -4,7 +4,7 @@
 # files; the results are the same whatever is set here. local: n_jobs worker processes, one numpy
 # thread each (1 = in the stage's own process, no pool). dask: every worker of the Dask cluster
 # whose scheduler is at scheduler_address (its workers need this package and the data at the same
-# paths). With the default dataset (108 flights, one batch of batch_size 128) simulate has one task.
+# paths). With the default dataset (96 flights, one batch of batch_size 128) simulate has one task.
 parallel:
   backend: local                  # local or dask
   n_jobs: 2                       # this machine's cores
@@ -14,8 +14,9 @@ simulate:
   seed: 2024
   airframe: typhoon_h480          # a name from `airframes` below
   flights_per_motor: 12           # faulty flights per motor (the thesis: 10 missions per motor)
-  healthy_flights: 36             # demanding healthy flight (manual modes, surveys). With 12 the soak had 2 false alarms in
-                                  # 2.04 h (yaw turns of a noisy 20 Hz-topic vehicle), with 36 it has 1 (reports/soak.md)
+  healthy_flights: 24             # demanding healthy flight (manual modes, surveys), each mission.healthy_extra_s longer than
+                                  # a faulty flight. 2 h of soak at commit 2c2851f: 12 healthy flights of the faulty ones'
+                                  # length gave 2 false alarms (yaw turns of a noisy 20 Hz-topic vehicle), 36 gave 1
   severity: null                  # null: drawn from `faults`; a number forces it (remaining thrust fraction)
   format: csv                     # csv, or ulog: PX4 logs with the fault as a failure-injection command
   batch_size: 128                 # flights integrated together as arrays
@@ -65,6 +66,8 @@ simulate:
     hover_settle_s: 1.0
     onset_s: [2.0, 5.0]           # fault onset after the mission part starts
     post_fault_s: 3.0             # flight ends this long after onset, or at impact
+    healthy_extra_s: 20.0         # healthy flights fly 20 s more of their mission (manoeuvres, surveys): more healthy
+                                  # demanding flight per flight simulated
     max_duration_s: 120.0         # no flight is longer; a fault onset after it is an error
     speed_ms: [1.0, 4.0]
     leg_m: [4.0, 12.0]

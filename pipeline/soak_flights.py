@@ -39,6 +39,7 @@ def soak_simulate_params(simulate: Mapping[str, Any], soak: Mapping[str, Any]) -
     if s.get("mission_weights"):
         mission["weights"] = dict(s["mission_weights"])
     mission["land_at_end"] = True                 # every soak flight ends with a landing and touchdown
+    mission["healthy_extra_s"] = 0.0              # its length is soak.flight_s
     sim["mission"] = mission
     n = max(1, math.ceil(hours * 3600.0 / (0.5 * (float(fs[0]) + float(fs[1])))))
     return sim, n

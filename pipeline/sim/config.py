@@ -80,6 +80,7 @@ class Mission:
     hover_settle_s: float = 1.0  # after reaching altitude, before the mission part starts
     onset_s: tuple = (2.0, 5.0)  # fault onset after the mission part starts (thesis: ~5 s hover)
     post_fault_s: float = 3.0  # flight continues this long after onset (or until impact)
+    healthy_extra_s: float = 0.0  # a healthy flight flies this much longer than a faulty one would
     max_duration_s: float = 120.0  # no flight is longer; an onset after it is an error
     speed_ms: tuple = (1.0, 4.0)  # waypoint leg speed
     leg_m: tuple = (4.0, 12.0)  # waypoint leg length
@@ -276,6 +277,8 @@ def _check(cfg: SimConfig, path: str) -> None:
         raise ParamError(f"{path}.mission.altitude_m", "must be above the ground (> 0 m)")
     if m.post_fault_s <= 0:
         raise ParamError(f"{path}.mission.post_fault_s", "must be > 0")
+    if m.healthy_extra_s < 0:
+        raise ParamError(f"{path}.mission.healthy_extra_s", f"must be >= 0 s, got {m.healthy_extra_s}")
     for name in ("takeoff_speed_ms", "acc_hor_ms2", "land_speed_ms"):
         if getattr(m, name) <= 0:
             raise ParamError(f"{path}.mission.{name}", "must be > 0")

@@ -24,7 +24,7 @@ class FlightSpec:
 
     fault_motor: 0 for a healthy flight, else the PX4 motor number (1..N).
     onset_s: fault onset, seconds since arming (for a healthy flight: where the fault would have
-        been; the flight has the same length).
+        been; the flight is ``mission.healthy_extra_s`` longer than a faulty one).
     severity: remaining thrust fraction of the faulty motor (0 = stopped, 1 = healthy).
     end_s: planned end (onset + post-fault duration); impact ends it earlier.
     domain_redraws: how many earlier draws of the flight's domain stream failed the flyability
@@ -221,7 +221,8 @@ def draw_spec(seed: int, index: int, fault_motor: int, n_motors: int, cfg: SimCo
     return FlightSpec(
         flight_id=f"sim-{int(seed)}-{int(index)}", seed=int(seed), index=int(index), mission=mission,
         fault_motor=int(fault_motor), onset_s=float(onset), severity=float(sev), altitude_m=altitude,
-        payload_kg=payload, end_s=float(min(onset + m.post_fault_s, m.max_duration_s)),
+        payload_kg=payload,
+        end_s=float(min(onset + m.post_fault_s + (m.healthy_extra_s if fault_motor == 0 else 0.0), m.max_duration_s)),
         mission_start_s=float(mission_start), domain=draw_domain(seed, index, n_motors, cfg),
     )
 
