@@ -206,3 +206,15 @@ def test_acro_fast_path_equals_px4_mapping():
     s[:, 0] -= 3.0 * euler[:, 0] / rmax[0]
     s[:, 1] += 3.0 * euler[:, 1] / rmax[1]
     np.testing.assert_allclose(fast, M.acro_rate_setpoint(np.clip(s, -1, 1)), rtol=0, atol=1e-12)
+
+
+def test_a_flight_does_not_depend_on_the_flights_of_its_batch():
+    sim = _sim_block("manual_position", onset_s=[4.0, 4.0])
+    cfg = sim_config_from_params(sim)
+    short = draw_spec(21, 0, 0, AF.n_motors, cfg)
+    cfg_long = sim_config_from_params({**sim, "mission": {**sim["mission"], "onset_s": [14.0, 14.0]}})
+    long = draw_spec(21, 1, 0, AF.n_motors, cfg_long)
+    alone = simulate_flights([short], AF, cfg, progress=False)[0]
+    together = simulate_flights([short, long], AF, cfg, progress=False)[0]
+    np.testing.assert_array_equal(alone.rates_rad_s, together.rates_rad_s)
+    assert alone.manifest_row()["manoeuvres"] == together.manifest_row()["manoeuvres"]

@@ -282,8 +282,9 @@ def _check(cfg: SimConfig, path: str) -> None:
     for name in ("takeoff_speed_ms", "acc_hor_ms2", "land_speed_ms"):
         if getattr(m, name) <= 0:
             raise ParamError(f"{path}.mission.{name}", "must be > 0")
-    if m.survey_speed_ms[0] <= 0 or m.survey_line_m[0] <= 0:
-        raise ParamError(f"{path}.mission.survey_speed_ms", "survey speeds and line lengths must be > 0")
+    for name in ("survey_speed_ms", "survey_line_m", "survey_spacing_m"):
+        if getattr(m, name)[0] <= 0:
+            raise ParamError(f"{path}.mission.{name}", f"must be > 0, got {list(getattr(m, name))}")
     lo, hi = m.stick_amplitude
     if not 0.0 < lo <= hi <= 1.0:
         raise ParamError(f"{path}.mission.stick_amplitude", f"must be [low, high] within (0, 1], got {[lo, hi]}")

@@ -23,7 +23,7 @@ from pipeline.sim.airframes import Airframe
 from pipeline.sim.config import SimConfig
 from pipeline.sim.control import Px4LikeController
 from pipeline.sim.dynamics import Physics
-from pipeline.sim.scenario import FlightSpec, flight_rng, make_tracks
+from pipeline.sim.scenario import FlightSpec, flight_rng, make_tracks, pad_tracks
 
 RATE_COLUMNS = ("roll_rate", "pitch_rate", "yaw_rate")
 SP_COLUMNS = ("roll_rate_sp", "pitch_rate_sp", "yaw_rate_sp")
@@ -139,7 +139,9 @@ def _simulate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
     log_every = int(round(tm.rate_loop_hz / tm.log_hz))
     t_end = max(s.end_s for s in specs)
     n_ctrl = int(math.ceil(t_end / dt_c)) + 1
-    tracks = [make_tracks(s, cfg, t_end) for s in specs]
+    # each flight's tracks to its own end (its draws never depend on the other flights of the batch),
+    # held at their last values to the batch's end (a flight is frozen after its end)
+    tracks = [pad_tracks(make_tracks(s, cfg, s.end_s), n_ctrl) for s in specs]
     stack = lambda name: np.stack([getattr(tr, name)[:n_ctrl] for tr in tracks], axis=1)
     pos_sp, vel_ff = stack("pos_sp_m"), stack("vel_ff_ms")  # (T, B, 3)
     yaw_sp, yawrate_ff = stack("yaw_sp_rad"), stack("yawrate_ff_rad_s")  # (T, B)
@@ -253,7 +255,8 @@ def _simulate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
         if tracks[b].manoeuvres:
             from pipeline.sim.pilot import plan_json
 
-            extra["manoeuvres"] = plan_json(tracks[b].manoeuvres)
+            flown = [mv for mv in tracks[b].manoeuvres if not (np.isfinite(land_s) and mv.start_s >= land_s)]
+            extra["manoeuvres"] = plan_json(flown)
         if drifts[b] is not None:
             extra.update(drifts[b].row, drift_rotor_wear_motor=drifts[b].wear_motor(N) + 1
                          if drifts[b].rotor_wear is not None else 0)
@@ -286,7 +289,7 @@ def _log_start(spec: FlightSpec, cfg: SimConfig, liftoff_s: float, t_s) -> int:
     if rng.random() >= m.log_start_fraction:
         return 0
     start = liftoff_s + float(rng.uniform(*m.log_start_s))
-    latest = (spec.onset_s - 1.0) if spec.fault_motor else float(t_s[-1]) - 4.0
+    latest = min(float(t_s[-1]) - 4.0, spec.onset_s - 1.0 if spec.fault_motor else math.inf)
     start = min(start, latest)
     return max(int(np.searchsorted(t_s, start - 1e-9)), 0) if start > t_s[0] else 0
 
