@@ -386,6 +386,7 @@ stages:
   soak:
     cmd: python -m pipeline.stages.soak
     deps:
+      - pipeline/models/baselines.py
       - models/detector.npz
       - models/baselines
       - data/processed/norm.json

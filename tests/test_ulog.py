@@ -32,22 +32,26 @@ EVENTS = DATA / "pyulog_sample_px4_events.ulg"
 TAGGED = DATA / "pyulog_sample_logging_tagged_and_default_params.ulg"
 APPENDED = DATA / "pyulog_sample_appended_multiple.ulg"
 
-# flight_id -> (first t, last t, rows, duration_s), airborne only, default config.
+# flight_id -> (first t, last t, rows, duration_s), airborne only, default config. Airborne: the
+# land detector's landed, ground_contact and maybe_landed all 0.
 EXPECTED = {
-    # landed 1 -> 0 at 5.196023 s, 0 -> 1 at 90.766567 s; rates 0.068..92.530 s and setpoints
-    # 0.066..92.528 s at 50 Hz, largest gap 28 ms: steps 5.20 .. 90.76 (k = 260 .. 4538).
-    "px4-ulog-rs_quadrotor_local": (5.20, 90.76, 4279, 85.56),
-    # landed 0 from 16.740 s, 1 at 28.132 s; rates from 0.008 s, setpoints from 0.212 s: 16.74 .. 28.12.
-    "pyulog_sample_px4_events": (16.74, 28.12, 570, 11.38),
-    # v1.9 log: vehicle_attitude rates from 4.389 s, setpoints from 4.458 s, landed 0 from 3.987 s
-    # to 42.853 s. Both topics stop for 0.256 s (attitude, after 5.384275 s) and 0.291 s
-    # (setpoints, after 5.384843 s) -> steps valid up to 5.584 s, again from the setpoint at
+    # landed 1 -> 0 at 5.196023 s with ground_contact until 5.672635 s, again 6.274932..6.598876 s
+    # (the 5.68..6.26 s piece, 0.58 s, is below min_segment_s and dropped), from 90.047037 s on;
+    # rates 0.068..92.530 s and setpoints 0.066..92.528 s at 50 Hz: steps 6.60 .. 90.04.
+    "px4-ulog-rs_quadrotor_local": (6.60, 90.04, 4173, 83.44),
+    # landed 0 from 16.740 s with ground_contact until 16.852 s and again from 27.444 s (landed at
+    # 28.132 s); rates from 0.008 s, setpoints from 0.212 s: 16.86 .. 27.44.
+    "pyulog_sample_px4_events": (16.86, 27.44, 530, 10.58),
+    # v1.9 log: vehicle_attitude rates from 4.389 s, setpoints from 4.458 s, landed 0 from 3.987 s,
+    # ground_contact from 42.233 s. Both topics stop for 0.256 s (attitude, after 5.384275 s) and
+    # 0.291 s (setpoints, after 5.384843 s) -> steps valid up to 5.584 s, again from the setpoint at
     # 5.675977 s: two segments.
     "px4-ulog-rs_esc_status_log-seg1": (4.46, 5.58, 57, 1.12),
-    "px4-ulog-rs_esc_status_log-seg2": (5.68, 42.84, 1859, 37.16),
-    # the Typhoon H480 (PX4 v1.8, a hexa) flown hard: the log starts in flight (landed 0 throughout);
-    # vehicle_attitude and setpoints at 31.5 Hz, both present from 0.36 s, last setpoint at 46.10 s
-    "zlite-PX4_flight_review_3DRFlight_2": (0.36, 46.10, 2288, 45.74),
+    "px4-ulog-rs_esc_status_log-seg2": (5.68, 42.22, 1828, 36.54),
+    # the Typhoon H480 (PX4 v1.8, a hexa) flown hard: the log starts in flight (landed 0 from the
+    # start); vehicle_attitude and setpoints at 31.5 Hz, both present from 0.36 s; ground_contact
+    # from 45.48 s (maybe_landed 45.76 s, landed 46.10 s)
+    "zlite-PX4_flight_review_3DRFlight_2": (0.36, 45.46, 2256, 45.10),
 }
 HEXA = "zlite-PX4_flight_review_3DRFlight_2"
 # The two logs that never leave the ground: the tagged-logging sample (SITL, never armed,
@@ -182,9 +186,9 @@ def test_removed_span_splits_a_real_log():
     assert list(meta["flight_id"]) == [f"{stem}-seg1", f"{stem}-seg2"]
     seg1, seg2 = (table[table["flight_id"] == f]["t"].to_numpy() for f in meta["flight_id"])
     # seg1 holds the last sample for up to max_gap_s = 0.2 s; seg2 starts at the next sample
-    assert seg1[0] == pytest.approx(5.20)
+    assert seg1[0] == pytest.approx(6.60)
     assert seg1[-1] == pytest.approx(np.floor((last_before + 200_000) / 20_000) * 0.02)
-    assert seg2[0] == pytest.approx(np.ceil(first_after / 20_000) * 0.02) and seg2[-1] == pytest.approx(90.76)
+    assert seg2[0] == pytest.approx(np.ceil(first_after / 20_000) * 0.02) and seg2[-1] == pytest.approx(90.04)
     assert any("flight split" in w["warning"] and "data gap" in w["warning"] for w in warns)
     # a longer max_gap_s bridges the hole
     _, meta2, _ = flights_from_ulog(u, QUAD, UlogConfig(max_gap_s=1.5))
@@ -294,7 +298,7 @@ def test_damaged_files_never_raise(tmp_path, events_ulog_bytes):
     for name in [n for n in cases if n.startswith("random_")]:
         assert name in reasons or name in ingested
     t = res.table.loc[res.table["flight_id"] == "cut_70pc", "t"]
-    assert t.iloc[0] == pytest.approx(16.74) and t.iloc[-1] < 28.12
+    assert t.iloc[0] == pytest.approx(16.86) and t.iloc[-1] < 27.44
     assert (res.table.groupby("flight_id")["t"].diff().dropna().round(9) == 0.02).all()
 
 
@@ -493,7 +497,7 @@ def test_config_from_params():
 def test_other_grid_rate():
     table, _, _ = read_ulog(EVENTS, UlogConfig(sample_rate_hz=100))
     t = table["t"].to_numpy()
-    assert t[0] == pytest.approx(16.74) and t[-1] == pytest.approx(28.13) and np.allclose(np.diff(t), 0.01)
+    assert t[0] == pytest.approx(16.86) and t[-1] == pytest.approx(27.44) and np.allclose(np.diff(t), 0.01)
 
 
 def test_bogus_timestamps_do_not_blow_up_the_grid():
@@ -508,8 +512,8 @@ def test_bogus_timestamps_do_not_blow_up_the_grid():
     _edit(u, "vehicle_angular_velocity", spoil)
     table, meta, warns = flights_from_ulog(u, EVENTS)
     assert any("out of order" in w["warning"] for w in warns)
-    assert len(table) <= 570
-    assert table["t"].iloc[0] == pytest.approx(16.74) and table["t"].iloc[-1] == pytest.approx(28.12)
+    assert len(table) <= 530
+    assert table["t"].iloc[0] == pytest.approx(16.86) and table["t"].iloc[-1] == pytest.approx(27.44)
 
 
 def test_onset_after_the_flight_is_reported():

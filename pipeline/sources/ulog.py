@@ -16,8 +16,10 @@ arithmetic is done in int64 microseconds (PX4 writes uint64, which wraps on subt
 A grid step is usable when both topics have a sample at or before it that is at most
 ``max_gap_s`` old, and the step lies inside the overlap of the two topics (between the later of
 their first samples and the earlier of their last samples). With ``airborne_only`` it must also
-be airborne: the latest ``vehicle_land_detected.landed`` at or before it is 0 (a step before the
-first land-detector sample counts as landed); logs without a land detector use
+be airborne: the latest ``vehicle_land_detected`` at or before it has ``landed`` 0 and, when the
+log has them, ``ground_contact`` and ``maybe_landed`` 0 (the land detector's stages before landed,
+when the vehicle already touches the ground; a step before the first land-detector sample counts
+as landed); logs without a land detector use
 ``vehicle_status.arming_state == 2`` (armed) instead; a log with neither keeps every step and
 says so in a warning.
 
@@ -93,6 +95,7 @@ OLD_RATES_FIELDS = ["rollspeed", "pitchspeed", "yawspeed"]
 SETPOINT_TOPIC = "vehicle_rates_setpoint"
 SETPOINT_FIELDS = ["roll", "pitch", "yaw"]
 LAND_TOPIC = "vehicle_land_detected"
+LAND_STAGES = ("ground_contact", "maybe_landed")   # vehicle_land_detected flags set before landed
 STATUS_TOPIC = "vehicle_status"
 COMMAND_TOPIC = "vehicle_command"
 TOPICS = [RATES_TOPIC, OLD_RATES_TOPIC, SETPOINT_TOPIC, LAND_TOPIC, STATUS_TOPIC, COMMAND_TOPIC]
@@ -519,10 +522,13 @@ def flights_from_ulog(ulog, path: str | os.PathLike, cfg: UlogConfig | None = No
         land = _dataset(ulog, LAND_TOPIC)
         status = _dataset(ulog, STATUS_TOPIC)
         if land is not None and "landed" in land:
-            tl, vl = _sorted_topic(land, ["landed"], LAND_TOPIC, notes)
+            # PX4's land detector steps through ground_contact and maybe_landed before landed: the
+            # vehicle already touches the ground there (its rates held against the setpoints)
+            flags = ["landed"] + [f for f in LAND_STAGES if f in land]
+            tl, vl = _sorted_topic(land, flags, LAND_TOPIC, notes)
             val, okl = resample_zoh(tl, vl, grid)
-            air = okl & (val[:, 0] == 0)
-            state_source = f"{LAND_TOPIC}.landed == 0"
+            air = okl & np.all(val == 0, axis=1)
+            state_source = " == 0 and ".join(f"{LAND_TOPIC}.{f}" for f in flags) + " == 0"
         elif status is not None and "arming_state" in status:
             tl, vl = _sorted_topic(status, ["arming_state"], STATUS_TOPIC, notes)
             val, okl = resample_zoh(tl, vl, grid)
