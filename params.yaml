@@ -281,7 +281,8 @@ export:
 
 profile:
   windows: 1000                   # per-window latency over this many test windows, one thread
-  baselines: true                 # also time every baseline per window
+  baselines: true                 # also time every baseline per window ...
+  baseline_windows: 200           # ... on this many of the windows (the rotation forest takes 26 ms a window)
 
 # Out-of-distribution test sets (reports/generalization.md): the training simulator with one setting shifted beyond
 # what training saw. `scale` multiplies (lists element-wise), `set` replaces; paths are
@@ -313,6 +314,9 @@ soak:
   mission_weights: {hover: 0.05, waypoints: 0.15, yaw_turns: 0.1, survey: 0.2, manual_position: 0.25,
                     manual_stabilized: 0.15, manual_acro: 0.1}
   batches: 2                      # the flights integrated in this many batches of similar length (2: both cores busy)
+  rule_variants: [[6, 0.7], [7, 0.7], [6, 0.8]]   # [k, min_probability] of the alarm rule's trade-off table in
+                                  # reports/soak.md (false alarms on these hours vs right-motor flights and delay on the
+                                  # test sets); a variant picked on these hours must be confirmed on another soak seed
   confidence: 0.95                # one-sided Poisson upper bound on false alarms per hour
   ood_sets: true                  # also each ood set's healthy flights (data/test_sets)
   real_logs: true                 # also the real healthy logs of generalize.real_logs of the detector's motor count

@@ -161,6 +161,11 @@ GENERALIZE_KEYS = ["seed", "flights", "in_distribution_flights", "sets", "real_l
 """The keys of params ``generalize`` (read by the simulate_tests and generalize stages)."""
 
 
+SET_BATCHES = 2
+"""Each test set's flights are integrated in this many batches of similar length (both cores of a
+2-core machine busy); a constant, so the flights never depend on the number of workers."""
+
+
 def simulate_test_sets(simulate: Mapping[str, Any], airframes: Mapping[str, Any], generalize: Mapping[str, Any],
               parallel=None) -> dict[str, dict]:
     """Every simulated test set of the ``generalize`` block: {name: {"table", "meta", "changed",
@@ -189,7 +194,8 @@ def simulate_test_sets(simulate: Mapping[str, Any], airframes: Mapping[str, Any]
                      str((shift or {}).get("note", ""))))
     out = {}
     for name, s_sim, s_afs, changed, n, note in todo:
-        res = simulate_dataset(s_sim, s_afs, flights=n, seed=int(g.get("seed", 0)), progress=False, parallel=parallel)
+        res = simulate_dataset(s_sim, s_afs, flights=n, seed=int(g.get("seed", 0)), progress=False, parallel=parallel,
+                               batches=SET_BATCHES)
         table, meta = flights_table(res)
         out[name] = {"table": table, "meta": meta, "changed": changed, "flights": n, "note": note}
     return out

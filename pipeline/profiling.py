@@ -95,24 +95,29 @@ def stream_latency(det, windows: np.ndarray) -> np.ndarray:
 
 
 def profile(det, windows: np.ndarray, labels: np.ndarray | None, others: dict | None = None,
-            context: np.ndarray | None = None) -> dict:
+            context: np.ndarray | None = None, others_windows: dict | None = None) -> dict:
     """The latency report: the numpy runtime (batch-of-one predict and streaming update), and any
     ``others`` ({name: predict_one(window[None], context_row[None])}, e.g. the torch + sklearn
     reference path and the baselines), each over the same raw windows (n, P + 1, 6), single
     thread. ``context`` (n, c): the windows' flight context, for a detector that reads one
-    (synthetic rows are made from the windows themselves when it is not given)."""
+    (synthetic rows are made from the windows themselves when it is not given).
+    ``others_windows`` ({name: n}): time that model on the first n windows only (a slow baseline);
+    the report's ``windows_timed`` says how many each model was timed on."""
     single_thread()
     if det.n_context and context is None:
         context = np.stack([det.context(w)[-1] for w in windows]) if len(windows) else np.zeros((0, det.n_context))
     if not det.n_context:
         context = None
-    report = {"machine": machine(), "windows": int(len(windows)), "models": {}}
+    report = {"machine": machine(), "windows": int(len(windows)), "models": {}, "windows_timed": {}}
     t_rt = time_per_window(lambda w, c=None: det.predict_proba(w, context=c), windows, context=context)
     report["models"]["runtime"] = latency_stats(t_rt)
     report["models"]["runtime_streaming"] = latency_stats(stream_latency(det, windows))
     for name, fn in (others or {}).items():
+        n = min(int((others_windows or {}).get(name, len(windows))), len(windows))
+        report["windows_timed"][name] = n
         try:
-            report["models"][name] = latency_stats(time_per_window(fn, windows, context=context))
+            report["models"][name] = latency_stats(time_per_window(fn, windows[:n],
+                                                                   context=None if context is None else context[:n]))
         except Exception as exc:  # a model that cannot run here is reported, the rest go on
             report["models"][name] = {"error": f"{type(exc).__name__}: {exc}"}
     if labels is not None:
@@ -146,7 +151,9 @@ def latency_table(report: dict) -> str:
             f"Python {m['python']}, numpy {m['numpy']}.", "",
             "`runtime` is the numpy-only detector called on one window; `runtime_streaming` is its "
             "`update(sample)` on a live stream (what runs on the vehicle); `reference` is torch + "
-            "scikit-learn per window, as the thesis measured (Tables 3.9, 3.10).", ""]
+            "scikit-learn per window, as the thesis measured (Tables 3.9, 3.10)."
+            + ("" if not report.get("windows_timed") else " Timed on fewer windows: " + ", ".join(
+                f"{k} {v}" for k, v in report["windows_timed"].items() if v < report["windows"]) + "."), ""]
     tail = ["", f"Model: {c['n_parameters']} parameters, {c['file_bytes']} bytes (detector.npz), "
                 f"{c['flops_per_window']} floating-point operations per window."]
     if "speedup_p50_reference_over_runtime_streaming" in report:

@@ -182,6 +182,56 @@ def totals(conditions: Mapping[str, Mapping[str, Any]], confidence: float) -> di
             "false_alarms_per_hour_upper": ub / hours if hours > 0 else None, "longest_run": longest}
 
 
+def rule_tradeoff(load, variants, healthy: Mapping[str, tuple], faulty: Mapping[str, pd.DataFrame],
+                  rate_hz: float = SAMPLE_RATE_HZ) -> list[dict]:
+    """The alarm rule's trade-off: for each (k, min_probability) of ``variants``, the detector
+    ``load(alarm)`` (the exported runtime with that rule, the file's start-up hold) on the healthy
+    flights ``healthy`` ({condition: (table, meta)}: alarm events, hours) and on the flights of
+    ``faulty`` ({set: flight table with labels}): its faulty flights named right (the latched alarm
+    at or after onset naming the failed motor), false alarms before onset or on its healthy
+    flights, and the median delay after onset (ms). One scan per flight and probability floor;
+    the k of a floor share it."""
+    out = []
+    floors = sorted({float(p) for _, p in variants})
+    for p in floors:
+        det = load({"min_probability": p})
+        scans_h, scans_f = [], []
+        for table, _ in healthy.values():
+            for _, g in table.groupby("flight_id", sort=False):
+                g = g.sort_values("t")
+                if len(g) > det.P:
+                    scans_h.append(det.scan_arrays(g[SIGNALS].to_numpy(np.float64), exact_probability=False))
+        for table in faulty.values():
+            for _, g in table.groupby("flight_id", sort=False):
+                g = g.sort_values("t")
+                if len(g) > det.P:
+                    sc = det.scan_arrays(g[SIGNALS].to_numpy(np.float64), exact_probability=False)
+                    scans_f.append((sc, g["label"].to_numpy()[det.P:]))
+        first = det.startup_steps - det.P
+        for k in sorted({int(k) for k, q in variants if float(q) == p}):
+            healthy_events = sum(len(run_events(alarm_runs(s.cls, s.probability, k, p, first)[0], k)[0])
+                                 for s in scans_h)
+            right, n_faulty, early, delays = 0, 0, 0, []
+            for sc, lab in scans_f:
+                hit = alarm_runs(sc.cls, sc.probability, k, p, first)[1]
+                onset = np.flatnonzero(lab > 0)
+                if len(onset) == 0:
+                    early += int(hit >= 0)
+                    continue
+                n_faulty += 1
+                if 0 <= hit < onset[0]:
+                    early += 1
+                elif hit >= 0 and int(sc.cls[hit]) == int(lab[onset[0]]):
+                    right += 1
+                    delays.append(hit - onset[0])
+            hours = sum(s.n_samples for s in scans_h) / rate_hz / 3600.0
+            out.append({"k": k, "min_probability": p, "healthy_hours": hours, "healthy_false_alarms": healthy_events,
+                        "faulty_flights": n_faulty, "right_motor_flights": right,
+                        "false_alarms_test_sets": early,
+                        "median_delay_ms": float(np.median(delays)) * 1000.0 / rate_hz if delays else None})
+    return sorted(out, key=lambda r: (r["k"], r["min_probability"]))
+
+
 def table_md(report: Mapping[str, Any]) -> str:
     """reports/soak.md: per model and condition, false alarms / hours, the upper bound and the margin."""
     conds = list(report["conditions"])
@@ -206,6 +256,18 @@ def table_md(report: Mapping[str, Any]) -> str:
                      + f" | {cell(per['all'])} |")
     det = report["models"].get("lstm_rf", {})
     evs = [e for c in det.get("conditions", {}).values() for e in c["events"]]
+    if report.get("rule_tradeoff"):
+        a = report["alarm"]
+        lines += ["", f"The alarm rule's trade-off (lstm_rf, params `soak.rule_variants`; shipped: k = {a['k']}, "
+                      f"min_probability {a['min_probability']}): alarm events on every healthy condition above, and "
+                      "the test sets' faulty flights (data/test_sets: the fresh in-distribution set and the ood sets)", "",
+                  "| k | min_probability | healthy false alarms (h) | faulty flights named right | false alarms, test "
+                  "sets | median delay (ms) |", "|---|---|---|---|---|---|"]
+        for r in report["rule_tradeoff"]:
+            d = "-" if r["median_delay_ms"] is None else f"{r['median_delay_ms']:.0f}"
+            lines.append(f"| {r['k']} | {r['min_probability']} | {r['healthy_false_alarms']} "
+                         f"({r['healthy_hours']:.2f} h) | {r['right_motor_flights']} of {r['faulty_flights']} | "
+                         f"{r['false_alarms_test_sets']} | {d} |")
     lines += ["", f"Conditions: " + "; ".join(f"**{c}**: {v['flights']} flights, {v['hours']:.2f} h"
                                              for c, v in report["conditions"].items()), ""]
     if evs:

@@ -9,7 +9,8 @@ from typing import Any, Mapping
 
 from pipeline.errors import ParamError
 
-SOAK_KEYS = ["seed", "hours", "flight_s", "mission_weights", "batches", "confidence", "ood_sets", "real_logs"]
+SOAK_KEYS = ["seed", "hours", "flight_s", "mission_weights", "batches", "confidence", "ood_sets", "real_logs",
+             "rule_variants"]
 """The keys of params ``soak`` (read by the simulate_soak and soak stages)."""
 
 

@@ -101,3 +101,52 @@ def test_totals_and_table():
     md = table_md(report)
     assert "| lstm_rf | 0 in 2.00 h (<= 1.50/h), run 5 |" in md
     assert "| real_logs | x | 0.64 | 5 | unknown | - | airborne |" in md and "failed: ValueError: boom" in md
+
+
+class _FakeScan:
+    def __init__(self, cls, prob, n):
+        self.cls, self.probability, self.n_samples = cls, prob, n
+
+
+class _FakeDetector:
+    """Window j's class and probability are read off sample P + j's roll rate and pitch rate."""
+    P, startup_steps = 3, 0
+
+    def __init__(self, alarm):
+        self.alarm = alarm
+
+    def scan_arrays(self, signals, exact_probability=False):
+        return _FakeScan(signals[self.P:, 0].astype(int), signals[self.P:, 1], len(signals))
+
+
+def _flight(fid, cls, prob, label=None):
+    n = len(cls)
+    from pipeline.sources.table import SIGNALS
+
+    df = pd.DataFrame({"flight_id": fid, "t": np.arange(n) * 0.02})
+    for c in SIGNALS:
+        df[c] = 0.0
+    df["roll_rate"], df["pitch_rate"] = np.asarray(cls, float), np.asarray(prob, float)
+    df["label"] = 0 if label is None else label
+    return df
+
+
+def test_rule_tradeoff_counts_alarms_right_motors_and_delays():
+    from pipeline.soak import rule_tradeoff
+
+    cls = np.zeros(60, int)
+    cls[20:26] = 2                                         # 6 windows naming motor 2 at probability 0.72
+    healthy = _flight("h", cls, np.where(cls > 0, 0.72, 0.5))
+    fcls = np.zeros(60, int)
+    fcls[30:40] = 3                                        # motor 3 from row 30, onset at row 25
+    faulty = _flight("f", fcls, np.where(fcls > 0, 0.9, 0.5), label=np.where(np.arange(60) >= 25, 3, 0))
+    rows = rule_tradeoff(_FakeDetector, [(6, 0.7), (6, 0.75), (7, 0.7)], {"sim": (healthy, None)},
+                         {"set": faulty})
+    by = {(r["k"], r["min_probability"]): r for r in rows}
+    assert by[(6, 0.7)]["healthy_false_alarms"] == 1
+    assert by[(6, 0.75)]["healthy_false_alarms"] == 0 and by[(7, 0.7)]["healthy_false_alarms"] == 0
+    # the alarm latches at row 30 + k - 1: delay (30 + k - 1 - 25) rows of 20 ms
+    assert by[(6, 0.7)]["right_motor_flights"] == 1 and by[(6, 0.7)]["median_delay_ms"] == pytest.approx(200.0)
+    assert by[(7, 0.7)]["median_delay_ms"] == pytest.approx(220.0)
+    assert all(r["faulty_flights"] == 1 and r["false_alarms_test_sets"] == 0 for r in rows)
+    assert by[(6, 0.7)]["healthy_hours"] == pytest.approx(60 / 50 / 3600)

@@ -35,7 +35,7 @@ def one_thread(model):
 
 
 def main() -> int:
-    p = check_keys(block(load_params(), "profile"), ["windows", "baselines"], "profile")
+    p = check_keys(block(load_params(), "profile"), ["windows", "baselines", "baseline_windows"], "profile")
     with stage_timer("profile"):
         import torch
 
@@ -55,7 +55,9 @@ def main() -> int:
         for path in sorted(Path("models/baselines").glob("*.joblib")) if p.get("baselines", True) else []:
             model = one_thread(joblib.load(path))
             others[path.stem] = (lambda m: (lambda w, c=None: m.predict_proba(norm.transform(w))))(model)
-        report = profile(det, windows, labels, others, context=context)
+        nb = int(p.get("baseline_windows", n))
+        report = profile(det, windows, labels, others, context=context,
+                         others_windows={name: nb for name in others if name != "reference"})
         write_json(OUT, report)
         Path(TABLE).write_text(latency_table(report))
         from pipeline.figures import latency_figure

@@ -22,7 +22,8 @@ from pipeline.figures import soak_figure
 from pipeline.generalization import GENERALIZE_KEYS, load_test_sets
 from pipeline.io import read_json, run_stage, stage_timer, write_json
 from pipeline.params import block, check_keys, load_params
-from pipeline.soak import SIM, score_runtime, score_windows, table_md, totals
+from pipeline.errors import ParamError
+from pipeline.soak import SIM, rule_tradeoff, score_runtime, score_windows, table_md, totals
 from pipeline.soak_flights import SOAK_KEYS
 from pipeline.sources.table import RATES, SETPOINTS, SIGNALS
 from pipeline.windowing import Context, Normalizer, make_windows
@@ -71,6 +72,17 @@ def _worst_case(det, report: dict, data: dict) -> dict | None:
     return {"t": t, "rates": g[RATES].to_numpy(), "setpoints": g[SETPOINTS].to_numpy(), "t_windows": t[det.P:],
             "cls": scan.cls, "run": scan.run, "k": int(det.alarm_config["k"]), "t_mark_s": float(e["t_s"]),
             "title": f"soak, {cond}, {e['flight_id']}: {what}"}
+
+
+def _variants(v) -> list[tuple[int, float]]:
+    """params ``soak.rule_variants``: [[k, min_probability], ...], k >= 1, probability in [0, 1]."""
+    out = []
+    for item in v:
+        if not (isinstance(item, (list, tuple)) and len(item) == 2 and float(item[0]) == int(item[0]) >= 1
+                and 0.0 <= float(item[1]) <= 1.0):
+            raise ParamError("soak.rule_variants", f"each entry must be [k >= 1, min_probability in [0, 1]], got {item!r}")
+        out.append((int(item[0]), float(item[1])))
+    return out
 
 
 def main() -> int:
@@ -122,6 +134,14 @@ def main() -> int:
             if "error" not in per:
                 per["all"] = totals(per["conditions"], confidence)
         print("soak: scoring time " + ", ".join(f"{k} {v:.1f} s" for k, v in seconds.items()), file=sys.stderr)
+        variants = s.get("rule_variants") or []
+        if variants:
+            t0 = time.perf_counter()
+            faulty = {name: t["table"] for name, t in load_test_sets(TEST_SETS).items()}
+            report["rule_tradeoff"] = rule_tradeoff(
+                lambda alarm: Detector.load(DETECTOR, alarm=alarm, streaming=False), _variants(variants), data, faulty)
+            print(f"soak: alarm-rule trade-off over {len(variants)} variants in {time.perf_counter() - t0:.1f} s",
+                  file=sys.stderr)
         worst = _worst_case(det, report, data)
         report["worst_case"] = None if worst is None else worst["title"]
         write_json(REPORT, report)
