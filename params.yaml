@@ -310,7 +310,7 @@ soak:
   seed: 5150                      # held out: never simulate.seed nor generalize.seed
   hours: 10.0                     # simulated healthy flight hours: 0 false alarms in 10 h bounds the rate at 0.3 per hour
                                   # (95 %); `make bench` soak_flights.* gives the simulator's rate
-  flight_s: [180.0, 360.0]        # each flight's mission part (3-6 min), drawn per flight (after take-off); it ends with a landing
+  flight_s: [180.0, 300.0]        # each flight's mission part (3-5 min), drawn per flight (after take-off); it ends with a landing
   mission_weights: {hover: 0.05, waypoints: 0.15, yaw_turns: 0.1, survey: 0.2, manual_position: 0.25,
                     manual_stabilized: 0.15, manual_acro: 0.1}
   batches: 2                      # the flights integrated in this many batches of similar length (2: both cores busy)
