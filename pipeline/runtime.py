@@ -596,7 +596,8 @@ def _check_arrays(a: dict[str, np.ndarray], src: str) -> None:
         bad(f"alarm_rule {str(a['alarm_rule'])!r} is not one of {ALARM_RULES}")
     if int(a["alarm_k"]) < 1 or not 0.0 <= float(a["alarm_min_probability"]) <= 1.0:
         bad("alarm_k must be >= 1 and alarm_min_probability in [0, 1]")
-    if "alarm_startup_s" in a and not (a["alarm_startup_s"].shape == () and 0.0 <= float(a["alarm_startup_s"]) <= 60.0):
+    if "alarm_startup_s" in a and not (a["alarm_startup_s"].shape == () and a["alarm_startup_s"].dtype.kind in "fiu"
+                                       and 0.0 <= float(a["alarm_startup_s"]) <= 60.0):
         bad(f"alarm_startup_s must be a number of seconds in [0, 60], got {a['alarm_startup_s']!r}")
 
 

@@ -304,6 +304,9 @@ def test_startup_hold_delays_the_alarm_the_same_in_stream_scan_and_metrics(tmp_p
     assert none.alarm_config["startup_s"] == 0.0 and none.scan_arrays(np.array(seq)).alarm_step == P + 2
     with pytest.raises(ValueError, match="startup_s"):
         Detector.load(path, alarm={"startup_s": -1.0})
+    for bad in (np.array("soon"), np.array([1.0, 2.0]), np.array(99.0)):      # a damaged file says so
+        with pytest.raises(runtime.DetectorFileError, match="alarm_startup_s"):
+            Detector({**toy_arrays(alarm_k=3), "alarm_startup_s": bad}, source="toy")
 
 
 def test_rate_error_inputs_in_batch_stream_and_scan(tmp_path):
