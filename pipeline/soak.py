@@ -182,53 +182,49 @@ def totals(conditions: Mapping[str, Mapping[str, Any]], confidence: float) -> di
             "false_alarms_per_hour_upper": ub / hours if hours > 0 else None, "longest_run": longest}
 
 
+def _scans(det, table: pd.DataFrame) -> list[tuple]:
+    """(scan, the flight's rows in time order) of every flight of ``table`` longer than a window."""
+    out = []
+    for _, g in table.groupby("flight_id", sort=False):
+        g = g.sort_values("t")
+        if len(g) > det.P:
+            out.append((det.scan_arrays(g[SIGNALS].to_numpy(np.float64), exact_probability=False), g))
+    return out
+
+
 def rule_tradeoff(load, variants, healthy: Mapping[str, tuple], faulty: Mapping[str, pd.DataFrame],
                   rate_hz: float = SAMPLE_RATE_HZ) -> list[dict]:
     """The alarm rule's trade-off: for each (k, min_probability) of ``variants``, the detector
     ``load(alarm)`` (the exported runtime with that rule, the file's start-up hold) on the healthy
     flights ``healthy`` ({condition: (table, meta)}: alarm events, hours) and on the flights of
-    ``faulty`` ({set: flight table with labels}): its faulty flights named right (the latched alarm
-    at or after onset naming the failed motor), false alarms before onset or on its healthy
-    flights, and the median delay after onset (ms). One scan per flight and probability floor;
-    the k of a floor share it."""
+    ``faulty`` ({set: flight table with labels}): the latched rule's outcomes there
+    (:func:`pipeline.metrics.alarm_rule_metrics`: faulty flights named right, false alarms before
+    onset or on its healthy flights, the median delay after onset, ms). One scan per flight and
+    probability floor; the k of a floor share it."""
+    from pipeline.metrics import alarm_rule_metrics
+
     out = []
-    floors = sorted({float(p) for _, p in variants})
-    for p in floors:
+    for p in sorted({float(p) for _, p in variants}):
         det = load({"min_probability": p})
-        scans_h, scans_f = [], []
-        for table, _ in healthy.values():
-            for _, g in table.groupby("flight_id", sort=False):
-                g = g.sort_values("t")
-                if len(g) > det.P:
-                    scans_h.append(det.scan_arrays(g[SIGNALS].to_numpy(np.float64), exact_probability=False))
-        for table in faulty.values():
-            for _, g in table.groupby("flight_id", sort=False):
-                g = g.sort_values("t")
-                if len(g) > det.P:
-                    sc = det.scan_arrays(g[SIGNALS].to_numpy(np.float64), exact_probability=False)
-                    scans_f.append((sc, g["label"].to_numpy()[det.P:]))
+        scans_h = [sc for table, _ in healthy.values() for sc, _ in _scans(det, table)]
+        scans_f = [(sc, g, name) for name, table in faulty.items() for sc, g in _scans(det, table)]
+        # the faulty sets' windows as the evaluation sees them: window j of a flight ends at step P + j;
+        # the sets share flight ids (one seed), so a window's flight is "<set>/<flight_id>"
+        cat = lambda f: np.concatenate([f(sc, g, name) for sc, g, name in scans_f]) if scans_f else np.zeros(0)
+        y = cat(lambda sc, g, name: g["label"].to_numpy()[det.P:])
+        cls, prob = cat(lambda sc, g, name: sc.cls), cat(lambda sc, g, name: sc.probability)
+        flight = cat(lambda sc, g, name: name + "/" + g["flight_id"].to_numpy(str)[det.P:])
+        step = cat(lambda sc, g, name: det.P + np.arange(len(sc.cls)))
         first = det.startup_steps - det.P
+        hours = sum(s.n_samples for s in scans_h) / rate_hz / 3600.0
         for k in sorted({int(k) for k, q in variants if float(q) == p}):
-            healthy_events = sum(len(run_events(alarm_runs(s.cls, s.probability, k, p, first)[0], k)[0])
-                                 for s in scans_h)
-            right, n_faulty, early, delays = 0, 0, 0, []
-            for sc, lab in scans_f:
-                hit = alarm_runs(sc.cls, sc.probability, k, p, first)[1]
-                onset = np.flatnonzero(lab > 0)
-                if len(onset) == 0:
-                    early += int(hit >= 0)
-                    continue
-                n_faulty += 1
-                if 0 <= hit < onset[0]:
-                    early += 1
-                elif hit >= 0 and int(sc.cls[hit]) == int(lab[onset[0]]):
-                    right += 1
-                    delays.append(hit - onset[0])
-            hours = sum(s.n_samples for s in scans_h) / rate_hz / 3600.0
-            out.append({"k": k, "min_probability": p, "healthy_hours": hours, "healthy_false_alarms": healthy_events,
-                        "faulty_flights": n_faulty, "right_motor_flights": right,
-                        "false_alarms_test_sets": early,
-                        "median_delay_ms": float(np.median(delays)) * 1000.0 / rate_hz if delays else None})
+            events = sum(len(run_events(alarm_runs(s.cls, s.probability, k, p, first)[0], k)[0]) for s in scans_h)
+            rule = alarm_rule_metrics(y, cls, prob, flight, step, k, p, rate_hz=rate_hz,
+                                      startup_steps=det.startup_steps)
+            out.append({"k": k, "min_probability": p, "healthy_hours": hours, "healthy_false_alarms": events,
+                        "faulty_flights": rule["faulty_flights"], "right_motor_flights": rule["correct_flights"],
+                        "false_alarms_test_sets": rule["false_alarm_flights"],
+                        "median_delay_ms": rule["detection_delay_ms_median"]})
     return sorted(out, key=lambda r: (r["k"], r["min_probability"]))
 
 

@@ -320,12 +320,13 @@ def alpha_filter(x: npt.ArrayLike, dt_s: float, tau_s: float, initial: float = 0
 
 
 def _first_order(a: np.ndarray, alpha: float, initial: float) -> np.ndarray:
-    out = np.empty_like(a)
-    y = np.full(a.shape[1:], float(initial))
-    for k in range(a.shape[0]):
-        y = y + alpha * (a[k] - y)
-        out[k] = y
-    return out
+    """The recursion by scipy's lfilter along axis 0 (``y_k = alpha x_k + (1 - alpha) y_{k-1}``)."""
+    from scipy.signal import lfilter
+
+    if initial == 0.0:
+        return lfilter([alpha], [1.0, alpha - 1.0], a, axis=0)
+    zi = np.full((1,) + a.shape[1:], (1.0 - alpha) * float(initial))
+    return lfilter([alpha], [1.0, alpha - 1.0], a, axis=0, zi=zi)[0]
 
 
 # -- Acro ---------------------------------------------------------------------------------------

@@ -31,9 +31,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from pipeline.sim import manual as M
+from pipeline.sim import quaternion as Q
 from pipeline.sim.config import Mission
 
-MANUAL_MISSIONS = ("manual_position", "manual_stabilized", "manual_acro")
 STICK_HZ = 50.0          # the sticks are generated at this rate and interpolated to the rate loop
 MIN_ALTITUDE_M = 1.5     # the pilot does not descend below this height (climb/descend manoeuvres)
 MAX_CLIMB_M = 15.0       # ... nor climb more than this above the take-off altitude
@@ -116,19 +116,8 @@ def yaw_track(sticks: np.ndarray, dt_s: float, yaw0: float, params: M.Px4ManualP
     if acro:
         rate = M.acro_rate_setpoint(sticks[:, :3], params)[:, 2]
     else:
-        rate = _lag(M.manual_yawspeed(sticks[:, 2], params), dt_s, params.MPC_MAN_Y_TAU)
+        rate = M.alpha_filter(M.manual_yawspeed(sticks[:, 2], params), dt_s, params.MPC_MAN_Y_TAU)
     return yaw0 + np.concatenate([[0.0], np.cumsum(rate[:-1]) * dt_s]), rate
-
-
-def _lag(x: np.ndarray, dt_s: float, tau_s: float) -> np.ndarray:
-    """First-order lag along axis 0 from zero, ``alpha = dt / (tau + dt)`` (PX4's AlphaFilter),
-    by scipy's lfilter (the same recursion as :func:`pipeline.sim.manual.alpha_filter`)."""
-    if tau_s <= 0:
-        return np.asarray(x, float).copy()
-    from scipy.signal import lfilter
-
-    a = dt_s / (tau_s + dt_s)
-    return lfilter([a], [1.0, a - 1.0], np.asarray(x, float), axis=0)
 
 
 def position_tracks(sticks: np.ndarray, dt_s: float, start_pos_m: np.ndarray, yaw_sp_rad: np.ndarray,
@@ -140,8 +129,8 @@ def position_tracks(sticks: np.ndarray, dt_s: float, start_pos_m: np.ndarray, ya
     integrated from ``start_pos_m``. The height stays within [MIN_ALTITUDE_M, altitude + MAX_CLIMB_M]
     (the vertical speed is 0 where the pilot stops at a limit)."""
     vel = M.position_mode_velocity(sticks, params, yaw_rad=yaw_sp_rad)
-    vel[:, :2] = _lag(vel[:, :2], dt_s, tau_s)
-    vel[:, 2] = _lag(vel[:, 2], dt_s, 0.2)
+    vel[:, :2] = M.alpha_filter(vel[:, :2], dt_s, tau_s)
+    vel[:, 2] = M.alpha_filter(vel[:, 2], dt_s, 0.2)
     pos = start_pos_m[None, :] + np.concatenate([np.zeros((1, 3)), np.cumsum(vel[:-1], axis=0) * dt_s])
     z_lo, z_hi = -(altitude_m + MAX_CLIMB_M), -MIN_ALTITUDE_M
     # a vertical speed that would cross a limit is cut there: integrate z with the clamp applied
@@ -161,8 +150,6 @@ def attitude_hold_thrust(thrust: np.ndarray, q_sp_pos: np.ndarray, q: np.ndarray
     """The collective thrust (B,) of a pilot holding altitude at a tilt the position loop did not
     choose: the altitude loop's thrust times the cosine of its own tilt, divided by the cosine of
     the vehicle's tilt (>= 0.5: the pilot does not add more than twice the hover push)."""
-    from pipeline.sim import quaternion as Q
-
     cos_pos = np.maximum(Q.dcm_z(q_sp_pos)[:, 2], 1e-3)
     cos_now = np.maximum(Q.dcm_z(q)[:, 2], 0.5)
     return np.clip(thrust * cos_pos / cos_now, thr_min, thr_max)
@@ -171,8 +158,6 @@ def attitude_hold_thrust(thrust: np.ndarray, q_sp_pos: np.ndarray, q: np.ndarray
 def stabilized_attitude(sticks: np.ndarray, yaw_sp_rad: np.ndarray, params: M.Px4ManualParams) -> np.ndarray:
     """Stabilized mode's attitude setpoint (B, 4) from the sticks (B, 4) and yaw setpoint (B,):
     ``q_yaw(yaw_sp) * q_tilt`` (PX4 generate_attitude_setpoint)."""
-    from pipeline.sim import quaternion as Q
-
     q_tilt = M.stabilized_setpoint(sticks, params).q_tilt
     zeros = np.zeros_like(yaw_sp_rad)
     return Q.mul(Q.from_euler(zeros, zeros, yaw_sp_rad), q_tilt)

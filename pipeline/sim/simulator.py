@@ -18,11 +18,13 @@ import pandas as pd
 from tqdm import tqdm
 
 from pipeline.parallel import ParallelConfig, map_tasks
+from pipeline.sim import pilot
 from pipeline.sim import quaternion as Q
 from pipeline.sim.airframes import Airframe
 from pipeline.sim.config import SimConfig
 from pipeline.sim.control import Px4LikeController
 from pipeline.sim.dynamics import Physics
+from pipeline.sim.manual import DEFAULT_PARAMS
 from pipeline.sim.scenario import FlightSpec, flight_rng, make_tracks, pad_tracks
 
 RATE_COLUMNS = ("roll_rate", "pitch_rate", "yaw_rate")
@@ -253,10 +255,8 @@ def _simulate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
         landed = np.isfinite(land_s) and np.isfinite(impact_t[b]) and impact_t[b] >= land_s
         extra = {}
         if tracks[b].manoeuvres:
-            from pipeline.sim.pilot import plan_json
-
             flown = [mv for mv in tracks[b].manoeuvres if not (np.isfinite(land_s) and mv.start_s >= land_s)]
-            extra["manoeuvres"] = plan_json(flown)
+            extra["manoeuvres"] = pilot.plan_json(flown)
         if drifts[b] is not None:
             extra.update(drifts[b].row, drift_rotor_wear_motor=drifts[b].wear_motor(N) + 1
                          if drifts[b].rotor_wear is not None else 0)
@@ -306,13 +306,15 @@ class _BatchDrift:
     k_thrust: np.ndarray
     rotor_gain: np.ndarray
 
+    def __post_init__(self):
+        self.flights = np.arange(self.rotor_gain.shape[0])    # the batch's rows, for the worn rotors
+
     def apply(self, k: int, phys: Physics) -> None:
         """Set the physics' thrust constants, masses and rotor factors of step k."""
         phys.kT = self.k_thrust * self.thrust_factor[k]
         phys.mass = self.mass_kg[k]
         gain = self.rotor_gain.copy()
-        cols = np.arange(len(gain))
-        gain[cols, self.wear_motor] *= 1.0 - self.wear[k]
+        gain[self.flights, self.wear_motor] *= 1.0 - self.wear[k]
         phys.rotor_gain = gain
 
 
@@ -348,8 +350,6 @@ class _BatchManual:
 
     def attitude(self, k: int, t: float, q_sp, thrust, q, yaw_sp, gains):
         """Stabilized: the stick attitude; both modes: the altitude-holding pilot's thrust."""
-        from pipeline.sim import pilot
-
         on = self.manual & (t >= self.start_s)
         if not on.any():
             return q_sp, thrust
@@ -364,9 +364,6 @@ class _BatchManual:
 
     def rates(self, k: int, t: float, rate_sp, q):
         """Acro: the stick rates plus the pilot's levelling."""
-        from pipeline.sim import pilot
-        from pipeline.sim.manual import DEFAULT_PARAMS
-
         if not len(self.acro_cols):
             return rate_sp
         sel = t >= self.start_s[self.acro_cols]

@@ -34,12 +34,12 @@ REPORT, TABLE, FIGURE = "reports/soak.json", "reports/soak.md", "reports/soak_wo
 MODEL = "lstm_rf"
 
 
-def _conditions(params: dict, s: dict, det) -> dict[str, tuple[pd.DataFrame, pd.DataFrame]]:
-    """{condition: (flight table, metadata)} of healthy flights."""
+def _conditions(params: dict, s: dict, det, test_sets: dict) -> dict[str, tuple[pd.DataFrame, pd.DataFrame]]:
+    """{condition: (flight table, metadata)} of healthy flights (``test_sets``: data/test_sets)."""
     out = {SIM: (pd.read_parquet(f"{SOAK_FLIGHTS}/flights.parquet"),
                  pd.read_parquet(f"{SOAK_FLIGHTS}/flights_meta.parquet"))}
     if s.get("ood_sets", True):
-        for name, t in load_test_sets(TEST_SETS).items():
+        for name, t in test_sets.items():
             meta = t["meta"][t["meta"]["fault_motor"] == 0]
             out[name] = (t["table"][t["table"]["flight_id"].isin(meta["flight_id"])], meta)
     real_dir = check_keys(block(params, "generalize"), GENERALIZE_KEYS, "generalize").get("real_logs")
@@ -98,7 +98,8 @@ def main() -> int:
         norm_info = read_json(NORM)
         norm, P, ctx = Normalizer.from_dict(norm_info), int(norm_info["P"]), Context.of_norm(norm_info)
         baselines = {p.stem: joblib.load(p) for p in sorted(Path(BASELINES).glob("*.joblib"))}
-        data = _conditions(params, s, det)
+        test_sets = load_test_sets(TEST_SETS)
+        data = _conditions(params, s, det, test_sets)
         report = {"alarm": {**alarm, "k": int(det.alarm_config["k"]),
                             "min_probability": float(det.alarm_config["min_probability"]),
                             "startup_s": float(det.alarm_config["startup_s"])},
@@ -137,7 +138,7 @@ def main() -> int:
         variants = s.get("rule_variants") or []
         if variants:
             t0 = time.perf_counter()
-            faulty = {name: t["table"] for name, t in load_test_sets(TEST_SETS).items()}
+            faulty = {name: t["table"] for name, t in test_sets.items()}
             report["rule_tradeoff"] = rule_tradeoff(
                 lambda alarm: Detector.load(DETECTOR, alarm=alarm, streaming=False), _variants(variants), data, faulty)
             print(f"soak: alarm-rule trade-off over {len(variants)} variants in {time.perf_counter() - t0:.1f} s",
