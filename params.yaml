@@ -262,11 +262,14 @@ baselines:
 # evaluation use the same rule; metrics.json reports it beside the raw per-window verdict).
 alarm:
   rule: consecutive
-  k: 6                            # commit 07f2659 (min_samples_leaf 5 forest): k 5 let the quad_x detector raise one
-                                  # alarm on the real esc_status log; k 6 none, typhoon test delay 9.0 -> 10.0
-                                  # steps, all 24 faulty test flights right (k 5 / p 0.8: 10.9 steps)
-  min_probability: 0.7            # reports/study.md at 82e3fcd: 0.0 (alarm_p0) gives ood false alarms 96/h and right-motor
-                                  # flights 0.81; 0.7 gives 9.6/h and 0.98, for 1 step more delay
+  k: 5                            # with min_probability 0.85 (reports/soak.md, rule trade-off): on 10 h of soak (seed 5150)
+                                  # and 10 h more (dvc exp run -S soak.seed=6161) the longest healthy run is 2 and 3
+                                  # windows, 0 false alarms, 130 of 132 test-set faulty flights right, median delay 180 ms;
+                                  # k 6 / 0.7 before: 1 and 2 false alarms (longest runs 6 and 7), the same 130, 180 ms.
+                                  # k 4 / 0.85: 160 ms, a margin of 1 window on seed 6161
+  min_probability: 0.85           # healthy windows that name a motor mostly do so at 0.5-0.8, a failed motor's windows soon
+                                  # pass 0.9 (k 3 at 0.9: 130 of 132 right, 160 ms): at 0.85 the soak's runs >= 3 windows fall from 22 to 0 (seed 5150)
+                                  # and 15 to 1 (seed 6161); at 0.9 a few faulty flights are named later (k 5: 200 ms)
   startup_s: 1.0                  # windows ending in the first 1 s of a sequence (take-off, a log starting in flight) name
                                   # no motor for the rule: the real Typhoon H480 log in tests/data/ulog starts airborne with
                                   # its rates held at 0 against a 0.97 rad/s pitch setpoint for 0.3 s (ground contact), which
@@ -314,7 +317,7 @@ soak:
   mission_weights: {hover: 0.05, waypoints: 0.15, yaw_turns: 0.1, survey: 0.2, manual_position: 0.25,
                     manual_stabilized: 0.15, manual_acro: 0.1}
   batches: 2                      # the flights integrated in this many batches of similar length (2: both cores busy)
-  rule_variants: [[6, 0.7], [7, 0.7], [6, 0.8]]   # [k, min_probability] of the alarm rule's trade-off table in
+  rule_variants: [[5, 0.85], [4, 0.85], [6, 0.85], [6, 0.7], [7, 0.7]]   # [k, min_probability] of the trade-off in
                                   # reports/soak.md (false alarms on these hours vs right-motor flights and delay on the
                                   # test sets); a variant picked on these hours must be confirmed on another soak seed
   confidence: 0.95                # one-sided Poisson upper bound on false alarms per hour

@@ -127,9 +127,11 @@ def summarize(events: list[dict], hours: float, longest: int, flights: int, k: i
 
 
 def score_runtime(det, table: pd.DataFrame, meta: pd.DataFrame, condition: str,
-                  mission: Mapping[str, Any], confidence: float) -> dict:
+                  mission: Mapping[str, Any], confidence: float, keep: list | None = None) -> dict:
     """The exported runtime, flight by flight (each flight's context from its first row), on
-    healthy flights. Flights of another motor count are left out (``refused``)."""
+    healthy flights. Flights of another motor count are left out (``refused``). ``keep``: a list
+    that receives each scored flight's :class:`~pipeline.runtime.Scan` (for :func:`rule_tradeoff`
+    at the shipped probability floor, which then need not scan these hours again)."""
     k = int(det.alarm_config["k"])
     groups = {str(f): g.sort_values("t") for f, g in table.groupby("flight_id", sort=False)}
     events, windows, longest, flights, refused, longest_at = [], 0, 0, 0, [], None
@@ -143,6 +145,8 @@ def score_runtime(det, table: pd.DataFrame, meta: pd.DataFrame, condition: str,
         if g is None or len(g) <= det.P:
             continue
         scan = det.scan_arrays(g[SIGNALS].to_numpy(np.float64), exact_probability=False)
+        if keep is not None:
+            keep.append(scan)
         ev, run = run_events(scan.run, k)         # the runs of the detector's own alarm rule
         t = g["t"].to_numpy()
         flights += 1
@@ -193,20 +197,24 @@ def _scans(det, table: pd.DataFrame) -> list[tuple]:
 
 
 def rule_tradeoff(load, variants, healthy: Mapping[str, tuple], faulty: Mapping[str, pd.DataFrame],
-                  rate_hz: float = SAMPLE_RATE_HZ) -> list[dict]:
+                  rate_hz: float = SAMPLE_RATE_HZ, healthy_scans: Mapping[float, list] | None = None) -> list[dict]:
     """The alarm rule's trade-off: for each (k, min_probability) of ``variants``, the detector
     ``load(alarm)`` (the exported runtime with that rule, the file's start-up hold) on the healthy
     flights ``healthy`` ({condition: (table, meta)}: alarm events, hours) and on the flights of
     ``faulty`` ({set: flight table with labels}): the latched rule's outcomes there
     (:func:`pipeline.metrics.alarm_rule_metrics`: faulty flights named right, false alarms before
     onset or on its healthy flights, the median delay after onset, ms). One scan per flight and
-    probability floor; the k of a floor share it."""
+    probability floor; the k of a floor share it. ``healthy_scans`` ({floor: scans}): the healthy
+    flights already scanned at that floor (:func:`score_runtime`'s ``keep``), used instead of
+    scanning ``healthy`` again (the scans of a floor are the same whoever made them)."""
     from pipeline.metrics import alarm_rule_metrics
 
     out = []
     for p in sorted({float(p) for _, p in variants}):
         det = load({"min_probability": p})
-        scans_h = [sc for table, _ in healthy.values() for sc, _ in _scans(det, table)]
+        scans_h = (healthy_scans or {}).get(p)
+        if scans_h is None:
+            scans_h = [sc for table, _ in healthy.values() for sc, _ in _scans(det, table)]
         scans_f = [(sc, g, name) for name, table in faulty.items() for sc, g in _scans(det, table)]
         # the faulty sets' windows as the evaluation sees them: window j of a flight ends at step P + j;
         # the sets share flight ids (one seed), so a window's flight is "<set>/<flight_id>"

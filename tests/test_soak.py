@@ -150,3 +150,23 @@ def test_rule_tradeoff_counts_alarms_right_motors_and_delays():
     assert by[(7, 0.7)]["median_delay_ms"] == pytest.approx(220.0)
     assert all(r["faulty_flights"] == 1 and r["false_alarms_test_sets"] == 0 for r in rows)
     assert by[(6, 0.7)]["healthy_hours"] == pytest.approx(60 / 50 / 3600)
+
+
+def test_rule_tradeoff_reuses_the_healthy_scans_it_is_given_for_a_floor():
+    from pipeline.soak import rule_tradeoff
+    from pipeline.sources.table import SIGNALS
+
+    cls = np.zeros(60, int)
+    cls[20:26] = 2
+    healthy = _flight("h", cls, np.where(cls > 0, 0.72, 0.5))
+    faulty = _flight("f", np.zeros(60, int), np.full(60, 0.5), label=np.where(np.arange(60) >= 25, 3, 0))
+    det = _FakeDetector({})
+    given = [det.scan_arrays(healthy[SIGNALS].to_numpy(float))]
+    fresh = rule_tradeoff(_FakeDetector, [(6, 0.7), (6, 0.75)], {"sim": (healthy, None)}, {"set": faulty})
+    reused = rule_tradeoff(_FakeDetector, [(6, 0.7), (6, 0.75)], {"sim": (healthy, None)}, {"set": faulty},
+                           healthy_scans={0.7: given})
+    assert reused == fresh
+    # the scans given for 0.7 are what that floor counts: an empty list means no healthy hours there
+    none = rule_tradeoff(_FakeDetector, [(6, 0.7)], {"sim": (healthy, None)}, {"set": faulty},
+                         healthy_scans={0.7: []})
+    assert none[0]["healthy_false_alarms"] == 0 and none[0]["healthy_hours"] == 0

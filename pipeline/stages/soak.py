@@ -107,9 +107,10 @@ def main() -> int:
         for name in baselines:
             report["models"][name] = {"conditions": {}}
         seconds = {MODEL: 0.0, **{name: 0.0 for name in baselines}}
+        shipped_scans: list = []       # the healthy flights' scans at the shipped floor, for the trade-off
         for cond, (table, meta) in data.items():
             t0 = time.perf_counter()
-            r = score_runtime(det, table, meta, cond, mission, confidence)
+            r = score_runtime(det, table, meta, cond, mission, confidence, keep=shipped_scans)
             seconds[MODEL] += time.perf_counter() - t0
             report["models"][MODEL]["conditions"][cond] = r
             report["conditions"][cond] = {"flights": r["flights"], "hours": r["hours"]}
@@ -140,7 +141,8 @@ def main() -> int:
             t0 = time.perf_counter()
             faulty = {name: t["table"] for name, t in test_sets.items()}
             report["rule_tradeoff"] = rule_tradeoff(
-                lambda alarm: Detector.load(DETECTOR, alarm=alarm, streaming=False), _variants(variants), data, faulty)
+                lambda alarm: Detector.load(DETECTOR, alarm=alarm, streaming=False), _variants(variants), data, faulty,
+                healthy_scans={float(det.alarm_config["min_probability"]): shipped_scans})
             print(f"soak: alarm-rule trade-off over {len(variants)} variants in {time.perf_counter() - t0:.1f} s",
                   file=sys.stderr)
         worst = _worst_case(det, report, data)
