@@ -374,8 +374,12 @@ stages:
       - pipeline/params.py
       - pipeline/soak_flights.py
       - pipeline/sources/table.py
-    params:
-      - soak
+    params:                       # the keys that make the flights (the soak's scoring settings do not)
+      - soak.seed
+      - soak.hours
+      - soak.flight_s
+      - soak.mission_weights
+      - soak.batches
       - simulate
       - airframes
       - generalize.seed
