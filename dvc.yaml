@@ -67,7 +67,7 @@ stages:
       - data/interim/valid.parquet
       - data/interim/valid_meta.parquet
       - pipeline/windowing.py
-      - pipeline/runtime.py
+      - hexfdi_runtime
       - pipeline/stages/window.py
       - pipeline/__init__.py
       - pipeline/errors.py
@@ -90,7 +90,7 @@ stages:
       - pipeline/__init__.py
       - pipeline/errors.py
       - pipeline/io.py
-      - pipeline/runtime.py
+      - hexfdi_runtime
       - pipeline/sources/table.py
       - pipeline/windowing.py
     outs:
@@ -108,7 +108,7 @@ stages:
       - pipeline/errors.py
       - pipeline/io.py
       - pipeline/params.py
-      - pipeline/runtime.py
+      - hexfdi_runtime
       - pipeline/sources/table.py
       - pipeline/windowing.py
     params:
@@ -156,7 +156,7 @@ stages:
       - pipeline/io.py
       - pipeline/models/lstm.py
       - pipeline/params.py
-      - pipeline/runtime.py
+      - hexfdi_runtime
       - pipeline/sources/table.py
       - pipeline/windowing.py
     params:
@@ -185,7 +185,7 @@ stages:
       - pipeline/models/hybrid.py
       - pipeline/models/lstm.py
       - pipeline/params.py
-      - pipeline/runtime.py
+      - hexfdi_runtime
       - pipeline/sim/airframes.py
       - pipeline/sources/table.py
       - pipeline/windowing.py
@@ -222,7 +222,7 @@ stages:
       - pipeline/models/hybrid.py
       - pipeline/models/lstm.py
       - pipeline/params.py
-      - pipeline/runtime.py
+      - hexfdi_runtime
       - pipeline/sources/table.py
       - pipeline/windowing.py
     params:
@@ -253,7 +253,7 @@ stages:
       - data/processed/windows.npz
       - data/processed/norm.json
       - pipeline/export.py
-      - pipeline/runtime.py
+      - hexfdi_runtime
       - pipeline/stages/export.py
       - pipeline/__init__.py
       - pipeline/errors.py
@@ -282,7 +282,7 @@ stages:
       - models/detector
       - models/baselines
       - data/processed/norm.json
-      - pipeline/runtime.py
+      - hexfdi_runtime
       - pipeline/profiling.py
       - pipeline/stages/profile.py
       - pipeline/__init__.py
@@ -339,7 +339,7 @@ stages:
       - pipeline/sources
       - pipeline/ingest.py
       - pipeline/generalization.py
-      - pipeline/runtime.py
+      - hexfdi_runtime
       - pipeline/stages/generalize.py
       - pipeline/__init__.py
       - pipeline/errors.py
@@ -403,7 +403,7 @@ stages:
       - pipeline/metrics.py
       - pipeline/parallel.py
       - pipeline/params.py
-      - pipeline/runtime.py
+      - hexfdi_runtime
       - pipeline/sim
       - pipeline/soak.py
       - pipeline/soak_flights.py
@@ -478,7 +478,7 @@ stages:
       - pipeline/models/hybrid.py
       - pipeline/models/lstm.py
       - pipeline/params.py
-      - pipeline/runtime.py
+      - hexfdi_runtime
       - pipeline/sources/table.py
       - pipeline/windowing.py
       - pipeline/soak.py

@@ -104,7 +104,7 @@ def bench_detector(npz: Path, windows: np.ndarray, reference=None, label: str = 
                    context: np.ndarray | None = None) -> dict:
     """Latencies and one-hour scoring times of one detector file; ``reference(w, c)`` the torch +
     sklearn path; ``context``: the windows' flight context (for a detector that reads one)."""
-    from pipeline.runtime import Detector
+    from hexfdi_runtime import Detector
     from pipeline.scoring import score_paths
 
     det = Detector.load(npz)

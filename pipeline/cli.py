@@ -86,7 +86,7 @@ def _cmd_score(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from pipeline.params import block, load_params
-    from pipeline.runtime import DetectorFileError
+    from hexfdi_runtime import DetectorFileError
     from pipeline.scoring import score_paths, to_csv, to_json
 
     params = load_params(args.params)
@@ -126,7 +126,7 @@ def _cmd_profile(args: argparse.Namespace) -> int:
     import numpy as np
 
     from pipeline.profiling import latency_table, profile
-    from pipeline.runtime import Detector, DetectorFileError, sliding_windows
+    from hexfdi_runtime import Detector, DetectorFileError, sliding_windows
 
     try:
         det = Detector.load(args.model)

@@ -1,6 +1,6 @@
-"""Export the trained detector to one ``detector.npz`` that :mod:`pipeline.runtime` runs with numpy only.
+"""Export the trained detector to one ``detector.npz`` that :mod:`hexfdi_runtime` runs with numpy only.
 
-The file's layout is documented in :mod:`pipeline.runtime` (format ``hexfdi-lstm-rf``, version 1).
+The file's layout is documented in :mod:`hexfdi_runtime.detector_file` (format ``hexfdi-lstm-rf``, version 1).
 It is a zip of ``.npy`` members, deflate-compressed as ``np.savez_compressed`` writes them, but
 written here with fixed member timestamps so that the same model gives the same bytes (DVC sees
 an unchanged output), and atomically (a temporary file renamed into place), so a failed export
@@ -22,9 +22,10 @@ import numpy as np
 import sklearn
 import torch
 
+from hexfdi_runtime import DEFAULT_ALARM, FORMAT, FORMAT_VERSION, Detector
+from hexfdi_runtime.alarm import check_alarm
 from pipeline import __version__
 from pipeline.models.hybrid import LstmForestDetector
-from pipeline.runtime import DEFAULT_ALARM, FORMAT, FORMAT_VERSION, Detector, _check_alarm
 from pipeline.sources.table import SIGNALS
 from pipeline.windowing import Context, Normalizer
 
@@ -109,7 +110,7 @@ def detector_arrays(detector: LstmForestDetector, normalizer: Normalizer, P: int
     labels = np.asarray(forest.classes_)
     if labels.dtype.kind not in "iu":
         raise ValueError(f"class labels must be integers 0..n_motors, got {labels.tolist()}")
-    cfg = {**DEFAULT_ALARM, **_check_alarm(alarm or {})}
+    cfg = {**DEFAULT_ALARM, **check_alarm(alarm or {})}
     producer = (f"hexfdi {__version__}; torch {torch.__version__}; scikit-learn {sklearn.__version__}; "
                 f"numpy {np.__version__}")
     arrays = {
@@ -179,7 +180,7 @@ def export_detector(detector: LstmForestDetector, normalizer: Normalizer, P: int
     with a ``context`` (the one the forest was fitted with), ``check_context`` is theirs (n, c).
 
     Summary: path, bytes (file size), nbytes (uncompressed), n_parameters (LSTM + forest, as
-    :attr:`pipeline.runtime.Detector.n_parameters` counts them), n_lstm_parameters, n_trees,
+    :attr:`hexfdi_runtime.Detector.n_parameters` counts them), n_lstm_parameters, n_trees,
     n_tree_nodes, n_leaves, max_depth, hidden_size, flops_per_window, format_version."""
     arrays = detector_arrays(detector, normalizer, P, airframe, n_motors, alarm, context)
     H = arrays["lstm_weight_hh"].shape[1]

@@ -137,7 +137,7 @@ def latch_alarm(pred: np.ndarray, proba: np.ndarray, step: np.ndarray, k: int, m
     a run of ``k`` consecutive windows (consecutive steps) naming the same motor, each with
     probability >= ``min_probability``; windows ending before step ``startup_steps`` (the start-up
     hold) name no motor. Returns (index, motor) or (None, 0). Same semantics as
-    :class:`pipeline.runtime.Detector`'s latched alarm."""
+    :class:`hexfdi_runtime.Detector`'s latched alarm."""
     run, run_motor, prev_step = 0, 0, None
     for i, (c, p, s) in enumerate(zip(pred.tolist(), proba.tolist(), step.tolist())):
         if prev_step is not None and s != prev_step + 1:

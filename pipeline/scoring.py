@@ -28,8 +28,8 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 import pandas as pd
 
+from hexfdi_runtime import Detector
 from pipeline.ingest import ingest_checked
-from pipeline.runtime import Detector
 from pipeline.sources.table import SIGNALS, finite_or_none
 
 SAMPLE_RATE_HZ = 50.0

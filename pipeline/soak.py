@@ -14,7 +14,7 @@ motor count and the healthy flights of each ood set, and counts, per model and c
   healthy flight is one window from a false alarm);
 - every false alarm: flight, time, motor named, manoeuvre (the mission) and flight phase.
 
-The detector is the exported runtime (:class:`pipeline.runtime.Detector`, the alarm rule as
+The detector is the exported runtime (:class:`hexfdi_runtime.Detector`, the alarm rule as
 shipped); the baselines give per-window verdicts under the same rule (probability 1). All
 functions here are pure: data in, data out.
 """
@@ -26,8 +26,8 @@ from typing import Any, Mapping
 import numpy as np
 import pandas as pd
 
+from hexfdi_runtime import alarm_runs
 from pipeline.metrics import SAMPLE_RATE_HZ
-from pipeline.runtime import alarm_runs
 from pipeline.sources.table import SIGNALS
 
 SIM = "simulated"
@@ -50,8 +50,8 @@ def poisson_upper(count: int, confidence: float = 0.95) -> float:
 
 def run_events(run: np.ndarray, k: int) -> tuple[np.ndarray, int]:
     """(window indices where a run of windows naming one motor reaches ``k`` -- one per event --,
-    the longest run), from the runs (n,) of :func:`pipeline.runtime.alarm_runs` (or a
-    :class:`pipeline.runtime.Scan`'s ``run``)."""
+    the longest run), from the runs (n,) of :func:`hexfdi_runtime.alarm_runs` (or a
+    :class:`hexfdi_runtime.Scan`'s ``run``)."""
     run = np.asarray(run)
     return np.flatnonzero(run == k), int(run.max()) if len(run) else 0
 

@@ -92,7 +92,7 @@ def real_log_scores(det, norm: Normalizer, P: int, table: pd.DataFrame, alarm: M
     airborne minutes scored, and the longest run of windows naming one motor (with the alarm's
     probability floor) -- how close the rule (k in a row) came to firing."""
     from pipeline.metrics import alarm_startup_steps
-    from pipeline.runtime import alarm_runs
+    from hexfdi_runtime import alarm_runs
 
     k, p_min = int(alarm.get("k", 3)), float(alarm.get("min_probability", 0.0))
     alarms, windows, longest = 0, 0, 0

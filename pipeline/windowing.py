@@ -15,14 +15,14 @@ from typing import Any, Mapping
 import numpy as np
 import pandas as pd
 
+from hexfdi_runtime import context_features, context_names
 from pipeline.errors import ParamError
-from pipeline.runtime import context_features, context_names
 from pipeline.sources.table import SIGNALS, UNKNOWN_LABEL
 
 
 @dataclass(frozen=True)
 class Context:
-    """The flight context a window carries (:func:`pipeline.runtime.context_features`): for each
+    """The flight context a window carries (:func:`hexfdi_runtime.context_features`): for each
     time constant in ``error_tau_s`` (s) the causal exponential average of the rate tracking
     error (rate - setpoint, rad/s, three axes), for each in ``noise_tau_s`` the rates' noise
     level (rad/s, three axes). Both empty: no context, the thesis's features [h | X_T]."""

@@ -11,13 +11,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline import runtime
+import hexfdi_runtime as runtime
+from hexfdi_runtime import Detector, DetectorFileError, context_features, ema_coefficient
 from pipeline.augment import channel_sigma, flight_rows, noisy_windows
 from pipeline.errors import ParamError
 from pipeline.export import export_detector
 from pipeline.models.hybrid import LstmForestDetector
 from pipeline.models.lstm import LstmForecaster
-from pipeline.runtime import Detector, DetectorFileError, context_features, ema_coefficient
 from pipeline.sources.table import SIGNALS
 from pipeline.windowing import Context, Normalizer, make_windows, normalize_windows
 

@@ -1,7 +1,7 @@
 """dvc.yaml's hand-written deps against the code: each stage must declare every module of
-``pipeline/`` that its script imports (directly or through other modules, lazy imports inside
-functions included) and every repository path its script names, so that editing any of them
-reruns the stage. And the opposite: files Python generates (bytecode) must never count as deps.
+``pipeline/`` and ``hexfdi_runtime/`` that its script imports (directly or through other modules,
+lazy imports inside functions included) and every repository path its script names, so that
+editing any of them reruns the stage. And the opposite: files Python generates (bytecode) must never count as deps.
 """
 
 from __future__ import annotations
@@ -17,14 +17,14 @@ import pytest
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
-PKG = "pipeline"
+PACKAGES = ("pipeline", "hexfdi_runtime")   # the project's own packages
 # repository paths a stage script may name: inputs and outputs of the pipeline
 PATH_RE = re.compile(r"^(data|reports|models|tests/data)/[\w./-]+$")
 
 
 def module_file(name: str) -> Path | None:
-    """The source file of a module of the ``pipeline`` package (None: not ours, or no such module)."""
-    if name != PKG and not name.startswith(PKG + "."):
+    """The source file of a module of the project's packages (None: not ours, or no such module)."""
+    if name.split(".")[0] not in PACKAGES:
         return None
     base = ROOT.joinpath(*name.split("."))
     for p in (base.with_suffix(".py"), base / "__init__.py"):
@@ -34,7 +34,7 @@ def module_file(name: str) -> Path | None:
 
 
 def imported_modules(path: Path, name: str) -> set[str]:
-    """The ``pipeline`` modules a module imports anywhere in its body (relative imports resolved)."""
+    """The project's modules a module imports anywhere in its body (relative imports resolved)."""
     tree = ast.parse(path.read_text(), str(path))
     pkg = name if path.name == "__init__.py" else name.rpartition(".")[0]
     out: set[str] = set()
@@ -53,7 +53,7 @@ def imported_modules(path: Path, name: str) -> set[str]:
 
 
 def closure(name: str) -> set[str]:
-    """``name`` and every ``pipeline`` module it imports, transitively, with their parent packages."""
+    """``name`` and every module of the project it imports, transitively, with their parent packages."""
     seen: set[str] = set()
     todo = [name]
     while todo:
@@ -131,6 +131,7 @@ def test_the_closure_sees_lazy_and_transitive_imports(tmp_path):
     assert "pipeline/io.py" in fit and "pipeline/params.py" in fit and "pipeline/models/hybrid.py" in fit
     assert "pipeline/errors.py" in fit          # run_stage imports it inside the function
     assert "pipeline/models/lstm.py" in fit     # through pipeline.models.hybrid
+    assert "hexfdi_runtime/lstm.py" in code_files("pipeline.stages.profile")   # the runtime's relative imports
     assert not covered("pipeline/io.py", {"pipeline/stages/fit.py"}) and covered("pipeline/sim/x.py", {"pipeline/sim"})
 
 

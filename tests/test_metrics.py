@@ -79,14 +79,14 @@ def test_alarm_rule_latches_after_k_consecutive_same_motor():
 def test_alarm_rule_matches_the_runtime_stream():
     """The evaluation's latch and the numpy runtime's streaming latch agree on random sequences."""
     from pipeline.metrics import latch_alarm
-    from pipeline.runtime import _Alarm
+    from hexfdi_runtime.alarm import AlarmLatch
 
     rng = np.random.default_rng(0)
     for _ in range(200):
         n = 30
         pred = rng.choice([0, 0, 1, 2], n)
         prob = rng.uniform(0.3, 1.0, n)
-        a = _Alarm(3, 0.5)
+        a = AlarmLatch(3, 0.5)
         stream = [a.verdict(i, int(c), float(q)) for i, (c, q) in enumerate(zip(pred, prob))]
         i, motor = latch_alarm(pred, prob, np.arange(n), 3, 0.5)
         latched = [v for v in stream if v.alarm]

@@ -36,7 +36,7 @@ def test_dvc_repro_end_to_end(pipeline_repo):
     assert len(metrics["per_class_accuracy"]) == 7
     assert 0.0 <= metrics["balanced_accuracy"] <= 1.0
     # The detector reads the flight context of params (window.context) in the exported file too.
-    from pipeline.runtime import Detector
+    from hexfdi_runtime import Detector
 
     ctx = yaml.safe_load((project / "params.yaml").read_text())["window"]["context"]
     det = Detector.load(project / "models/detector.npz")

@@ -1,4 +1,4 @@
-"""The numpy-only runtime (pipeline/runtime.py) and the exporter (pipeline/export.py).
+"""The numpy-only runtime (the hexfdi_runtime package) and the exporter (pipeline/export.py).
 
 A small real detector (LSTM hidden 16, 2 epochs; 10 class-weighted trees; 7 classes) is trained
 on synthetic windows, exported, and the runtime must reproduce its predict_proba; a hand-built
@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import ast
 import json
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -17,14 +18,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline import runtime
+import hexfdi_runtime as runtime
+from hexfdi_runtime import Detector, DetectorFileError, alarm, detector_file, forest, sliding_windows
 from pipeline.export import export_detector, write_npz
 from pipeline.models.hybrid import LstmForestDetector
 from pipeline.models.lstm import LstmForecaster
-from pipeline.runtime import Detector, DetectorFileError, sliding_windows
 from pipeline.windowing import Normalizer
 
-RUNTIME_PY = Path(runtime.__file__).resolve()
+RUNTIME_DIR = Path(runtime.__file__).resolve().parent
 P = 3
 # Table 1.2 signs (roll, pitch, yaw) of the rate change when motor i stops; row 0 healthy
 SIGNS = np.array([[0, 0, 0], [1, 0, 1], [-1, 0, -1], [-1, -1, 1], [1, 1, -1], [1, -1, -1], [-1, 1, 1]], float)
@@ -153,7 +154,7 @@ def test_batch_result_does_not_depend_on_blocks_or_threads(trained):
     one = rt.predict_proba(Xt, chunk=2000, threads=1)
     np.testing.assert_array_equal(rt.predict_proba(Xt, chunk=300, threads=2), one)
     np.testing.assert_array_equal(rt.predict_proba(Xt, chunk=7, threads=3), one)
-    # up to runtime._SMALL_BATCH windows the forest is the generated Python one: the same numbers
+    # up to forest._SMALL_BATCH windows the forest is the generated Python one: the same numbers
     for i in range(0, 40, 5):
         np.testing.assert_array_equal(rt.predict_proba(Xt[i:i + 5]), one[i:i + 5])
 
@@ -163,37 +164,37 @@ def test_generated_forest_source_matches_the_tuple_walk(trained, monkeypatch):
     the batch path's exact sums on the same features."""
     rt, Xt = trained["rt"], trained["Xt"]
     F = rt.features(Xt[:300])
-    batch = rt._forest_proba(np.ascontiguousarray(F.T)) * rt.n_trees
-    monkeypatch.setattr(runtime, "_MAX_SOURCE_DEPTH", 1)
+    batch = rt.forest.proba(np.ascontiguousarray(F.T)) * rt.n_trees
+    monkeypatch.setattr(forest, "_MAX_SOURCE_DEPTH", 1)
     walked = Detector.load(trained["path"])
     for f, ref in zip(F, batch):
         row = f.tolist()
-        assert rt._forest_one(row) == ref.tolist()
-        assert walked._forest_one(row) == ref.tolist()
+        assert rt.forest.one(row) == ref.tolist()
+        assert walked.forest.one(row) == ref.tolist()
 
 
 def test_node_by_node_walk_gives_the_level_walks_leaves(trained, monkeypatch):
-    """Big batches walk each tree node by node (runtime._tree_leaves_split), small ones level by
-    level (runtime._tree_leaves): the same leaf for every window and tree, so the same sums."""
+    """Big batches walk each tree node by node (forest._tree_leaves_split), small ones level by
+    level (forest._tree_leaves): the same leaf for every window and tree, so the same sums."""
     rt, Xt = trained["rt"], trained["Xt"]
     FT = np.ascontiguousarray(rt.features(Xt[:2000]).T)
     n = FT.shape[1]
     flat, rows = np.ascontiguousarray(FT.T).ravel(), np.arange(n)
-    lists = [tuple(a.tolist() for a in tree) for tree in rt._trees]
-    for tree, as_lists in zip(rt._trees, lists):
-        by_level = runtime._tree_leaves(tree, flat, rows * FT.shape[0], np.empty(n, np.intp))
+    lists = [tuple(a.tolist() for a in tree) for tree in rt.forest.trees]
+    for tree, as_lists in zip(rt.forest.trees, lists):
+        by_level = forest._tree_leaves(tree, flat, rows * FT.shape[0], np.empty(n, np.intp))
         by_node = np.full(n, -1, np.intp)
-        runtime._tree_leaves_split(as_lists, FT, rows, by_node)
+        forest._tree_leaves_split(as_lists, FT, rows, by_node)
         np.testing.assert_array_equal(by_node, by_level)
         some = rows[::3]                                   # a sorted subset, the rest untouched
         part = np.full(n, -1, np.intp)
-        runtime._tree_leaves_split(as_lists, FT, some, part)
+        forest._tree_leaves_split(as_lists, FT, some, part)
         np.testing.assert_array_equal(part[some], by_level[some])
         assert np.all(part[np.setdiff1d(rows, some)] == -1)
-    level = rt._forest_proba(FT)
-    monkeypatch.setattr(runtime, "_SPLIT_WALK_MIN", 1)
-    np.testing.assert_array_equal(rt._forest_proba(FT), level)
-    k, p = rt._forest_settle(FT, 0.0)
+    level = rt.forest.proba(FT)
+    monkeypatch.setattr(forest, "_SPLIT_WALK_MIN", 1)
+    np.testing.assert_array_equal(rt.forest.proba(FT), level)
+    k, p = rt.forest.settle(FT, 0.0)
     np.testing.assert_array_equal(k, level.argmax(1))
 
 
@@ -230,7 +231,7 @@ def test_vectorised_alarm_rule_equals_the_streaming_latch():
         cls = rng.choice([0, 0, 1, 2], size=n)
         prob = rng.uniform(0.3, 1.0, size=n)
         k, min_p = int(rng.integers(1, 4)), float(rng.choice([0.0, 0.6]))
-        latch = runtime._Alarm(k, min_p)
+        latch = alarm.AlarmLatch(k, min_p)
         ref = [latch.verdict(j, int(c), float(p)) for j, (c, p) in enumerate(zip(cls, prob))]
         run, first = runtime.alarm_runs(cls, prob, k, min_p)
         assert run.tolist() == [v.run for v in ref]
@@ -423,7 +424,7 @@ def test_export_layout_summary_and_determinism(trained, tmp_path):
     with np.load(path, allow_pickle=False) as data:
         arrays = {k: data[k] for k in data.files}
     assert all(a.dtype.kind in "iufU" for a in arrays.values())
-    assert set(runtime._REQUIRED) <= set(arrays)
+    assert set(detector_file.REQUIRED) <= set(arrays)
     assert arrays["lstm_weight_ih"].shape == (64, 6) and arrays["lstm_weight_hh"].shape == (64, 16)
     assert str(arrays["airframe"]) == "typhoon_h480" and int(arrays["n_motors"]) == 6 and int(arrays["P"]) == P
     assert arrays["class_names"].tolist() == ["healthy"] + [f"motor_{i}" for i in range(1, 7)]
@@ -445,15 +446,21 @@ def test_export_layout_summary_and_determinism(trained, tmp_path):
 
 # ------------------------------------------------------------------------- numpy only, on a Pi
 def test_runtime_imports_only_numpy_and_the_standard_library():
-    tree = ast.parse(RUNTIME_PY.read_text())
-    names = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            names |= {a.name.split(".")[0] for a in node.names}
-        elif isinstance(node, ast.ImportFrom):
-            assert node.level == 0, "runtime.py must not import from its package"
-            names.add(node.module.split(".")[0])
-    assert names - {"numpy"} <= set(sys.stdlib_module_names), names
+    """Every module of the package: numpy, the standard library and its own modules, nothing else."""
+    modules = sorted(RUNTIME_DIR.glob("*.py"))
+    assert {m.stem for m in modules} >= {"detector_file", "lstm", "forest", "context", "alarm", "scan", "profiling",
+                                         "detector", "cli", "__init__"}
+    for module in modules:
+        names = set()
+        for node in ast.walk(ast.parse(module.read_text())):
+            if isinstance(node, ast.Import):
+                names |= {a.name.split(".")[0] for a in node.names}
+            elif isinstance(node, ast.ImportFrom):
+                if node.level:
+                    assert node.level == 1, f"{module.name}: imports from outside the package"
+                else:
+                    names.add(node.module.split(".")[0])
+        assert names - {"numpy"} <= set(sys.stdlib_module_names), (module.name, names)
 
 
 BLOCKER = """
@@ -471,8 +478,12 @@ for m in [m for m in sys.modules if m.split(".")[0] in BLOCKED]:
 
 
 def test_runtime_runs_where_torch_and_sklearn_cannot_be_imported(trained, tmp_path):
+    """The package copied alone (as onto the vehicle) runs with torch, sklearn, pandas and the
+    pipeline unimportable: the same probabilities, and its command line prints the latency table."""
     Xt = trained["Xt"][:300]
     np.save(tmp_path / "windows.npy", Xt)
+    alone = tmp_path / "vehicle"
+    shutil.copytree(RUNTIME_DIR, alone / "hexfdi_runtime", ignore=shutil.ignore_patterns("__pycache__"))
     script = BLOCKER + textwrap.dedent(f"""
         import json
         try:
@@ -482,10 +493,9 @@ def test_runtime_runs_where_torch_and_sklearn_cannot_be_imported(trained, tmp_pa
         else:
             raise SystemExit("the blocker did not work")
         before = set(sys.modules)
-        spec = importlib.util.spec_from_file_location("hexfdi_runtime", {str(RUNTIME_PY)!r})
-        rt = importlib.util.module_from_spec(spec)
-        sys.modules["hexfdi_runtime"] = rt
-        spec.loader.exec_module(rt)
+        sys.path.insert(0, {str(alone)!r})
+        import hexfdi_runtime as rt
+        assert rt.__file__.startswith({str(alone)!r}), rt.__file__
         import numpy as np
         det = rt.Detector.load({str(trained["path"])!r})
         proba = det.predict_proba(np.load({str(tmp_path / "windows.npy")!r}))
@@ -494,16 +504,17 @@ def test_runtime_runs_where_torch_and_sklearn_cannot_be_imported(trained, tmp_pa
         new = {{m.split(".")[0] for m in set(sys.modules) - before}}
         print(json.dumps({{"cls": v[-1].cls, "third_party": sorted(new - set(sys.stdlib_module_names))}}))
     """)
-    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60, cwd=tmp_path)
     assert out.returncode == 0, out.stderr
     info = json.loads(out.stdout.strip().splitlines()[-1])
     assert set(info["third_party"]) <= {"numpy", "hexfdi_runtime"}, info
     np.testing.assert_array_equal(np.load(tmp_path / "proba.npy"), trained["rt"].predict_proba(Xt))
     assert info["cls"] == int(trained["rt"].predict(Xt[:1])[0])
-    # the file's own entry point: summary and latency table, numpy only
-    cli = BLOCKER + f"import runpy; sys.argv = ['runtime.py', {str(trained['path'])!r}]\n" \
-                    f"runpy.run_path({str(RUNTIME_PY)!r}, run_name='__main__')"
-    out = subprocess.run([sys.executable, "-c", cli], capture_output=True, text=True, timeout=60)
+    # its command line (python -m hexfdi_runtime profile): summary and latency table, numpy only
+    cli = BLOCKER + f"sys.path.insert(0, {str(alone)!r}); import runpy\n" \
+                    f"sys.argv = ['hexfdi-runtime', 'profile', '--model', {str(trained['path'])!r}]\n" \
+                    "runpy.run_module('hexfdi_runtime', run_name='__main__')"
+    out = subprocess.run([sys.executable, "-c", cli], capture_output=True, text=True, timeout=60, cwd=tmp_path)
     assert out.returncode == 0, out.stderr
     assert "streaming update" in out.stdout and "windows/s" in out.stdout
 

@@ -95,7 +95,7 @@ def main() -> int:
     g = check_keys(block(params, "generalize"), GENERALIZE_KEYS, "generalize")
     alarm = check_keys(block(params, "alarm"), ["rule", "k", "min_probability", "startup_s"], "alarm")
     with stage_timer("generalize"):
-        from pipeline.runtime import Detector
+        from hexfdi_runtime import Detector
 
         det = Detector.load(DETECTOR)
         norm_info = read_json(NORM)

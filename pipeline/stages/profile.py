@@ -12,10 +12,10 @@ single_thread()  # before numpy/torch spin up their thread pools
 import joblib  # noqa: E402
 import numpy as np  # noqa: E402
 
+from hexfdi_runtime import Detector  # noqa: E402
 from pipeline.io import run_stage, read_json, stage_timer, write_json  # noqa: E402
 from pipeline.params import block, check_keys, load_params  # noqa: E402
 from pipeline.profiling import latency_table, profile  # noqa: E402
-from pipeline.runtime import Detector  # noqa: E402
 from pipeline.windowing import Normalizer  # noqa: E402
 
 MODEL, SAMPLE, NORM = "models/detector.npz", "models/profile_windows.npz", "data/processed/norm.json"

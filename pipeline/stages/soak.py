@@ -92,7 +92,7 @@ def main() -> int:
     confidence = float(s.get("confidence", 0.95))
     mission = block(params, "simulate").get("mission") or {}
     with stage_timer("soak"):
-        from pipeline.runtime import Detector
+        from hexfdi_runtime import Detector
 
         det = Detector.load(DETECTOR)
         norm_info = read_json(NORM)
