@@ -1,0 +1,71 @@
+"""Build the vehicle's wheel: ``dist/hexfdi_runtime-<version>-py3-none-any.whl`` (``make wheel``).
+
+The wheel holds the ``hexfdi_runtime`` package alone (no ``pipeline``), depends on numpy only and
+installs the ``hexfdi-runtime`` command. The package is copied with
+``tools/runtime-wheel/pyproject.toml`` into a temporary folder and built there by
+``pip wheel --no-deps --no-build-isolation`` with this interpreter's setuptools, so nothing is
+downloaded and the working tree gets no build leftovers. The version is
+``hexfdi_runtime.__version__``. Prints the wheel's path; exit 1 when the build fails or the wheel
+holds anything but the package and its metadata.
+
+    python tools/build_runtime_wheel.py [--out dist]
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import subprocess
+import sys
+import tempfile
+import zipfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGE = "hexfdi_runtime"
+PROJECT = ROOT / "tools" / "runtime-wheel"
+BUILD_TIMEOUT_S = 300
+
+
+def build(out: Path) -> Path:
+    """Build the wheel into ``out``; returns its path. RuntimeError when pip fails or the wheel
+    holds more than the package."""
+    out = out.resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="hexfdi-runtime-wheel-") as tmp:
+        src = Path(tmp) / "src"
+        src.mkdir()
+        for name in ("pyproject.toml", "README.md"):
+            shutil.copy2(PROJECT / name, src / name)
+        shutil.copytree(ROOT / PACKAGE, src / PACKAGE, ignore=shutil.ignore_patterns("__pycache__", "*.py[cod]"))
+        wheels = Path(tmp) / "wheels"
+        cmd = [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "--quiet",
+               "--wheel-dir", str(wheels), str(src)]
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=BUILD_TIMEOUT_S)
+        built = sorted(wheels.glob("hexfdi_runtime-*-py3-none-any.whl"))
+        if r.returncode != 0 or len(built) != 1:
+            raise RuntimeError(f"pip wheel failed (exit {r.returncode}):\n{r.stdout}{r.stderr}")
+        with zipfile.ZipFile(built[0]) as z:
+            tops = {n.split("/")[0] for n in z.namelist()}
+        extra = sorted(t for t in tops if t != PACKAGE and not t.endswith(".dist-info"))
+        if extra:
+            raise RuntimeError(f"{built[0].name} holds more than {PACKAGE}: {extra}")
+        dest = out / built[0].name
+        shutil.copy2(built[0], dest)
+    return dest
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", default=str(ROOT / "dist"), help="folder for the wheel (default: dist/)")
+    args = p.parse_args(argv)
+    try:
+        print(build(Path(args.out)))
+    except (RuntimeError, subprocess.TimeoutExpired) as exc:
+        print(f"build_runtime_wheel: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
