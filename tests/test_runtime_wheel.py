@@ -1,0 +1,139 @@
+"""The vehicle's wheel (``make wheel``): built, installed into a fresh venv that has numpy and
+nothing else, its ``hexfdi-runtime`` command scores CSV flights as the runtime does in-process
+and prints the latency table, and torch, scikit-learn, pandas, pyarrow and the pipeline stay
+unimportable there."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from conftest import CALM, QUICK_SIM, ROOT, merged
+from hexfdi_runtime import Detector, __version__
+from pipeline.export import write_npz
+from pipeline.sim.dataset import simulate_dataset, write_dataset
+from pipeline.sources.table import SIGNALS
+from test_runtime import HEALTHY, M3, P, toy_arrays
+
+pytestmark = pytest.mark.slow
+
+
+def run(cmd: list, timeout: float, **kw) -> subprocess.CompletedProcess:
+    return subprocess.run([str(c) for c in cmd], capture_output=True, text=True, timeout=timeout, **kw)
+
+
+@pytest.fixture(scope="module")
+def vehicle(tmp_path_factory):
+    """The built wheel and a fresh venv (no system site packages) holding numpy and the wheel."""
+    root = tmp_path_factory.mktemp("vehicle")
+    built = run([sys.executable, ROOT / "tools" / "build_runtime_wheel.py", "--out", root / "dist"], timeout=300)
+    assert built.returncode == 0, built.stdout + built.stderr
+    wheel = Path(built.stdout.strip().splitlines()[-1])
+    assert wheel.name == f"hexfdi_runtime-{__version__}-py3-none-any.whl" and wheel.is_file()
+    venv = root / "venv"
+    made = run([sys.executable, "-m", "venv", venv], timeout=180)
+    assert made.returncode == 0, made.stderr
+    # nothing from this interpreter's environment may leak into the venv's processes
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME", "VIRTUAL_ENV")}
+    py = venv / "bin" / "python"
+    pip = [py, "-m", "pip", "--disable-pip-version-check", "--quiet"]
+    numpy = run([*pip, "install", f"numpy=={np.__version__}"], timeout=600, env=env, cwd=root)
+    if numpy.returncode != 0:
+        pytest.skip(f"numpy=={np.__version__} could not be installed into a fresh venv (no package index?): "
+                    f"{numpy.stderr[-500:]}")
+    t0 = time.perf_counter()
+    installed = run([*pip, "install", wheel], timeout=300, env=env, cwd=root)   # numpy is there: no download
+    print(f"wheel {wheel.stat().st_size} bytes, installed in {time.perf_counter() - t0:.1f} s")
+    assert installed.returncode == 0, installed.stdout + installed.stderr
+    return {"root": root, "wheel": wheel, "py": py, "command": venv / "bin" / "hexfdi-runtime", "env": env}
+
+
+def test_the_wheel_holds_the_runtime_alone_with_numpy_its_only_dependency(vehicle):
+    with zipfile.ZipFile(vehicle["wheel"]) as z:
+        names = z.namelist()
+        meta = z.read(f"hexfdi_runtime-{__version__}.dist-info/METADATA").decode()
+        entry = z.read(f"hexfdi_runtime-{__version__}.dist-info/entry_points.txt").decode()
+    assert {n.split("/")[0] for n in names} == {"hexfdi_runtime", f"hexfdi_runtime-{__version__}.dist-info"}
+    assert {Path(n).name for n in names if n.startswith("hexfdi_runtime/")} == \
+        {p.name for p in (ROOT / "hexfdi_runtime").glob("*.py")}
+    assert [line for line in meta.splitlines() if line.startswith("Requires-Dist:")] == ["Requires-Dist: numpy>=2.0"]
+    assert "hexfdi-runtime = hexfdi_runtime.cli:main" in entry
+
+
+def test_only_numpy_and_the_runtime_are_importable_in_the_venv(vehicle):
+    probe = ("import importlib, json\n"
+             "out = {}\n"
+             "for m in ('torch', 'sklearn', 'pandas', 'pyarrow', 'pipeline', 'numpy', 'hexfdi_runtime'):\n"
+             "    try:\n"
+             "        out[m] = importlib.import_module(m).__file__\n"
+             "    except ImportError:\n"
+             "        out[m] = None\n"
+             "print(json.dumps(out))\n")
+    r = run([vehicle["py"], "-c", probe], timeout=120, env=vehicle["env"], cwd=vehicle["root"])
+    assert r.returncode == 0, r.stderr
+    found = json.loads(r.stdout)
+    assert {m: found[m] for m in ("torch", "sklearn", "pandas", "pyarrow", "pipeline")} == dict.fromkeys(
+        ("torch", "sklearn", "pandas", "pyarrow", "pipeline"))
+    venv = str(vehicle["py"].parent.parent)
+    assert found["numpy"].startswith(venv) and found["hexfdi_runtime"].startswith(venv), found
+
+
+def test_the_command_scores_csv_flights_as_the_runtime_does(vehicle):
+    """A toy detector (with a flight context) on a flight whose motor 3 fails at sample 100, a
+    healthy one, a simulated flight and a file that is not a flight: the installed command gives
+    the verdicts of Detector.scan_arrays in this interpreter, and names the bad file."""
+    root = vehicle["root"]
+    arrays = {**toy_arrays(alarm_k=3), "context_error_tau_s": np.array([0.5]), "context_noise_tau_s": np.array([1.0])}
+    model = root / "detector.npz"
+    write_npz(model, arrays)
+    flights = root / "flights"
+    flights.mkdir()
+    t = np.arange(200) * 0.02
+    for name, rows in (("fault.csv", [HEALTHY] * 100 + [M3] * 100), ("healthy.csv", [HEALTHY] * 200)):
+        pd.DataFrame({"t": t, **dict(zip(SIGNALS, np.array(rows).T))}).to_csv(flights / name, index=False)
+    sim = write_dataset(simulate_dataset(merged(QUICK_SIM, CALM), flights=1, seed=3, fault_motor=2, progress=False),
+                        root / "sim")
+    sim_csv = root / "sim" / sim["file"].iloc[0]
+    (flights / "bad.csv").write_text("t,roll_rate\n0,1\n")
+    paths = [flights / "fault.csv", flights / "healthy.csv", sim_csv, flights / "bad.csv"]
+
+    r = run([vehicle["command"], "score", "--model", model, *paths], timeout=300, env=vehicle["env"], cwd=root)
+    assert r.returncode == 0, r.stderr
+    assert "scored 3 of 4 flights" in r.stderr and "bad.csv" in r.stderr
+    report = json.loads(r.stdout)
+    by = {Path(f["file"]).name: f for f in report["flights"]}
+    assert report["n_motors"] == 6 and report["alarm_rule"]["k"] == 3
+    assert by["fault.csv"]["verdict"] == "motor 3" and by["fault.csv"]["alarm_t_s"] == pytest.approx(t[102])
+    assert by["healthy.csv"]["verdict"] == "healthy" and by["healthy.csv"]["alarm_t_s"] is None
+    assert by["bad.csv"]["status"] == "error" and "missing columns" in by["bad.csv"]["error"]
+    det = Detector.load(model)
+    for path in paths[:3]:
+        df = pd.read_csv(path)
+        scan = det.scan_arrays(df[SIGNALS].to_numpy(np.float64), exact_probability=False)
+        got = by[path.name]
+        assert got["status"] == "scored" and got["windows"] == len(df) - P
+        assert got["alarm_motor"] == scan.alarm_motor
+        if scan.alarm:
+            assert got["alarm_t_s"] == df["t"].iloc[scan.alarm_step]
+            assert got["alarm_probability"] == scan.probability[scan.alarm_step - P]
+
+
+def test_the_command_prints_the_latency_table(vehicle):
+    model = vehicle["root"] / "profiled.npz"
+    write_npz(model, toy_arrays())
+    r = run([vehicle["command"], "profile", "--model", model, "--windows", "200", "--batch", "100"], timeout=300,
+            env=vehicle["env"], cwd=vehicle["root"])
+    assert r.returncode == 0, r.stderr
+    assert "streaming update, us/window" in r.stdout and "batch of 100:" in r.stdout and "windows/s" in r.stdout
+    missing = run([vehicle["command"], "profile", "--model", vehicle["root"] / "nowhere.npz"], timeout=120,
+                  env=vehicle["env"], cwd=vehicle["root"])
+    assert missing.returncode == 1 and "nowhere.npz" in missing.stderr
