@@ -313,7 +313,6 @@ stages:
       - pipeline/__init__.py
       - pipeline/errors.py
       - pipeline/io.py
-      - pipeline/metrics.py
       - pipeline/parallel.py
       - pipeline/params.py
       - pipeline/sources/table.py
@@ -339,6 +338,7 @@ stages:
       - pipeline/sources
       - pipeline/ingest.py
       - pipeline/generalization.py
+      - pipeline/generalization_scores.py
       - hexfdi_runtime
       - pipeline/stages/generalize.py
       - pipeline/__init__.py
@@ -369,7 +369,6 @@ stages:
       - pipeline/errors.py
       - pipeline/generalization.py
       - pipeline/io.py
-      - pipeline/metrics.py
       - pipeline/parallel.py
       - pipeline/params.py
       - pipeline/soak_flights.py

@@ -20,7 +20,8 @@ import pandas as pd
 
 from pipeline.augment import channel_sigma, class_weights, noisy_windows, sample_weights
 from pipeline.errors import ParamError
-from pipeline.generalization import FRESH, evaluate_windows
+from pipeline.generalization import FRESH
+from pipeline.generalization_scores import evaluate_windows
 from pipeline.windowing import Context, Normalizer, make_windows, normalize_windows
 
 STUDY_KEYS = {"window.P", "window.inputs", "window.context", "alarm.min_probability", "pretrain.hidden_size", "pretrain.max_epochs", "augment.train_level",

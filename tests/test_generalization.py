@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from pipeline.errors import ParamError
-from pipeline.generalization import evaluate_windows, flights_table, resolve_set
+from pipeline.generalization import flights_table, resolve_set
+from pipeline.generalization_scores import evaluate_windows
 from pipeline.params import load_params
 from pipeline.sim.config import sim_config_from_params
 from pipeline.sim.airframes import airframe_from_params

@@ -19,7 +19,8 @@ from pathlib import Path
 import joblib
 import numpy as np
 
-from pipeline.generalization import FRESH, GENERALIZE_KEYS, evaluate_windows, load_test_sets, real_log_false_alarms
+from pipeline.generalization import FRESH, GENERALIZE_KEYS, load_test_sets
+from pipeline.generalization_scores import evaluate_windows, real_log_false_alarms
 from pipeline.io import read_json, run_stage, stage_timer, write_json
 from pipeline.params import block, check_keys, load_params
 from pipeline.windowing import Context, Normalizer, Windows, make_windows

@@ -11,10 +11,10 @@ from pathlib import Path
 from pipeline.errors import ParamError
 from pipeline.generalization import flights_table
 from pipeline.io import run_stage, stage_timer
-from pipeline.metrics import SAMPLE_RATE_HZ
 from pipeline.parallel import ParallelConfig
 from pipeline.params import block, check_keys, load_params
 from pipeline.soak_flights import SOAK_KEYS, soak_simulate_params
+from pipeline.sources.table import SAMPLE_RATE_HZ
 
 OUT = "data/soak"
 
