@@ -94,14 +94,18 @@ class AlarmLatch:
 
 
 def alarm_runs(cls: np.ndarray, prob: np.ndarray, k: int, min_probability: float,
-               first_window: int = 0) -> tuple[np.ndarray, int]:
-    """The alarm rule over a sequence of window verdicts, vectorised.
+               first_window: int = 0, steps: np.ndarray | None = None) -> tuple[np.ndarray, int]:
+    """The alarm rule over a sequence of window verdicts in time order, vectorised.
 
     cls (n,): each window's class (0 healthy, i motor i); prob (n,): its probability. Returns the
     run (n,) -- windows in a row, ending at each one, naming the same motor with probability >=
     ``min_probability`` (0 where the window names no motor) -- and the index of the first window
     whose run reaches ``k`` (the alarm latches there), or -1. Windows before ``first_window``
-    (the alarm's start-up hold) count as naming no motor."""
+    (the alarm's start-up hold) count as naming no motor. ``steps`` (n,), when the windows may
+    not be consecutive: the step each one ends at; a window whose step is not the previous
+    window's + 1 starts a new run (a gap restarts the stream, as :class:`AlarmLatch` after a
+    reset). This is the one vectorised form of the rule: the runtime's scans, the evaluation's
+    delays and false alarms, and the soak all count with it."""
     cls = np.asarray(cls, np.int64)
     n = len(cls)
     motor = np.where((cls > 0) & (np.asarray(prob) >= min_probability), cls, 0)
@@ -109,11 +113,12 @@ def alarm_runs(cls: np.ndarray, prob: np.ndarray, k: int, min_probability: float
     idx = np.arange(n)
     start = np.ones(n, bool)
     start[1:] = motor[1:] != motor[:-1]
+    if steps is not None and n > 1:
+        start[1:] |= np.diff(np.asarray(steps, np.int64)) != 1
     run = idx - np.maximum.accumulate(np.where(start, idx, 0)) + 1
     run[motor == 0] = 0
     hit = np.flatnonzero(run >= k)
     return run, int(hit[0]) if hit.size else -1
-
 
 
 def check_alarm(alarm: dict) -> dict:

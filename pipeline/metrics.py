@@ -14,6 +14,8 @@ from typing import Iterable
 import numpy as np
 from sklearn.metrics import precision_recall_fscore_support
 
+from hexfdi_runtime import alarm_runs
+
 SAMPLE_RATE_HZ = 50.0
 
 
@@ -133,24 +135,14 @@ def alarm_startup_steps(alarm) -> int:
 
 def latch_alarm(pred: np.ndarray, proba: np.ndarray, step: np.ndarray, k: int, min_probability: float = 0.0,
                 startup_steps: int = 0):
-    """The streaming alarm rule on one flight's windows in time order: the first window that ends
-    a run of ``k`` consecutive windows (consecutive steps) naming the same motor, each with
-    probability >= ``min_probability``; windows ending before step ``startup_steps`` (the start-up
-    hold) name no motor. Returns (index, motor) or (None, 0). Same semantics as
-    :class:`hexfdi_runtime.Detector`'s latched alarm."""
-    run, run_motor, prev_step = 0, 0, None
-    for i, (c, p, s) in enumerate(zip(pred.tolist(), proba.tolist(), step.tolist())):
-        if prev_step is not None and s != prev_step + 1:
-            run, run_motor = 0, 0  # a gap in the windows restarts the stream
-        prev_step = s
-        if c > 0 and p >= min_probability and s >= startup_steps:
-            run = run + 1 if c == run_motor else 1
-            run_motor = c
-        else:
-            run, run_motor = 0, 0
-        if run >= k:
-            return i, int(c)
-    return None, 0
+    """The alarm rule (:func:`hexfdi_runtime.alarm_runs`, the runtime's own) on one flight's
+    windows in time order: the first window that ends a run of ``k`` consecutive windows
+    (consecutive steps: a gap restarts the run) naming the same motor, each with probability >=
+    ``min_probability``; windows ending before step ``startup_steps`` (the start-up hold) name no
+    motor. Returns (index, motor) or (None, 0)."""
+    step = np.asarray(step)
+    _, i = alarm_runs(pred, proba, k, min_probability, int(np.searchsorted(step, startup_steps)), steps=step)
+    return (None, 0) if i < 0 else (i, int(np.asarray(pred)[i]))
 
 
 def alarm_rule_metrics(y_true, pred, proba, flight, step, k: int, min_probability: float = 0.0,

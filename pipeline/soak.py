@@ -57,19 +57,20 @@ def run_events(run: np.ndarray, k: int) -> tuple[np.ndarray, int]:
 
 
 def alarm_events(cls: np.ndarray, prob: np.ndarray, k: int, min_probability: float,
-                 first_window: int = 0) -> tuple[np.ndarray, int]:
+                 first_window: int = 0, steps: np.ndarray | None = None) -> tuple[np.ndarray, int]:
     """:func:`run_events` of windows in time order: cls (n,) their classes, prob (n,) their
-    probabilities; windows before ``first_window`` are in the alarm's start-up hold."""
+    probabilities; windows before ``first_window`` are in the alarm's start-up hold; ``steps``
+    (n,): the steps they end at, when a gap may restart the run."""
     if len(cls) == 0:
         return np.zeros(0, np.intp), 0
-    return run_events(alarm_runs(cls, prob, k, min_probability, first_window)[0], k)
+    return run_events(alarm_runs(cls, prob, k, min_probability, first_window, steps)[0], k)
 
 
 def flight_events(pred: np.ndarray, prob: np.ndarray, flight: np.ndarray, step: np.ndarray, k: int,
                   min_probability: float, startup_steps: int = 0) -> list[tuple[str, np.ndarray, np.ndarray, int]]:
     """:func:`alarm_events` flight by flight over windows in any order (a run never continues
-    from one flight into the next; windows ending before step ``startup_steps`` are in the start-up
-    hold): per flight (id, its windows' positions in the inputs in step order, the event windows'
+    from one flight into the next, nor over a gap in a flight's steps; windows ending before step
+    ``startup_steps`` are in the start-up hold): per flight (id, its windows' positions in the inputs in step order, the event windows'
     positions in the inputs, the longest run)."""
     flight, step = np.asarray(flight), np.asarray(step)
     pred, prob = np.asarray(pred), np.asarray(prob)
@@ -80,7 +81,7 @@ def flight_events(pred: np.ndarray, prob: np.ndarray, flight: np.ndarray, step: 
         if b > a:
             idx = order[a:b]
             ev, longest = alarm_events(pred[idx], prob[idx], k, min_probability,
-                                       int(np.searchsorted(step[idx], startup_steps)))
+                                       int(np.searchsorted(step[idx], startup_steps)), step[idx])
             out.append((str(flight[idx[0]]), idx, idx[ev], longest))
     return out
 

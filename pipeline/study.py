@@ -104,7 +104,7 @@ def real_log_scores(det, norm: Normalizer, P: int, table: pd.DataFrame, alarm: M
         proba = det.predict_proba(norm.transform(w.X), w.C)
         j = np.argmax(proba, axis=1)
         run, hit = alarm_runs(np.asarray(det.classes_)[j], proba[np.arange(len(j)), j], k, p_min,
-                              int(np.searchsorted(w.step, alarm_startup_steps(alarm))))
+                              int(np.searchsorted(w.step, alarm_startup_steps(alarm))), steps=w.step)
         alarms += int(hit >= 0)
         windows += len(w)
         longest = max(longest, int(run.max()))

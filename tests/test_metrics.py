@@ -93,3 +93,26 @@ def test_alarm_rule_matches_the_runtime_stream():
         assert (i is None) == (not latched)
         if latched:
             assert latched[0].alarm_step == i and latched[0].alarm_motor == motor
+
+
+def test_alarm_rule_over_gaps_and_the_hold_is_a_stream_restarted_at_each_gap():
+    """The evaluation's latch (the runtime's alarm_runs given the steps) equals the runtime's
+    streaming latch restarted at every gap in the windows' steps, with the start-up hold by step."""
+    from hexfdi_runtime.alarm import AlarmLatch
+    from pipeline.metrics import latch_alarm
+
+    rng = np.random.default_rng(1)
+    for _ in range(300):
+        n = int(rng.integers(1, 40))
+        step = np.cumsum(rng.choice([1, 1, 1, 1, 2, 5], n)) + int(rng.integers(0, 5))
+        pred = rng.choice([0, 1, 1, 2], n)
+        prob = rng.uniform(0.3, 1.0, n)
+        k, min_p, hold = int(rng.integers(1, 4)), float(rng.choice([0.0, 0.6])), int(rng.choice([0, 8]))
+        latch, want = AlarmLatch(k, min_p, hold), (None, 0)
+        for i, (s, c, p) in enumerate(zip(step.tolist(), pred.tolist(), prob.tolist())):
+            if i and s != step[i - 1] + 1:
+                latch.reset()                       # a new stream after the gap
+            if latch.verdict(s, c, p).alarm:
+                want = (i, c)
+                break
+        assert latch_alarm(pred, prob, step, k, min_p, startup_steps=hold) == want
