@@ -6,7 +6,7 @@ the key names (``_ms``, ``_us``, ``_per_h``, ``_h`` hours, ``_bytes``); rates an
 (JSON null, which DVC leaves out of its tables). The keys are short so that ``dvc exp show``
 with the headline and the changed params fits a 200-column terminal:
 
-    dvc exp show --no-pager --only-changed --keep '[^./]*_[^./]*$' --drop '.*/|Created'
+    dvc exp show --no-pager --only-changed --keep '^(?!hexfdi_runtime$)[^./]*_[^./]*$' --drop '.*/|hexfdi_runtime|Created'
 
 (tests/test_headline_e2e.py measures it on two experiments with one changed param; each more
 changed param adds its name's width). The default ``dvc exp show`` cannot fit: DVC
@@ -14,8 +14,9 @@ always shows every param of params.yaml (about 180) and the hash of every stage 
 several thousand characters wide, and collapses what does not fit into "…".
 ``--only-changed`` leaves the params and metrics that differ between the experiments shown;
 ``--keep`` protects the headline columns, the only ones whose names have an underscore and
-neither a dot (params: ``fit.n_estimators``) nor a slash (dependencies: ``models/detector``);
-``--drop`` removes the dependency hashes and the creation time.
+neither a dot (params: ``fit.n_estimators``) nor a slash (dependencies: ``models/detector``), save
+the dependency ``hexfdi_runtime`` (the runtime package, a folder at the top); ``--drop`` removes
+the dependency hashes (paths with a slash, and ``hexfdi_runtime``) and the creation time.
 
 | key | what | from |
 |---|---|---|
@@ -44,7 +45,8 @@ HEADLINE_KEYS = ("bal_acc_test", "bal_acc_fresh", "bal_acc_ood", "right_motor", 
                  "soak_fa", "soak_h", "p50_us", "speedup_x", "npz_bytes")
 """Every key of the headline, always present (None when its report lacks the number)."""
 
-EXP_SHOW_ARGS = ("--no-pager", "--only-changed", "--keep", "[^./]*_[^./]*$", "--drop", ".*/|Created")
+EXP_SHOW_ARGS = ("--no-pager", "--only-changed", "--keep", "^(?!hexfdi_runtime$)[^./]*_[^./]*$",
+                 "--drop", ".*/|hexfdi_runtime|Created")
 """The arguments of ``dvc exp show`` that fit the experiments into 200 columns (module docstring)."""
 
 

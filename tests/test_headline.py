@@ -67,6 +67,9 @@ def test_keys_are_short_flat_and_kept_by_the_documented_exp_show_command():
         assert not keep.match(col), col
     for col in ("models/detector", "pipeline/stages/report.py", "data/raw/sim"):
         assert drop.match(col) and not keep.match(col), col
+    for stage in _stages().values():                    # every dependency's column, the top-level folders too
+        for dep in stage.get("deps", []):
+            assert drop.match(dep) and not keep.match(dep), dep
     assert sum(map(len, HEADLINE_KEYS)) <= 110          # the budget that fits 200 columns (measured: 193)
 
 
