@@ -20,7 +20,8 @@ import pandas as pd
 
 from pipeline.augment import channel_sigma, class_weights, noisy_windows, sample_weights
 from pipeline.errors import ParamError
-from pipeline.generalization import FRESH, evaluate_windows
+from pipeline.generalization import FRESH
+from pipeline.generalization_scores import evaluate_windows
 from pipeline.windowing import Context, Normalizer, make_windows, normalize_windows
 
 STUDY_KEYS = {"window.P", "window.inputs", "window.context", "alarm.min_probability", "pretrain.hidden_size", "pretrain.max_epochs", "augment.train_level",
@@ -92,7 +93,7 @@ def real_log_scores(det, norm: Normalizer, P: int, table: pd.DataFrame, alarm: M
     airborne minutes scored, and the longest run of windows naming one motor (with the alarm's
     probability floor) -- how close the rule (k in a row) came to firing."""
     from pipeline.metrics import alarm_startup_steps
-    from pipeline.runtime import alarm_runs
+    from hexfdi_runtime import alarm_runs
 
     k, p_min = int(alarm.get("k", 3)), float(alarm.get("min_probability", 0.0))
     alarms, windows, longest = 0, 0, 0
@@ -103,7 +104,7 @@ def real_log_scores(det, norm: Normalizer, P: int, table: pd.DataFrame, alarm: M
         proba = det.predict_proba(norm.transform(w.X), w.C)
         j = np.argmax(proba, axis=1)
         run, hit = alarm_runs(np.asarray(det.classes_)[j], proba[np.arange(len(j)), j], k, p_min,
-                              int(np.searchsorted(w.step, alarm_startup_steps(alarm))))
+                              int(np.searchsorted(w.step, alarm_startup_steps(alarm))), steps=w.step)
         alarms += int(hit >= 0)
         windows += len(w)
         longest = max(longest, int(run.max()))

@@ -19,7 +19,8 @@ from pathlib import Path
 import joblib
 import numpy as np
 
-from pipeline.generalization import FRESH, GENERALIZE_KEYS, evaluate_windows, load_test_sets, real_log_false_alarms
+from pipeline.generalization import FRESH, GENERALIZE_KEYS, load_test_sets
+from pipeline.generalization_scores import evaluate_windows, real_log_false_alarms
 from pipeline.io import read_json, run_stage, stage_timer, write_json
 from pipeline.params import block, check_keys, load_params
 from pipeline.windowing import Context, Normalizer, Windows, make_windows
@@ -95,7 +96,7 @@ def main() -> int:
     g = check_keys(block(params, "generalize"), GENERALIZE_KEYS, "generalize")
     alarm = check_keys(block(params, "alarm"), ["rule", "k", "min_probability", "startup_s"], "alarm")
     with stage_timer("generalize"):
-        from pipeline.runtime import Detector
+        from hexfdi_runtime import Detector
 
         det = Detector.load(DETECTOR)
         norm_info = read_json(NORM)
