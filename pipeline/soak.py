@@ -131,7 +131,7 @@ def score_runtime(det, table: pd.DataFrame, meta: pd.DataFrame, condition: str,
                   mission: Mapping[str, Any], confidence: float, keep: list | None = None) -> dict:
     """The exported runtime, flight by flight (each flight's context from its first row), on
     healthy flights. Flights of another motor count are left out (``refused``). ``keep``: a list
-    that receives each scored flight's :class:`~pipeline.runtime.Scan` (for :func:`rule_tradeoff`
+    that receives each scored flight's :class:`~hexfdi_runtime.Scan` (for :func:`rule_tradeoff`
     at the shipped probability floor, which then need not scan these hours again)."""
     k = int(det.alarm_config["k"])
     groups = {str(f): g.sort_values("t") for f, g in table.groupby("flight_id", sort=False)}
