@@ -612,12 +612,19 @@ def stick_profile(kind: str, duration_s: float, rate_hz: float, rng: np.random.G
 
 
 def _hand_lag(target: np.ndarray, alpha: float) -> np.ndarray:
-    """First-order lag towards target, (n, 4), the stick stopped at +-1 (its end stops)."""
+    """First-order lag towards target, (n, k) (k sticks, each from 0), the stick stopped at +-1 (its
+    end stops): ``y_i = clip(y_{i-1} + alpha (target_i - y_{i-1}), -1, 1)``.
+
+    A recursion, so a loop; it runs per stick on Python floats (the same IEEE double operations
+    as numpy's, in the same order, without a numpy call per sample), which makes it several
+    times faster than clipping a row array per sample."""
     out = np.empty_like(target)
-    y = np.zeros(target.shape[1:])
-    for k in range(target.shape[0]):
-        y = np.clip(y + alpha * (target[k] - y), -1.0, 1.0)
-        out[k] = y
+    for a in range(target.shape[1]):
+        y, col = 0.0, []
+        for x in target[:, a].tolist():
+            y = min(max(y + alpha * (x - y), -1.0), 1.0)
+            col.append(y)
+        out[:, a] = col
     return out
 
 

@@ -134,11 +134,11 @@ def position_tracks(sticks: np.ndarray, dt_s: float, start_pos_m: np.ndarray, ya
     pos = start_pos_m[None, :] + np.concatenate([np.zeros((1, 3)), np.cumsum(vel[:-1], axis=0) * dt_s])
     z_lo, z_hi = -(altitude_m + MAX_CLIMB_M), -MIN_ALTITUDE_M
     # a vertical speed that would cross a limit is cut there: integrate z with the clamp applied
-    z = np.empty(len(vel))
-    zc = float(start_pos_m[2])
-    for k in range(len(vel)):                  # cheap: one pass over T scalars
-        z[k] = zc
-        zc = min(max(zc + vel[k, 2] * dt_s, z_lo), z_hi)
+    z_list, zc = [], float(start_pos_m[2])
+    for vz in vel[:, 2].tolist():              # one pass over T Python floats (numpy scalars are slower)
+        z_list.append(zc)
+        zc = min(max(zc + vz * dt_s, z_lo), z_hi)
+    z = np.array(z_list, dtype=float)
     vel[:, 2] = np.where(((z <= z_lo + 1e-9) & (vel[:, 2] < 0)) | ((z >= z_hi - 1e-9) & (vel[:, 2] > 0)), 0.0,
                          vel[:, 2])
     pos[:, 2] = z
