@@ -49,6 +49,11 @@ class ControllerState:
     rate_prev: np.ndarray  # (B, 3) filtered rate at the previous step
     dgyro: np.ndarray  # (B, 3) filtered angular acceleration, rad/s^2
 
+    def keep_first(self, n: int) -> "ControllerState":
+        """The state of the first n flights (views)."""
+        return ControllerState(self.rate_int[:n], self.vel_int[:n], self.vel_prev[:n], self.rate_prev[:n],
+                               self.dgyro[:n])
+
 
 def desaturation_gain(u: np.ndarray, d: np.ndarray, lo: float = 0.0, hi: float = 1.0) -> np.ndarray:
     """PX4's computeDesaturationGain, per flight: the gain k so that u + k d leaves the
@@ -188,6 +193,13 @@ class Px4LikeController:
         if B not in rows:
             rows[B] = _GainRows.of(gains, B)
         return rows[B]
+
+    def keep_first(self, n: int) -> None:
+        """Keep the per-flight factors (domain randomisation) of the first n flights only."""
+        if isinstance(self.alpha_gyro, np.ndarray):
+            self.alpha_gyro = self.alpha_gyro[:n]
+        if isinstance(self.rate_gain, np.ndarray):
+            self.rate_gain = self.rate_gain[:n]
 
     def init_state(self, B: int) -> ControllerState:
         z = lambda: np.zeros((B, 3))

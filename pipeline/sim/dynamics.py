@@ -8,6 +8,7 @@ separate up/down time constants and speed limits, and a flat ground at z = 0 (NE
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -27,6 +28,10 @@ class BodyState:
     on_ground: np.ndarray  # (B,) bool
     airborne_once: np.ndarray  # (B,) bool: has left the ground
     impact: np.ndarray  # (B,) bool: came back to the ground after take-off
+
+    def keep_first(self, n: int) -> "BodyState":
+        """The state of the first n flights (views)."""
+        return BodyState(*(getattr(self, f.name)[:n] for f in dataclasses.fields(self)))
 
 
 class Physics:
@@ -56,6 +61,13 @@ class Physics:
         self.a_up = np.full(B, 1.0 - math.exp(-dt / af.tau_up_s))
         self.a_down = np.full(B, 1.0 - math.exp(-dt / af.tau_down_s))
         self.rotor_gain: np.ndarray | None = None  # (B, N) thrust factor per rotor, None = all 1
+
+    def keep_first(self, n: int) -> None:
+        """Keep the per-flight constants of the first n flights only (the others have ended)."""
+        for name in ("mass", "J", "kT", "kM", "a_up", "a_down"):
+            setattr(self, name, getattr(self, name)[:n])
+        if self.rotor_gain is not None:
+            self.rotor_gain = self.rotor_gain[:n]
 
     def initial_state(self, B: int, n_motors: int, yaw0: np.ndarray) -> BodyState:
         z = np.zeros((B, 3))

@@ -132,8 +132,32 @@ def apply_domain(phys: Physics, ctrl: Px4LikeController, dom: list, af: Airframe
     ctrl.rate_gain = np.array([d.rate_gain_scale for d in dom])[:, None]
 
 
+_DONE_MARGIN_S = 1e-6
+"""A flight leaves the batch's arrays at the first rate-loop step more than this after its planned
+end (s): it is frozen from its end on and its log rows after it are not kept (they are cut at the
+end + 1e-9 s), so nothing of it is computed any more."""
+
+
 def _simulate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
                     progress: bool | None) -> list[FlightResult]:
+    """The flights of one batch integrated together; results in the order of ``specs``.
+
+    The batch runs longest flight first, so that the flights still flying are always the first
+    ones: each flight's rows leave every per-flight array (as views of its first rows) once it has
+    ended, and a batch of flights of different lengths costs less per step as it goes. A flight's
+    numbers do not depend on the other flights of its batch (every operation is per flight), so
+    neither the order nor the shrinking changes them."""
+    order = sorted(range(len(specs)), key=lambda b: (-specs[b].end_s, b))
+    res = _integrate_batch([specs[b] for b in order], af, cfg, progress)
+    out: list = [None] * len(specs)
+    for b, r in zip(order, res):
+        out[b] = r
+    return out
+
+
+def _integrate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
+                     progress: bool | None) -> list[FlightResult]:
+    """:func:`_simulate_batch` on ``specs`` sorted by planned end, longest first."""
     B, N = len(specs), af.n_motors
     tm = cfg.timing
     dt_c = 1.0 / tm.rate_loop_hz
@@ -189,8 +213,34 @@ def _simulate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
 
     steps = tqdm(range(n_ctrl), desc=f"simulate {B} flights", unit="step", disable=None if progress is None else not progress,
                  leave=False)
+    # the loop works on the first n_live flights (views of the batch's arrays); the log and the
+    # impact / lift-off times are written through views of the whole batch's arrays
+    n_live = B
+    # never fewer than 2 rows: numpy's matmul of a single row takes another path (a dot product instead
+    # of gemv) whose sums can differ in the last bit; from 2 rows on, no row depends on the others
+    n_min = min(B, 2)
+    live_until = end + _DONE_MARGIN_S                                # (B,) s, not increasing
+    Lv, L_ground_v, impact_v, liftoff_v = L, L_ground, impact_t, liftoff_t
+    any_fault = bool((fm > 0).any())
+    first_onset = float(onset[fm > 0].min()) if any_fault else math.inf
     for k in steps:
         t = k * dt_c
+        if n_live > n_min and t > live_until[n_live - 1]:            # one flight or more has ended
+            n_live = max(int(np.searchsorted(-live_until, -t, side="right")), n_min)  # those with t <= live_until
+            n = n_live
+            pos_sp, vel_ff, yaw_sp, yawrate_ff = pos_sp[:, :n], vel_ff[:, :n], yaw_sp[:, :n], yawrate_ff[:, :n]
+            wind, noise, bias = wind[:, :n], noise[:, :n], bias[:n]
+            w_hist, r_hist, cols, delay_c, delay_l = w_hist[:, :n], r_hist[:, :n], cols[:n], delay_c[:n], delay_l[:n]
+            st, body, rate_f = st.keep_first(n), body.keep_first(n), rate_f[:n]
+            onset, end, fm, fault_gain = onset[:n], end[:n], fm[:n], fault_gain[:n]
+            phys.keep_first(n)
+            ctrl.keep_first(n)
+            if drift is not None:
+                drift = drift.keep_first(n)
+            if manual is not None:
+                manual = manual.keep_first(n)
+            Lv = {key: v[:, :n] for key, v in L.items()}
+            L_ground_v, impact_v, liftoff_v = L_ground[:, :n], impact_t[:n], liftoff_t[:n]
         gyro = body.omega + bias + noise[k]
         rate_f = ctrl.filter_gyro(st, gyro, rate_f)
         on_ground = body.on_ground & ~body.airborne_once
@@ -198,15 +248,16 @@ def _simulate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
         if manual is not None:
             q_sp, thrust = manual.attitude(k, t, q_sp, thrust, body.q, yaw_sp[k], cfg.control)
         if t < idle_until:
-            thrust = np.full(B, cfg.control.thr_min)
+            thrust = np.full(n_live, cfg.control.thr_min)
         rate_sp = ctrl.attitude(body.q, q_sp, yawrate_ff[k])
         if manual is not None:
             rate_sp = manual.rates(k, t, rate_sp, body.q)
         torque = ctrl.rate(st, rate_f, rate_sp, on_ground)
         u = ctrl.allocate(torque, thrust)
         w_ref = phys.rotor_ref(u)
-        faulted = (fm > 0) & (t >= onset)
-        w_ref = np.where(faulted[:, None], w_ref * fault_gain, w_ref)
+        if t >= first_onset:                                         # no motor has failed before
+            faulted = (fm > 0) & (t >= onset)
+            w_ref = np.where(faulted[:, None], w_ref * fault_gain, w_ref)
         if hist_len > 1:  # control and logging latency: use the command / rate of d steps ago
             w_hist[k % hist_len], r_hist[k % hist_len] = w_ref, rate_f
             w_ref = w_hist[np.maximum(k - delay_c, 0) % hist_len, cols]
@@ -215,20 +266,20 @@ def _simulate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
             rate_log = rate_f
         if k % log_every == 0:
             i = k // log_every
-            L["rate"][i], L["rate_sp"][i] = rate_log, rate_sp
-            L["pos"][i], L["vel"][i], L["euler"][i] = body.pos, body.vel, Q.to_euler(body.q)
-            L["w"][i], L["u"][i], L["pos_sp"][i] = body.rotor_w, u, pos_sp[k]
-            L_ground[i] = body.on_ground
+            Lv["rate"][i], Lv["rate_sp"][i] = rate_log, rate_sp
+            Lv["pos"][i], Lv["vel"][i], Lv["euler"][i] = body.pos, body.vel, Q.to_euler(body.q)
+            Lv["w"][i], Lv["u"][i], Lv["pos_sp"][i] = body.rotor_w, u, pos_sp[k]
+            L_ground_v[i] = body.on_ground
         frozen = body.impact | (t > end)
         if drift is not None:
             drift.apply(k, phys)
+        # the step's impacts and lift-offs, at the step's time t whichever sub-step they happen in
+        # (phys.step replaces the flags by new arrays, so these keep the values before it)
+        was_impact, was_air = body.impact, body.airborne_once
         for _ in range(n_sub):
-            body_was_air = body.airborne_once.copy()
             phys.step(body, w_ref, wind[k], frozen)
-            newly = body.impact & ~np.isfinite(impact_t)
-            impact_t[newly] = t
-            lifted = body.airborne_once & ~body_was_air
-            liftoff_t[lifted] = t
+        impact_v[body.impact > was_impact] = t                       # True > False: newly set
+        liftoff_v[body.airborne_once > was_air] = t
 
     results = []
     t_log = np.arange(n_log) / tm.log_hz
@@ -309,6 +360,11 @@ class _BatchDrift:
     def __post_init__(self):
         self.flights = np.arange(self.rotor_gain.shape[0])    # the batch's rows, for the worn rotors
 
+    def keep_first(self, n: int) -> "_BatchDrift":
+        """The drift of the first n flights (views)."""
+        return _BatchDrift(self.thrust_factor[:, :n], self.mass_kg[:, :n], self.wear[:, :n], self.wear_motor[:n],
+                           self.k_thrust[:n], self.rotor_gain[:n])
+
     def apply(self, k: int, phys: Physics) -> None:
         """Set the physics' thrust constants, masses and rotor factors of step k."""
         phys.kT = self.k_thrust * self.thrust_factor[k]
@@ -347,6 +403,12 @@ class _BatchManual:
     acro_cols: np.ndarray
     acro_sticks: np.ndarray
     level_per_s: float
+
+    def keep_first(self, n: int) -> "_BatchManual":
+        """The manual flights among the first n (the columns are increasing: a prefix of each)."""
+        n_stab, n_acro = int(np.searchsorted(self.stab_cols, n)), int(np.searchsorted(self.acro_cols, n))
+        return _BatchManual(self.manual[:n], self.start_s[:n], self.stab_cols[:n_stab], self.q_stab[:, :n_stab],
+                            self.acro_cols[:n_acro], self.acro_sticks[:, :n_acro], self.level_per_s)
 
     def attitude(self, k: int, t: float, q_sp, thrust, q, yaw_sp, gains):
         """Stabilized: the stick attitude; both modes: the altitude-holding pilot's thrust."""
