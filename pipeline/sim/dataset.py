@@ -7,12 +7,12 @@ one row of flight metadata per flight (``file`` names its CSV).
 
 from __future__ import annotations
 
-import dataclasses
-
+import math
 import os
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
+import numpy as np
 import pandas as pd
 
 from pipeline.errors import ParamError
@@ -69,13 +69,53 @@ def simulate_dataset(params: Mapping[str, Any], airframes: Mapping[str, Any] | N
     if int(batches) < 1:
         raise ParamError("batches", f"must be >= 1, got {batches}")
     order = sorted(range(len(specs)), key=lambda i: (specs[i].end_s, i))
-    size = -(-len(specs) // int(batches))
-    res = simulate_flights([specs[i] for i in order], af, dataclasses.replace(cfg, batch_size=max(size, 1)),
-                           progress=progress, parallel=parallel)
+    res = simulate_flights([specs[i] for i in order], af, cfg, progress=progress, parallel=parallel,
+                           batch_sizes=balanced_batch_sizes([specs[i].end_s for i in order], int(batches)))
     out: list = [None] * len(specs)
     for i, r in zip(order, res):
         out[i] = r
     return out
+
+
+STEP_COST_FLIGHTS = 90.0
+"""A batch's fixed cost per rate-loop step (numpy's per-call overhead) in flights' worth of
+arithmetic (measured: about 450 us per step plus 5 us per flight flying, on a 2-core x86 machine);
+only the split of :func:`balanced_batch_sizes` uses it, never a flight's numbers."""
+
+
+def balanced_batch_sizes(end_s: Sequence[float], batches: int) -> list[int]:
+    """Sizes of ``batches`` consecutive batches of flights sorted by planned length ``end_s`` (s,
+    not decreasing) that balance the batches' integration cost: a batch steps to its longest
+    flight and drops each flight at its end (:func:`pipeline.sim.simulator.simulate_flights`),
+    so it costs about ``STEP_COST_FLIGHTS * max(end_s) + sum(end_s)``; the split minimises the
+    costliest batch. Every batch gets two flights or more (fewer batches when there are fewer
+    than ``2 * batches`` flights): a flight integrated alone takes another numpy path, so with
+    two or more per batch no flight's numbers depend on the split. Ties go to the earliest cut."""
+    n, k = len(end_s), max(1, min(int(batches), len(end_s) // 2))
+    if n < 2 or k == 1:
+        return [n] if n else []
+    prefix = np.concatenate([[0.0], np.cumsum(np.asarray(end_s, dtype=float))])
+
+    def cost(a: int, b: int) -> float:                      # flights a .. b-1
+        return STEP_COST_FLIGHTS * float(end_s[b - 1]) + float(prefix[b] - prefix[a])
+
+    # best[j][b]: the least costliest-batch of flights 0 .. b-1 in j batches; cut[j][b]: its last batch's start
+    inf = math.inf
+    best = [[inf] * (n + 1) for _ in range(k + 1)]
+    cut = [[0] * (n + 1) for _ in range(k + 1)]
+    best[0][0] = 0.0
+    for j in range(1, k + 1):
+        for b in range(2 * j, n + 1):
+            for a in range(2 * (j - 1), b - 1):
+                c = max(best[j - 1][a], cost(a, b))
+                if c < best[j][b]:
+                    best[j][b], cut[j][b] = c, a
+    sizes, b = [], n
+    for j in range(k, 0, -1):
+        a = cut[j][b]
+        sizes.append(b - a)
+        b = a
+    return sizes[::-1]
 
 
 def write_dataset(results: list[FlightResult], out_dir: str | os.PathLike, overwrite: bool = False) -> pd.DataFrame:

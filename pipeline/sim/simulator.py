@@ -99,15 +99,22 @@ class FlightResult:
 
 
 def simulate_flights(specs: Sequence[FlightSpec], airframe: Airframe, cfg: SimConfig,
-                     progress: bool | None = None, parallel: ParallelConfig | None = None) -> list[FlightResult]:
-    """Simulate the flights in batches of ``cfg.batch_size``; results in the order of ``specs``.
+                     progress: bool | None = None, parallel: ParallelConfig | None = None,
+                     batch_sizes: Sequence[int] | None = None) -> list[FlightResult]:
+    """Simulate the flights in batches of ``cfg.batch_size`` (or of ``batch_sizes``, consecutive
+    flights each, summing to ``len(specs)``); results in the order of ``specs``.
 
     Each batch (its flights integrated together as arrays) is one task, run where ``parallel``
     says (None: here, one after the other). The batches do not depend on ``parallel``, so
     neither do the results. ``progress`` None shows a tqdm bar only on a terminal; tasks in
     worker processes show none.
     """
-    batches = [list(specs[i:i + cfg.batch_size]) for i in range(0, len(specs), cfg.batch_size)]
+    if batch_sizes is None:
+        batch_sizes = [min(cfg.batch_size, len(specs) - i) for i in range(0, len(specs), cfg.batch_size)]
+    if sum(batch_sizes) != len(specs) or any(int(n) < 1 for n in batch_sizes):
+        raise ValueError(f"batch_sizes {list(batch_sizes)} must be >= 1 each and sum to {len(specs)} flights")
+    starts = np.cumsum([0] + [int(n) for n in batch_sizes])
+    batches = [list(specs[a:b]) for a, b in zip(starts[:-1], starts[1:])]
     here = parallel is None or parallel.runs_here(len(batches))
     task = partial(_simulate_batch, af=airframe, cfg=cfg, progress=progress if here else False)
     return [r for batch in map_tasks(task, batches, parallel) for r in batch]
