@@ -620,6 +620,9 @@ def _hand_lag(target: np.ndarray, alpha: float) -> np.ndarray:
     times faster than clipping a row array per sample."""
     out = np.empty_like(target)
     for a in range(target.shape[1]):
+        if not target[:, a].any():                    # a stick left centred stays exactly at 0
+            out[:, a] = 0.0
+            continue
         y, col = 0.0, []
         for x in target[:, a].tolist():
             y = min(max(y + alpha * (x - y), -1.0), 1.0)

@@ -134,15 +134,46 @@ def position_tracks(sticks: np.ndarray, dt_s: float, start_pos_m: np.ndarray, ya
     pos = start_pos_m[None, :] + np.concatenate([np.zeros((1, 3)), np.cumsum(vel[:-1], axis=0) * dt_s])
     z_lo, z_hi = -(altitude_m + MAX_CLIMB_M), -MIN_ALTITUDE_M
     # a vertical speed that would cross a limit is cut there: integrate z with the clamp applied
-    z_list, zc = [], float(start_pos_m[2])
-    for vz in vel[:, 2].tolist():              # one pass over T Python floats (numpy scalars are slower)
-        z_list.append(zc)
-        zc = min(max(zc + vz * dt_s, z_lo), z_hi)
-    z = np.array(z_list, dtype=float)
+    z = clamped_integral(float(start_pos_m[2]), vel[:, 2] * dt_s, z_lo, z_hi)
     vel[:, 2] = np.where(((z <= z_lo + 1e-9) & (vel[:, 2] < 0)) | ((z >= z_hi - 1e-9) & (vel[:, 2] > 0)), 0.0,
                          vel[:, 2])
     pos[:, 2] = z
     return pos, vel
+
+
+def clamped_integral(start: float, step: np.ndarray, lo: float, hi: float, chunk: int = 4096) -> np.ndarray:
+    """The running sum z (T,) of ``step`` (T,) kept within [lo, hi]: ``z_0 = start`` (as given),
+    ``z_{k+1} = min(max(z_k + step_k, lo), hi)`` (``step``'s last value is not used).
+
+    The numbers of that loop, without a Python step per sample: between the limits z is a plain
+    running sum, which ``np.cumsum`` gives with the same additions in the same order (it sums
+    sequentially); where the sum leaves [lo, hi] it is clamped and restarted from the limit, and
+    while the steps push against the limit (>= 0 at ``hi``, <= 0 at ``lo``) z stays there. Works
+    on ``chunk`` samples at a time, so a restart costs at most a chunk."""
+    T = len(step)
+    z = np.empty(T)
+    i, zc = 0, float(start)
+    while i < T:
+        n = min(chunk, T - i)
+        seg = np.cumsum(np.concatenate(([zc], step[i:i + n - 1])))      # z_i .. z_{i+n-1} without a clamp
+        out = np.flatnonzero((seg[1:] < lo) | (seg[1:] > hi))
+        if not len(out):
+            z[i:i + n] = seg
+            if i + n < T:
+                zc = min(max(float(seg[-1] + step[i + n - 1]), lo), hi)
+            i += n
+            continue
+        j = int(out[0]) + 1                                              # z_{i+j} is the first clamped value
+        z[i:i + j] = seg[:j]
+        zc = min(max(float(seg[j]), lo), hi)
+        i += j
+        # at the limit: z stays there while the steps push against it (z_i = zc included)
+        push = step[i:i + chunk] >= 0.0 if zc == hi else step[i:i + chunk] <= 0.0
+        stay = int(np.argmin(push)) if not push.all() else len(push)    # the first step leaving the limit
+        if stay and zc in (lo, hi):
+            z[i:i + stay] = zc
+            i += stay
+    return z
 
 
 def attitude_hold_thrust(thrust: np.ndarray, q_sp_pos: np.ndarray, q: np.ndarray, thr_min: float,
