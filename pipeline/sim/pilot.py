@@ -181,9 +181,9 @@ def attitude_hold_thrust(thrust: np.ndarray, q_sp_pos: np.ndarray, q: np.ndarray
     """The collective thrust (B,) of a pilot holding altitude at a tilt the position loop did not
     choose: the altitude loop's thrust times the cosine of its own tilt, divided by the cosine of
     the vehicle's tilt (>= 0.5: the pilot does not add more than twice the hover push)."""
-    cos_pos = np.maximum(Q.dcm_z(q_sp_pos)[:, 2], 1e-3)
-    cos_now = np.maximum(Q.dcm_z(q)[:, 2], 0.5)
-    return np.clip(thrust * cos_pos / cos_now, thr_min, thr_max)
+    cos_pos = np.maximum(Q.cos_tilt(q_sp_pos), 1e-3)
+    cos_now = np.maximum(Q.cos_tilt(q), 0.5)
+    return np.minimum(np.maximum(thrust * cos_pos / cos_now, thr_min), thr_max)   # np.clip, without its overhead
 
 
 def stabilized_attitude(sticks: np.ndarray, yaw_sp_rad: np.ndarray, params: M.Px4ManualParams) -> np.ndarray:
@@ -194,12 +194,13 @@ def stabilized_attitude(sticks: np.ndarray, yaw_sp_rad: np.ndarray, params: M.Px
     return Q.mul(Q.from_euler(zeros, zeros, yaw_sp_rad), q_tilt)
 
 
-def acro_rates(sticks: np.ndarray, euler_rad: np.ndarray, level_per_s: float, params: M.Px4ManualParams
-               ) -> np.ndarray:
-    """Acro mode's body-rate setpoints (B, 3) rad/s: the sticks (B, 4) plus the pilot's levelling
-    (``-level_per_s`` rad/s per rad of roll and pitch, ``euler_rad`` (B, 3)) in stick units."""
+def acro_rates(sticks: np.ndarray, euler_rad: np.ndarray, level_per_s: float, params: M.Px4ManualParams,
+               rmax: np.ndarray | None = None) -> np.ndarray:
+    """Acro mode's body-rate setpoints (B, 3) rad/s: the sticks (B, 3 or 4) plus the pilot's levelling
+    (``-level_per_s`` rad/s per rad of roll and pitch, ``euler_rad`` (B, 2 or 3): roll, pitch[, yaw])
+    in stick units. ``rmax``: ``params.acro_rate_max_rad_s`` (3,) when a caller in a loop has it."""
     s = sticks[:, :3].copy()
-    rmax = params.acro_rate_max_rad_s
+    rmax = params.acro_rate_max_rad_s if rmax is None else rmax
     s[:, 0] -= level_per_s * euler_rad[:, 0] / rmax[0]
     s[:, 1] += level_per_s * euler_rad[:, 1] / rmax[1]     # forward (positive) pitch stick pitches nose down
     s = np.minimum(np.maximum(s, -1.0), 1.0)

@@ -306,6 +306,24 @@ def to_euler(q: np.ndarray) -> np.ndarray:
     return _back(out)
 
 
+def cos_tilt(q: np.ndarray) -> np.ndarray:
+    """Cosine of the angle between body z and world z, (B,) from q (B, 4): R22 =
+    ``((ww - xx) - yy) + zz``, the numbers of ``dcm_z(q)[:, 2]`` (its ``ww + (-xx)`` is ``ww - xx``
+    exactly) in fewer numpy calls."""
+    w, x, y, z = q.T
+    return ((w * w - x * x) - y * y) + z * z
+
+
+def roll_pitch(q: np.ndarray) -> np.ndarray:
+    """Roll and pitch (B, 2) rad of quaternions (B, 4): the first two columns of :func:`to_euler`
+    (the same formulas), without the yaw."""
+    w, x, y, z = q.T
+    out = np.empty((2, q.shape[0]))
+    out[0] = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    out[1] = np.arcsin(np.minimum(np.maximum(2 * (w * y - z * x), -1.0), 1.0))
+    return _back(out)
+
+
 def tilt_rad(q: np.ndarray) -> np.ndarray:
     """Angle between body z and world z (rad), (B,)."""
     return np.arccos(np.clip(dcm_z_t(q.T)[2], -1.0, 1.0))

@@ -411,6 +411,28 @@ class _BatchManual:
     acro_sticks: np.ndarray
     level_per_s: float
 
+    def __post_init__(self):
+        # which flights fly their manual mode changes only at a mission start, so the masks of it
+        # are kept from one start to the next (the loop's t only grows); recomputed from t >= _next
+        self._starts = sorted(set(self.start_s[self.manual].tolist()))
+        self._next = -math.inf
+        self._rmax = DEFAULT_PARAMS.acro_rate_max_rad_s
+
+    def _update(self, t: float) -> None:
+        """The masks at time t: ``_on`` (B,) manual flights flying their mode, ``_stab`` / ``_acro``
+        (their columns, and the rows of q_stab / acro_sticks: a mask, or every row)."""
+        if t < self._next:
+            return
+        on = self.manual & (t >= self.start_s)
+        self._on, self._any = on, bool(on.any())
+        sel = []
+        for cols in (self.stab_cols, self.acro_cols):
+            rows = on[cols]
+            sel.append((cols, slice(None)) if rows.all() else (cols[rows], rows))
+        self._stab, self._acro = sel
+        later = [s for s in self._starts if s > t]
+        self._next = later[0] if later else math.inf
+
     def keep_first(self, n: int) -> "_BatchManual":
         """The manual flights among the first n (the columns are increasing: a prefix of each)."""
         n_stab, n_acro = int(np.searchsorted(self.stab_cols, n)), int(np.searchsorted(self.acro_cols, n))
@@ -419,29 +441,28 @@ class _BatchManual:
 
     def attitude(self, k: int, t: float, q_sp, thrust, q, yaw_sp, gains):
         """Stabilized: the stick attitude; both modes: the altitude-holding pilot's thrust."""
-        on = self.manual & (t >= self.start_s)
-        if not on.any():
+        self._update(t)
+        if not self._any:
             return q_sp, thrust
         hold = pilot.attitude_hold_thrust(thrust, q_sp, q, gains.thr_min, gains.thr_max)
-        thrust = np.where(on, hold, thrust)
-        if len(self.stab_cols):
-            cols = self.stab_cols[on[self.stab_cols]]
-            if len(cols):
-                q_sp = q_sp.copy()
-                q_sp[cols] = self.q_stab[k][on[self.stab_cols]]
+        thrust = np.where(self._on, hold, thrust)
+        cols, rows = self._stab
+        if len(cols):
+            q_sp = q_sp.copy()
+            q_sp[cols] = self.q_stab[k][rows]
         return q_sp, thrust
 
     def rates(self, k: int, t: float, rate_sp, q):
         """Acro: the stick rates plus the pilot's levelling."""
         if not len(self.acro_cols):
             return rate_sp
-        sel = t >= self.start_s[self.acro_cols]
-        if not sel.any():
+        self._update(t)
+        cols, rows = self._acro
+        if not len(cols):
             return rate_sp
-        cols = self.acro_cols[sel]
         rate_sp = rate_sp.copy()
-        rate_sp[cols] = pilot.acro_rates(self.acro_sticks[k][sel], Q.to_euler(q[cols]), self.level_per_s,
-                                         DEFAULT_PARAMS)
+        rate_sp[cols] = pilot.acro_rates(self.acro_sticks[k][rows], Q.roll_pitch(q[cols]), self.level_per_s,
+                                         DEFAULT_PARAMS, self._rmax)
         return rate_sp
 
 
