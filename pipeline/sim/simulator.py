@@ -25,7 +25,7 @@ from pipeline.sim.config import SimConfig
 from pipeline.sim.control import Px4LikeController
 from pipeline.sim.dynamics import Physics
 from pipeline.sim.manual import DEFAULT_PARAMS
-from pipeline.sim.scenario import FlightSpec, flight_rng, make_tracks, pad_tracks
+from pipeline.sim.scenario import FlightSpec, flight_rng, make_tracks
 
 RATE_COLUMNS = ("roll_rate", "pitch_rate", "yaw_rate")
 SP_COLUMNS = ("roll_rate_sp", "pitch_rate_sp", "yaw_rate_sp")
@@ -173,12 +173,11 @@ def _integrate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
     t_end = max(s.end_s for s in specs)
     n_ctrl = int(math.ceil(t_end / dt_c)) + 1
     # each flight's tracks to its own end (its draws never depend on the other flights of the batch),
-    # held at their last values to the batch's end (a flight is frozen after its end)
-    tracks = [pad_tracks(make_tracks(s, cfg, s.end_s), n_ctrl) for s in specs]
-    stack = lambda name: np.stack([getattr(tr, name)[:n_ctrl] for tr in tracks], axis=1)
-    pos_sp, vel_ff = stack("pos_sp_m"), stack("vel_ff_ms")  # (T, B, 3)
-    yaw_sp, yawrate_ff = stack("yaw_sp_rad"), stack("yawrate_ff_rad_s")  # (T, B)
-    wind, noise = stack("wind_ms"), stack("gyro_noise_rad_s")
+    # held at their last values after it (a flight is frozen after its end); the loop reads them
+    # stacked a block of steps at a time
+    tracks = [make_tracks(s, cfg, s.end_s) for s in specs]
+    setpoints = _Blocks([[getattr(tr, name) for tr in tracks] for name in
+                         ("pos_sp_m", "vel_ff_ms", "yaw_sp_rad", "yawrate_ff_rad_s", "wind_ms", "gyro_noise_rad_s")], B)
     bias = np.stack([tr.gyro_bias_rad_s for tr in tracks])  # (B, 3)
 
     dom = [s.domain for s in specs]
@@ -190,8 +189,8 @@ def _integrate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
     ctrl = Px4LikeController(af, cfg.control, dt_c, cfg.sensors.gyro_cutoff_hz)
     if any(d != dom[0] for d in dom) or dom[0] != type(dom[0])():   # domain randomisation on
         apply_domain(phys, ctrl, dom, af, cfg, dt_c)
-    drift = _batch_drift(drifts, n_ctrl, N, phys, mass)
-    manual = _batch_manual(specs, tracks, n_ctrl, cfg)
+    drift = _batch_drift(drifts, N, phys, mass)
+    manual = _batch_manual(specs, tracks, cfg)
     delay_c = np.array([d.control_latency_steps for d in dom])      # rate-loop steps
     delay_l = np.array([d.log_latency_steps for d in dom])
     hist_len = int(max(delay_c.max(), delay_l.max())) + 1
@@ -199,7 +198,7 @@ def _integrate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
     r_hist = np.zeros((hist_len, B, 3))                            # recent filtered rates
     cols = np.arange(B)
     st = ctrl.init_state(B)
-    body = phys.initial_state(B, N, yaw_sp[0])
+    body = phys.initial_state(B, N, setpoints.rows(0)[2])
     rate_f = np.zeros((B, 3))
 
     onset = np.array([s.onset_s for s in specs])
@@ -235,8 +234,8 @@ def _integrate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
         if n_live > n_min and t > live_until[n_live - 1]:            # one flight or more has ended
             n_live = max(int(np.searchsorted(-live_until, -t, side="right")), n_min)  # those with t <= live_until
             n = n_live
-            pos_sp, vel_ff, yaw_sp, yawrate_ff = pos_sp[:, :n], vel_ff[:, :n], yaw_sp[:, :n], yawrate_ff[:, :n]
-            wind, noise, bias = wind[:, :n], noise[:, :n], bias[:n]
+            setpoints.keep_first(n)
+            bias = bias[:n]
             w_hist, r_hist, cols, delay_c, delay_l = w_hist[:, :n], r_hist[:, :n], cols[:n], delay_c[:n], delay_l[:n]
             st, body, rate_f = st.keep_first(n), body.keep_first(n), rate_f[:n]
             onset, end, fm, fault_gain = onset[:n], end[:n], fm[:n], fault_gain[:n]
@@ -248,15 +247,16 @@ def _integrate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
                 manual = manual.keep_first(n)
             Lv = {key: v[:, :n] for key, v in L.items()}
             L_ground_v, impact_v, liftoff_v = L_ground[:, :n], impact_t[:n], liftoff_t[:n]
-        gyro = body.omega + bias + noise[k]
+        pos_sp, vel_ff, yaw_sp, yawrate_ff, wind, noise = setpoints.rows(k)      # (n_live, ...) each
+        gyro = body.omega + bias + noise
         rate_f = ctrl.filter_gyro(st, gyro, rate_f)
         on_ground = body.on_ground & ~body.airborne_once
-        q_sp, thrust = ctrl.position(st, body.pos, body.vel, pos_sp[k], vel_ff[k], yaw_sp[k], on_ground)
+        q_sp, thrust = ctrl.position(st, body.pos, body.vel, pos_sp, vel_ff, yaw_sp, on_ground)
         if manual is not None:
-            q_sp, thrust = manual.attitude(k, t, q_sp, thrust, body.q, yaw_sp[k], cfg.control)
+            q_sp, thrust = manual.attitude(k, t, q_sp, thrust, body.q, yaw_sp, cfg.control)
         if t < idle_until:
             thrust = np.full(n_live, cfg.control.thr_min)
-        rate_sp = ctrl.attitude(body.q, q_sp, yawrate_ff[k])
+        rate_sp = ctrl.attitude(body.q, q_sp, yawrate_ff)
         if manual is not None:
             rate_sp = manual.rates(k, t, rate_sp, body.q)
         torque = ctrl.rate(st, rate_f, rate_sp, on_ground)
@@ -275,7 +275,7 @@ def _integrate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
             i = k // log_every
             Lv["rate"][i], Lv["rate_sp"][i] = rate_log, rate_sp
             Lv["pos"][i], Lv["vel"][i], Lv["euler"][i] = body.pos, body.vel, Q.to_euler(body.q)
-            Lv["w"][i], Lv["u"][i], Lv["pos_sp"][i] = body.rotor_w, u, pos_sp[k]
+            Lv["w"][i], Lv["u"][i], Lv["pos_sp"][i] = body.rotor_w, u, pos_sp
             L_ground_v[i] = body.on_ground
         frozen = body.impact | (t > end)
         if drift is not None:
@@ -284,7 +284,7 @@ def _integrate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
         # (phys.step replaces the flags by new arrays, so these keep the values before it)
         was_impact, was_air = body.impact, body.airborne_once
         for _ in range(n_sub):
-            phys.step(body, w_ref, wind[k], frozen)
+            phys.step(body, w_ref, wind, frozen)
         impact_v[body.impact > was_impact] = t                       # True > False: newly set
         liftoff_v[body.airborne_once > was_air] = t
 
@@ -352,63 +352,101 @@ def _log_start(spec: FlightSpec, cfg: SimConfig, liftoff_s: float, t_s) -> int:
     return max(int(np.searchsorted(t_s, start - 1e-9)), 0) if start > t_s[0] else 0
 
 
-@dataclass
+class _Blocks:
+    """Per-step series of the batch's flights, read row by row: :meth:`rows` gives row k of each
+    series for the first n flights, (n, ...) each. ``series``: per series a list over the flights
+    of arrays (T_b, ...) along the rate-loop steps, each held at its last row after T_b (a length-1
+    array: the same row at every step). The rows are stacked a block of ``size`` steps at a time
+    (copies of the flights' values): a whole-flight (T, B, ...) stack would cost memory and time for
+    the steps of flights that have ended."""
+
+    def __init__(self, series: Sequence[list], n: int, size: int = 512):
+        self.series, self.n, self.size = series, n, size
+        self.k0 = self.k1 = 0
+        self.blocks: tuple = ()
+
+    def keep_first(self, n: int) -> None:
+        """Rows of the first n flights only from now on."""
+        self.n = n
+        self.blocks = tuple(b[:, :n] for b in self.blocks)
+
+    def rows(self, k: int) -> tuple:
+        """Row k of each series, (n, ...) each."""
+        if not self.k0 <= k < self.k1:
+            self.k0, self.k1 = k, k + self.size
+            self.blocks = tuple(_stack_rows(arrays, k, k + self.size, self.n) for arrays in self.series)
+        j = k - self.k0
+        return tuple(b[j] for b in self.blocks)
+
+
+def _stack_rows(arrays: list, k0: int, k1: int, n: int) -> np.ndarray:
+    """Rows k0 .. k1-1 of the first n flights' arrays (T_b, ...), stacked (k1 - k0, n, ...), each
+    array held at its last row after T_b."""
+    first = arrays[0]
+    out = np.empty((k1 - k0, n) + first.shape[1:], dtype=first.dtype)
+    for b in range(n):
+        a = arrays[b]
+        m = min(max(len(a) - k0, 0), k1 - k0)          # rows of a inside the block
+        out[:m, b] = a[k0:k0 + m]
+        if m < k1 - k0:
+            out[m:, b] = a[-1]
+    return out
+
+
 class _BatchDrift:
-    """The batch's slow changes per rate-loop step: thrust factor (T, B), mass (T, B) kg, the worn
-    rotor's lost thrust fraction (T, B) on rotor ``wear_motor`` (B,) 0-based."""
+    """The batch's slow changes per rate-loop step, from the flights' drift tracks (T_b,) (held
+    after their end; flights without drift: factor 1, nothing added): the thrust factor, the mass
+    change (kg, on ``mass_kg`` (B,)), the worn rotor's lost thrust fraction on rotor ``wear_motor``
+    (B,) 0-based; ``k_thrust`` (B,) and ``rotor_gain`` (B, N) the physics' values without them."""
 
-    thrust_factor: np.ndarray
-    mass_kg: np.ndarray
-    wear: np.ndarray
-    wear_motor: np.ndarray
-    k_thrust: np.ndarray
-    rotor_gain: np.ndarray
-
-    def __post_init__(self):
-        self.flights = np.arange(self.rotor_gain.shape[0])    # the batch's rows, for the worn rotors
+    def __init__(self, series: _Blocks, mass_kg: np.ndarray, wear_motor: np.ndarray, k_thrust: np.ndarray,
+                 rotor_gain: np.ndarray):
+        self.series, self.mass_kg, self.wear_motor = series, mass_kg, wear_motor
+        self.k_thrust, self.rotor_gain = k_thrust, rotor_gain
+        self.flights = np.arange(rotor_gain.shape[0])    # the batch's rows, for the worn rotors
 
     def keep_first(self, n: int) -> "_BatchDrift":
-        """The drift of the first n flights (views)."""
-        return _BatchDrift(self.thrust_factor[:, :n], self.mass_kg[:, :n], self.wear[:, :n], self.wear_motor[:n],
-                           self.k_thrust[:n], self.rotor_gain[:n])
+        """The drift of the first n flights."""
+        self.series.keep_first(n)
+        return _BatchDrift(self.series, self.mass_kg[:n], self.wear_motor[:n], self.k_thrust[:n],
+                           self.rotor_gain[:n])
 
     def apply(self, k: int, phys: Physics) -> None:
         """Set the physics' thrust constants, masses and rotor factors of step k."""
-        phys.kT = self.k_thrust * self.thrust_factor[k]
-        phys.mass = self.mass_kg[k]
+        thrust_factor, mass_delta, wear = self.series.rows(k)
+        phys.kT = self.k_thrust * thrust_factor
+        phys.mass = self.mass_kg + mass_delta
         gain = self.rotor_gain.copy()
-        gain[self.flights, self.wear_motor] *= 1.0 - self.wear[k]
+        gain[self.flights, self.wear_motor] *= 1.0 - wear
         phys.rotor_gain = gain
 
 
-def _batch_drift(drifts: list, n_ctrl: int, N: int, phys: Physics, mass: np.ndarray) -> _BatchDrift | None:
+def _batch_drift(drifts: list, N: int, phys: Physics, mass: np.ndarray) -> _BatchDrift | None:
     if all(d is None for d in drifts):
         return None
     B = len(drifts)
-    tf, dm, wear = np.ones((n_ctrl, B)), np.zeros((n_ctrl, B)), np.zeros((n_ctrl, B))
-    motor = np.zeros(B, dtype=np.int64)
-    for b, d in enumerate(drifts):
-        if d is None:
-            continue
-        tf[:, b], dm[:, b] = d.thrust_factor[:n_ctrl], d.mass_delta_kg[:n_ctrl]
-        if d.rotor_wear is not None:
-            wear[:, b], motor[b] = d.rotor_wear[:n_ctrl], d.wear_motor(N)
+    one, zero = np.ones(1), np.zeros(1)
+    tf = [one if d is None else d.thrust_factor for d in drifts]
+    dm = [zero if d is None else d.mass_delta_kg for d in drifts]
+    wear = [zero if d is None or d.rotor_wear is None else d.rotor_wear for d in drifts]
+    motor = np.array([0 if d is None or d.rotor_wear is None else d.wear_motor(N) for d in drifts], dtype=np.int64)
     gain = phys.rotor_gain if phys.rotor_gain is not None else np.ones((B, N))
-    return _BatchDrift(tf, mass[None, :] + dm, wear, motor, phys.kT.copy(), gain)
+    return _BatchDrift(_Blocks([tf, dm, wear], B), mass, motor, phys.kT.copy(), gain)
 
 
 @dataclass
 class _BatchManual:
     """The batch's manual Stabilized / Acro flights: which flights (B,) fly which mode from when
-    (mission start, s); the Stabilized flights' attitude setpoints (T, n_stab, 4) and the Acro
-    flights' sticks (T, n_acro, 3) [roll, pitch, yaw], in the columns ``stab_cols`` / ``acro_cols``."""
+    (mission start, s); the Stabilized flights' attitude setpoints (rows (n_stab, 4) per step) and
+    the Acro flights' sticks (rows (n_acro, 3) [roll, pitch, yaw]), in the columns ``stab_cols`` /
+    ``acro_cols`` (increasing)."""
 
     manual: np.ndarray
     start_s: np.ndarray
     stab_cols: np.ndarray
-    q_stab: np.ndarray
+    q_stab: _Blocks
     acro_cols: np.ndarray
-    acro_sticks: np.ndarray
+    acro_sticks: _Blocks
     level_per_s: float
 
     def __post_init__(self):
@@ -436,8 +474,10 @@ class _BatchManual:
     def keep_first(self, n: int) -> "_BatchManual":
         """The manual flights among the first n (the columns are increasing: a prefix of each)."""
         n_stab, n_acro = int(np.searchsorted(self.stab_cols, n)), int(np.searchsorted(self.acro_cols, n))
-        return _BatchManual(self.manual[:n], self.start_s[:n], self.stab_cols[:n_stab], self.q_stab[:, :n_stab],
-                            self.acro_cols[:n_acro], self.acro_sticks[:, :n_acro], self.level_per_s)
+        self.q_stab.keep_first(n_stab)
+        self.acro_sticks.keep_first(n_acro)
+        return _BatchManual(self.manual[:n], self.start_s[:n], self.stab_cols[:n_stab], self.q_stab,
+                            self.acro_cols[:n_acro], self.acro_sticks, self.level_per_s)
 
     def attitude(self, k: int, t: float, q_sp, thrust, q, yaw_sp, gains):
         """Stabilized: the stick attitude; both modes: the altitude-holding pilot's thrust."""
@@ -449,7 +489,7 @@ class _BatchManual:
         cols, rows = self._stab
         if len(cols):
             q_sp = q_sp.copy()
-            q_sp[cols] = self.q_stab[k][rows]
+            q_sp[cols] = self.q_stab.rows(k)[0][rows]
         return q_sp, thrust
 
     def rates(self, k: int, t: float, rate_sp, q):
@@ -461,22 +501,18 @@ class _BatchManual:
         if not len(cols):
             return rate_sp
         rate_sp = rate_sp.copy()
-        rate_sp[cols] = pilot.acro_rates(self.acro_sticks[k][rows], Q.roll_pitch(q[cols]), self.level_per_s,
+        rate_sp[cols] = pilot.acro_rates(self.acro_sticks.rows(k)[0][rows], Q.roll_pitch(q[cols]), self.level_per_s,
                                          DEFAULT_PARAMS, self._rmax)
         return rate_sp
 
 
-def _batch_manual(specs, tracks, n_ctrl: int, cfg: SimConfig) -> _BatchManual | None:
+def _batch_manual(specs, tracks, cfg: SimConfig) -> _BatchManual | None:
     stab = np.flatnonzero([s.mission == "manual_stabilized" for s in specs])
     acro = np.flatnonzero([s.mission == "manual_acro" for s in specs])
     if not (len(stab) or len(acro)):
         return None
-    q_stab = np.zeros((n_ctrl, len(stab), 4))
-    for j, b in enumerate(stab):
-        q_stab[:, j] = tracks[b].q_manual[:n_ctrl]
-    acro_sticks = np.zeros((n_ctrl, len(acro), 3))
-    for j, b in enumerate(acro):
-        acro_sticks[:, j] = tracks[b].sticks[:n_ctrl, :3]
+    q_stab = _Blocks([[tracks[b].q_manual for b in stab] or [np.zeros((1, 4))]], len(stab))
+    acro_sticks = _Blocks([[tracks[b].sticks[:, :3] for b in acro] or [np.zeros((1, 3))]], len(acro))
     manual = np.zeros(len(specs), bool)
     manual[stab], manual[acro] = True, True
     return _BatchManual(manual, np.array([s.mission_start_s for s in specs]), stab, q_stab, acro, acro_sticks,
