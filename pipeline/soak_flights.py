@@ -19,9 +19,9 @@ def soak_simulate_params(simulate: Mapping[str, Any], soak: Mapping[str, Any]) -
     each mission part lasting ``soak.flight_s`` (s, drawn per flight; there is no fault, the
     flight ends there with a landing) and the missions of ``soak.mission_weights``; as many flights as give
     ``soak.hours`` at the mean length. The stage integrates them in ``soak.batches`` batches of
-    flights of similar length (:func:`pipeline.sim.dataset.simulate_dataset`): a flight's numbers
-    depend (in the last bits) on which flights share its batch, so the split is a param, never the
-    number of workers."""
+    flights of similar length (:func:`pipeline.sim.dataset.simulate_dataset`), two flights or more
+    each: a flight integrated alone would differ in the last bits, so the split is a param, never
+    the number of workers."""
     s = dict(soak)
     hours = float(s.get("hours", 0))
     if not hours > 0:

@@ -43,8 +43,9 @@ def simulate_dataset(params: Mapping[str, Any], airframes: Mapping[str, Any] | N
     check (``flyability``; :mod:`pipeline.sim.flyability`). ``parallel`` (the ``parallel`` block)
     says where the batches of flights run; the flights are the same wherever they run.
     ``batches``: integrate the flights in this many batches of flights of similar planned length
-    (sorted by it) instead of ``batch_size`` in order -- long flights of different lengths waste
-    less of each batch's steps, and two batches keep two workers busy; results stay in flight order.
+    (sorted by it, cut where the batches' costs balance: :func:`balanced_batch_sizes`) instead of
+    ``batch_size`` in order -- long flights of different lengths waste less of each batch's steps,
+    and two batches keep two workers busy; results stay in flight order.
     """
     params = dict(params or {})
     unknown = set(params) - _DATASET_KEYS

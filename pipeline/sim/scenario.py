@@ -359,24 +359,6 @@ def make_tracks(spec: FlightSpec, cfg: SimConfig, t_end_s: float) -> Tracks:
                   drift=make_drift(spec, cfg, t), land_s=land_s)
 
 
-def pad_tracks(tr: Tracks, n: int) -> Tracks:
-    """The tracks with every per-step array (length T, axis 0) extended to ``n`` steps by holding
-    its last row (unchanged when already that long)."""
-    import dataclasses
-
-    def pad(a):
-        if not isinstance(a, np.ndarray) or a.ndim == 0 or len(a) >= n or len(a) != len(tr.pos_sp_m):
-            return a
-        return np.concatenate([a, np.repeat(a[-1:], n - len(a), axis=0)])
-
-    out = {f.name: pad(getattr(tr, f.name)) for f in dataclasses.fields(tr) if f.name not in ("drift", "gyro_bias_rad_s")}
-    d = tr.drift
-    if d is not None:
-        d = dataclasses.replace(d, thrust_factor=pad(d.thrust_factor), mass_delta_kg=pad(d.mass_delta_kg),
-                                rotor_wear=None if d.rotor_wear is None else pad(d.rotor_wear))
-    return Tracks(**out, gyro_bias_rad_s=tr.gyro_bias_rad_s, drift=d)
-
-
 def _stabilized_track(spec: FlightSpec, sticks: np.ndarray | None, yaw_sp: np.ndarray) -> np.ndarray | None:
     """A Stabilized flight's attitude setpoint (T, 4) from its sticks and yaw track (the whole
     flight at once; the loop reads row k), else None."""

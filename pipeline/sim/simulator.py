@@ -151,9 +151,10 @@ def _simulate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
 
     The batch runs longest flight first, so that the flights still flying are always the first
     ones: each flight's rows leave every per-flight array (as views of its first rows) once it has
-    ended, and a batch of flights of different lengths costs less per step as it goes. A flight's
-    numbers do not depend on the other flights of its batch (every operation is per flight), so
-    neither the order nor the shrinking changes them."""
+    ended (down to two rows), and a batch of flights of different lengths costs less per step as
+    it goes. In a batch of two flights or more a flight's numbers do not depend on the others
+    (every operation is per flight; a single row takes another numpy path), so neither the order
+    nor the shrinking changes them."""
     order = sorted(range(len(specs)), key=lambda b: (-specs[b].end_s, b))
     res = _integrate_batch([specs[b] for b in order], af, cfg, progress)
     out: list = [None] * len(specs)
