@@ -25,7 +25,7 @@ from pipeline.sim.config import SimConfig
 from pipeline.sim.control import Px4LikeController
 from pipeline.sim.dynamics import Physics
 from pipeline.sim.manual import DEFAULT_PARAMS
-from pipeline.sim.scenario import FlightSpec, flight_rng, make_tracks, pad_tracks
+from pipeline.sim.scenario import FlightSpec, flight_rng, make_tracks
 
 RATE_COLUMNS = ("roll_rate", "pitch_rate", "yaw_rate")
 SP_COLUMNS = ("roll_rate_sp", "pitch_rate_sp", "yaw_rate_sp")
@@ -99,15 +99,22 @@ class FlightResult:
 
 
 def simulate_flights(specs: Sequence[FlightSpec], airframe: Airframe, cfg: SimConfig,
-                     progress: bool | None = None, parallel: ParallelConfig | None = None) -> list[FlightResult]:
-    """Simulate the flights in batches of ``cfg.batch_size``; results in the order of ``specs``.
+                     progress: bool | None = None, parallel: ParallelConfig | None = None,
+                     batch_sizes: Sequence[int] | None = None) -> list[FlightResult]:
+    """Simulate the flights in batches of ``cfg.batch_size`` (or of ``batch_sizes``, consecutive
+    flights each, summing to ``len(specs)``); results in the order of ``specs``.
 
     Each batch (its flights integrated together as arrays) is one task, run where ``parallel``
     says (None: here, one after the other). The batches do not depend on ``parallel``, so
     neither do the results. ``progress`` None shows a tqdm bar only on a terminal; tasks in
     worker processes show none.
     """
-    batches = [list(specs[i:i + cfg.batch_size]) for i in range(0, len(specs), cfg.batch_size)]
+    if batch_sizes is None:
+        batch_sizes = [min(cfg.batch_size, len(specs) - i) for i in range(0, len(specs), cfg.batch_size)]
+    if sum(batch_sizes) != len(specs) or any(int(n) < 1 for n in batch_sizes):
+        raise ValueError(f"batch_sizes {list(batch_sizes)} must be >= 1 each and sum to {len(specs)} flights")
+    starts = np.cumsum([0] + [int(n) for n in batch_sizes])
+    batches = [list(specs[a:b]) for a, b in zip(starts[:-1], starts[1:])]
     here = parallel is None or parallel.runs_here(len(batches))
     task = partial(_simulate_batch, af=airframe, cfg=cfg, progress=progress if here else False)
     return [r for batch in map_tasks(task, batches, parallel) for r in batch]
@@ -132,8 +139,33 @@ def apply_domain(phys: Physics, ctrl: Px4LikeController, dom: list, af: Airframe
     ctrl.rate_gain = np.array([d.rate_gain_scale for d in dom])[:, None]
 
 
+_DONE_MARGIN_S = 1e-6
+"""A flight leaves the batch's arrays at the first rate-loop step more than this after its planned
+end (s): it is frozen from its end on and its log rows after it are not kept (they are cut at the
+end + 1e-9 s), so nothing of it is computed any more."""
+
+
 def _simulate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
                     progress: bool | None) -> list[FlightResult]:
+    """The flights of one batch integrated together; results in the order of ``specs``.
+
+    The batch runs longest flight first, so that the flights still flying are always the first
+    ones: each flight's rows leave every per-flight array (as views of its first rows) once it has
+    ended (down to two rows), and a batch of flights of different lengths costs less per step as
+    it goes. In a batch of two flights or more a flight's numbers do not depend on the others
+    (every operation is per flight; a single row takes another numpy path), so neither the order
+    nor the shrinking changes them."""
+    order = sorted(range(len(specs)), key=lambda b: (-specs[b].end_s, b))
+    res = _integrate_batch([specs[b] for b in order], af, cfg, progress)
+    out: list = [None] * len(specs)
+    for b, r in zip(order, res):
+        out[b] = r
+    return out
+
+
+def _integrate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
+                     progress: bool | None) -> list[FlightResult]:
+    """:func:`_simulate_batch` on ``specs`` sorted by planned end, longest first."""
     B, N = len(specs), af.n_motors
     tm = cfg.timing
     dt_c = 1.0 / tm.rate_loop_hz
@@ -142,12 +174,11 @@ def _simulate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
     t_end = max(s.end_s for s in specs)
     n_ctrl = int(math.ceil(t_end / dt_c)) + 1
     # each flight's tracks to its own end (its draws never depend on the other flights of the batch),
-    # held at their last values to the batch's end (a flight is frozen after its end)
-    tracks = [pad_tracks(make_tracks(s, cfg, s.end_s), n_ctrl) for s in specs]
-    stack = lambda name: np.stack([getattr(tr, name)[:n_ctrl] for tr in tracks], axis=1)
-    pos_sp, vel_ff = stack("pos_sp_m"), stack("vel_ff_ms")  # (T, B, 3)
-    yaw_sp, yawrate_ff = stack("yaw_sp_rad"), stack("yawrate_ff_rad_s")  # (T, B)
-    wind, noise = stack("wind_ms"), stack("gyro_noise_rad_s")
+    # held at their last values after it (a flight is frozen after its end); the loop reads them
+    # stacked a block of steps at a time
+    tracks = [make_tracks(s, cfg, s.end_s) for s in specs]
+    setpoints = _Blocks([[getattr(tr, name) for tr in tracks] for name in
+                         ("pos_sp_m", "vel_ff_ms", "yaw_sp_rad", "yawrate_ff_rad_s", "wind_ms", "gyro_noise_rad_s")], B)
     bias = np.stack([tr.gyro_bias_rad_s for tr in tracks])  # (B, 3)
 
     dom = [s.domain for s in specs]
@@ -159,8 +190,8 @@ def _simulate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
     ctrl = Px4LikeController(af, cfg.control, dt_c, cfg.sensors.gyro_cutoff_hz)
     if any(d != dom[0] for d in dom) or dom[0] != type(dom[0])():   # domain randomisation on
         apply_domain(phys, ctrl, dom, af, cfg, dt_c)
-    drift = _batch_drift(drifts, n_ctrl, N, phys, mass)
-    manual = _batch_manual(specs, tracks, n_ctrl, cfg)
+    drift = _batch_drift(drifts, N, phys, mass)
+    manual = _batch_manual(specs, tracks, cfg)
     delay_c = np.array([d.control_latency_steps for d in dom])      # rate-loop steps
     delay_l = np.array([d.log_latency_steps for d in dom])
     hist_len = int(max(delay_c.max(), delay_l.max())) + 1
@@ -168,7 +199,7 @@ def _simulate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
     r_hist = np.zeros((hist_len, B, 3))                            # recent filtered rates
     cols = np.arange(B)
     st = ctrl.init_state(B)
-    body = phys.initial_state(B, N, yaw_sp[0])
+    body = phys.initial_state(B, N, setpoints.rows(0)[2])
     rate_f = np.zeros((B, 3))
 
     onset = np.array([s.onset_s for s in specs])
@@ -189,24 +220,52 @@ def _simulate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
 
     steps = tqdm(range(n_ctrl), desc=f"simulate {B} flights", unit="step", disable=None if progress is None else not progress,
                  leave=False)
+    # the loop works on the first n_live flights (views of the batch's arrays); the log and the
+    # impact / lift-off times are written through views of the whole batch's arrays
+    n_live = B
+    # never fewer than 2 rows: numpy's matmul of a single row takes another path (a dot product instead
+    # of gemv) whose sums can differ in the last bit; from 2 rows on, no row depends on the others
+    n_min = min(B, 2)
+    live_until = end + _DONE_MARGIN_S                                # (B,) s, not increasing
+    Lv, L_ground_v, impact_v, liftoff_v = L, L_ground, impact_t, liftoff_t
+    any_fault = bool((fm > 0).any())
+    first_onset = float(onset[fm > 0].min()) if any_fault else math.inf
     for k in steps:
         t = k * dt_c
-        gyro = body.omega + bias + noise[k]
+        if n_live > n_min and t > live_until[n_live - 1]:            # one flight or more has ended
+            n_live = max(int(np.searchsorted(-live_until, -t, side="right")), n_min)  # those with t <= live_until
+            n = n_live
+            setpoints.keep_first(n)
+            bias = bias[:n]
+            w_hist, r_hist, cols, delay_c, delay_l = w_hist[:, :n], r_hist[:, :n], cols[:n], delay_c[:n], delay_l[:n]
+            st, body, rate_f = st.keep_first(n), body.keep_first(n), rate_f[:n]
+            onset, end, fm, fault_gain = onset[:n], end[:n], fm[:n], fault_gain[:n]
+            phys.keep_first(n)
+            ctrl.keep_first(n)
+            if drift is not None:
+                drift = drift.keep_first(n)
+            if manual is not None:
+                manual = manual.keep_first(n)
+            Lv = {key: v[:, :n] for key, v in L.items()}
+            L_ground_v, impact_v, liftoff_v = L_ground[:, :n], impact_t[:n], liftoff_t[:n]
+        pos_sp, vel_ff, yaw_sp, yawrate_ff, wind, noise = setpoints.rows(k)      # (n_live, ...) each
+        gyro = body.omega + bias + noise
         rate_f = ctrl.filter_gyro(st, gyro, rate_f)
         on_ground = body.on_ground & ~body.airborne_once
-        q_sp, thrust = ctrl.position(st, body.pos, body.vel, pos_sp[k], vel_ff[k], yaw_sp[k], on_ground)
+        q_sp, thrust = ctrl.position(st, body.pos, body.vel, pos_sp, vel_ff, yaw_sp, on_ground)
         if manual is not None:
-            q_sp, thrust = manual.attitude(k, t, q_sp, thrust, body.q, yaw_sp[k], cfg.control)
+            q_sp, thrust = manual.attitude(k, t, q_sp, thrust, body.q, yaw_sp, cfg.control)
         if t < idle_until:
-            thrust = np.full(B, cfg.control.thr_min)
-        rate_sp = ctrl.attitude(body.q, q_sp, yawrate_ff[k])
+            thrust = np.full(n_live, cfg.control.thr_min)
+        rate_sp = ctrl.attitude(body.q, q_sp, yawrate_ff)
         if manual is not None:
             rate_sp = manual.rates(k, t, rate_sp, body.q)
         torque = ctrl.rate(st, rate_f, rate_sp, on_ground)
         u = ctrl.allocate(torque, thrust)
         w_ref = phys.rotor_ref(u)
-        faulted = (fm > 0) & (t >= onset)
-        w_ref = np.where(faulted[:, None], w_ref * fault_gain, w_ref)
+        if t >= first_onset:                                         # no motor has failed before
+            faulted = (fm > 0) & (t >= onset)
+            w_ref = np.where(faulted[:, None], w_ref * fault_gain, w_ref)
         if hist_len > 1:  # control and logging latency: use the command / rate of d steps ago
             w_hist[k % hist_len], r_hist[k % hist_len] = w_ref, rate_f
             w_ref = w_hist[np.maximum(k - delay_c, 0) % hist_len, cols]
@@ -215,20 +274,20 @@ def _simulate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
             rate_log = rate_f
         if k % log_every == 0:
             i = k // log_every
-            L["rate"][i], L["rate_sp"][i] = rate_log, rate_sp
-            L["pos"][i], L["vel"][i], L["euler"][i] = body.pos, body.vel, Q.to_euler(body.q)
-            L["w"][i], L["u"][i], L["pos_sp"][i] = body.rotor_w, u, pos_sp[k]
-            L_ground[i] = body.on_ground
+            Lv["rate"][i], Lv["rate_sp"][i] = rate_log, rate_sp
+            Lv["pos"][i], Lv["vel"][i], Lv["euler"][i] = body.pos, body.vel, Q.to_euler(body.q)
+            Lv["w"][i], Lv["u"][i], Lv["pos_sp"][i] = body.rotor_w, u, pos_sp
+            L_ground_v[i] = body.on_ground
         frozen = body.impact | (t > end)
         if drift is not None:
             drift.apply(k, phys)
+        # the step's impacts and lift-offs, at the step's time t whichever sub-step they happen in
+        # (phys.step replaces the flags by new arrays, so these keep the values before it)
+        was_impact, was_air = body.impact, body.airborne_once
         for _ in range(n_sub):
-            body_was_air = body.airborne_once.copy()
-            phys.step(body, w_ref, wind[k], frozen)
-            newly = body.impact & ~np.isfinite(impact_t)
-            impact_t[newly] = t
-            lifted = body.airborne_once & ~body_was_air
-            liftoff_t[lifted] = t
+            phys.step(body, w_ref, wind, frozen)
+        impact_v[body.impact > was_impact] = t                       # True > False: newly set
+        liftoff_v[body.airborne_once > was_air] = t
 
     results = []
     t_log = np.arange(n_log) / tm.log_hz
@@ -294,99 +353,167 @@ def _log_start(spec: FlightSpec, cfg: SimConfig, liftoff_s: float, t_s) -> int:
     return max(int(np.searchsorted(t_s, start - 1e-9)), 0) if start > t_s[0] else 0
 
 
-@dataclass
+class _Blocks:
+    """Per-step series of the batch's flights, read row by row: :meth:`rows` gives row k of each
+    series for the first n flights, (n, ...) each. ``series``: per series a list over the flights
+    of arrays (T_b, ...) along the rate-loop steps, each held at its last row after T_b (a length-1
+    array: the same row at every step). The rows are stacked a block of ``size`` steps at a time
+    (copies of the flights' values): a whole-flight (T, B, ...) stack would cost memory and time for
+    the steps of flights that have ended."""
+
+    def __init__(self, series: Sequence[list], n: int, size: int = 512):
+        self.series, self.n, self.size = series, n, size
+        self.k0 = self.k1 = 0
+        self.blocks: tuple = ()
+
+    def keep_first(self, n: int) -> None:
+        """Rows of the first n flights only from now on."""
+        self.n = n
+        self.blocks = tuple(b[:, :n] for b in self.blocks)
+
+    def rows(self, k: int) -> tuple:
+        """Row k of each series, (n, ...) each."""
+        if not self.k0 <= k < self.k1:
+            self.k0, self.k1 = k, k + self.size
+            self.blocks = tuple(_stack_rows(arrays, k, k + self.size, self.n) for arrays in self.series)
+        j = k - self.k0
+        return tuple(b[j] for b in self.blocks)
+
+
+def _stack_rows(arrays: list, k0: int, k1: int, n: int) -> np.ndarray:
+    """Rows k0 .. k1-1 of the first n flights' arrays (T_b, ...), stacked (k1 - k0, n, ...), each
+    array held at its last row after T_b."""
+    first = arrays[0]
+    out = np.empty((k1 - k0, n) + first.shape[1:], dtype=first.dtype)
+    for b in range(n):
+        a = arrays[b]
+        m = min(max(len(a) - k0, 0), k1 - k0)          # rows of a inside the block
+        out[:m, b] = a[k0:k0 + m]
+        if m < k1 - k0:
+            out[m:, b] = a[-1]
+    return out
+
+
 class _BatchDrift:
-    """The batch's slow changes per rate-loop step: thrust factor (T, B), mass (T, B) kg, the worn
-    rotor's lost thrust fraction (T, B) on rotor ``wear_motor`` (B,) 0-based."""
+    """The batch's slow changes per rate-loop step, from the flights' drift tracks (T_b,) (held
+    after their end; flights without drift: factor 1, nothing added): the thrust factor, the mass
+    change (kg, on ``mass_kg`` (B,)), the worn rotor's lost thrust fraction on rotor ``wear_motor``
+    (B,) 0-based; ``k_thrust`` (B,) and ``rotor_gain`` (B, N) the physics' values without them."""
 
-    thrust_factor: np.ndarray
-    mass_kg: np.ndarray
-    wear: np.ndarray
-    wear_motor: np.ndarray
-    k_thrust: np.ndarray
-    rotor_gain: np.ndarray
+    def __init__(self, series: _Blocks, mass_kg: np.ndarray, wear_motor: np.ndarray, k_thrust: np.ndarray,
+                 rotor_gain: np.ndarray):
+        self.series, self.mass_kg, self.wear_motor = series, mass_kg, wear_motor
+        self.k_thrust, self.rotor_gain = k_thrust, rotor_gain
+        self.flights = np.arange(rotor_gain.shape[0])    # the batch's rows, for the worn rotors
 
-    def __post_init__(self):
-        self.flights = np.arange(self.rotor_gain.shape[0])    # the batch's rows, for the worn rotors
+    def keep_first(self, n: int) -> "_BatchDrift":
+        """The drift of the first n flights."""
+        self.series.keep_first(n)
+        return _BatchDrift(self.series, self.mass_kg[:n], self.wear_motor[:n], self.k_thrust[:n],
+                           self.rotor_gain[:n])
 
     def apply(self, k: int, phys: Physics) -> None:
         """Set the physics' thrust constants, masses and rotor factors of step k."""
-        phys.kT = self.k_thrust * self.thrust_factor[k]
-        phys.mass = self.mass_kg[k]
+        thrust_factor, mass_delta, wear = self.series.rows(k)
+        phys.kT = self.k_thrust * thrust_factor
+        phys.mass = self.mass_kg + mass_delta
         gain = self.rotor_gain.copy()
-        gain[self.flights, self.wear_motor] *= 1.0 - self.wear[k]
+        gain[self.flights, self.wear_motor] *= 1.0 - wear
         phys.rotor_gain = gain
 
 
-def _batch_drift(drifts: list, n_ctrl: int, N: int, phys: Physics, mass: np.ndarray) -> _BatchDrift | None:
+def _batch_drift(drifts: list, N: int, phys: Physics, mass: np.ndarray) -> _BatchDrift | None:
     if all(d is None for d in drifts):
         return None
     B = len(drifts)
-    tf, dm, wear = np.ones((n_ctrl, B)), np.zeros((n_ctrl, B)), np.zeros((n_ctrl, B))
-    motor = np.zeros(B, dtype=np.int64)
-    for b, d in enumerate(drifts):
-        if d is None:
-            continue
-        tf[:, b], dm[:, b] = d.thrust_factor[:n_ctrl], d.mass_delta_kg[:n_ctrl]
-        if d.rotor_wear is not None:
-            wear[:, b], motor[b] = d.rotor_wear[:n_ctrl], d.wear_motor(N)
+    one, zero = np.ones(1), np.zeros(1)
+    tf = [one if d is None else d.thrust_factor for d in drifts]
+    dm = [zero if d is None else d.mass_delta_kg for d in drifts]
+    wear = [zero if d is None or d.rotor_wear is None else d.rotor_wear for d in drifts]
+    motor = np.array([0 if d is None or d.rotor_wear is None else d.wear_motor(N) for d in drifts], dtype=np.int64)
     gain = phys.rotor_gain if phys.rotor_gain is not None else np.ones((B, N))
-    return _BatchDrift(tf, mass[None, :] + dm, wear, motor, phys.kT.copy(), gain)
+    return _BatchDrift(_Blocks([tf, dm, wear], B), mass, motor, phys.kT.copy(), gain)
 
 
 @dataclass
 class _BatchManual:
     """The batch's manual Stabilized / Acro flights: which flights (B,) fly which mode from when
-    (mission start, s); the Stabilized flights' attitude setpoints (T, n_stab, 4) and the Acro
-    flights' sticks (T, n_acro, 3) [roll, pitch, yaw], in the columns ``stab_cols`` / ``acro_cols``."""
+    (mission start, s); the Stabilized flights' attitude setpoints (rows (n_stab, 4) per step) and
+    the Acro flights' sticks (rows (n_acro, 3) [roll, pitch, yaw]), in the columns ``stab_cols`` /
+    ``acro_cols`` (increasing)."""
 
     manual: np.ndarray
     start_s: np.ndarray
     stab_cols: np.ndarray
-    q_stab: np.ndarray
+    q_stab: _Blocks
     acro_cols: np.ndarray
-    acro_sticks: np.ndarray
+    acro_sticks: _Blocks
     level_per_s: float
+
+    def __post_init__(self):
+        # which flights fly their manual mode changes only at a mission start, so the masks of it
+        # are kept from one start to the next (the loop's t only grows); recomputed from t >= _next
+        self._starts = sorted(set(self.start_s[self.manual].tolist()))
+        self._next = -math.inf
+        self._rmax = DEFAULT_PARAMS.acro_rate_max_rad_s
+
+    def _update(self, t: float) -> None:
+        """The masks at time t: ``_on`` (B,) manual flights flying their mode, ``_stab`` / ``_acro``
+        (their columns, and the rows of q_stab / acro_sticks: a mask, or every row)."""
+        if t < self._next:
+            return
+        on = self.manual & (t >= self.start_s)
+        self._on, self._any = on, bool(on.any())
+        sel = []
+        for cols in (self.stab_cols, self.acro_cols):
+            rows = on[cols]
+            sel.append((cols, slice(None)) if rows.all() else (cols[rows], rows))
+        self._stab, self._acro = sel
+        later = [s for s in self._starts if s > t]
+        self._next = later[0] if later else math.inf
+
+    def keep_first(self, n: int) -> "_BatchManual":
+        """The manual flights among the first n (the columns are increasing: a prefix of each)."""
+        n_stab, n_acro = int(np.searchsorted(self.stab_cols, n)), int(np.searchsorted(self.acro_cols, n))
+        self.q_stab.keep_first(n_stab)
+        self.acro_sticks.keep_first(n_acro)
+        return _BatchManual(self.manual[:n], self.start_s[:n], self.stab_cols[:n_stab], self.q_stab,
+                            self.acro_cols[:n_acro], self.acro_sticks, self.level_per_s)
 
     def attitude(self, k: int, t: float, q_sp, thrust, q, yaw_sp, gains):
         """Stabilized: the stick attitude; both modes: the altitude-holding pilot's thrust."""
-        on = self.manual & (t >= self.start_s)
-        if not on.any():
+        self._update(t)
+        if not self._any:
             return q_sp, thrust
         hold = pilot.attitude_hold_thrust(thrust, q_sp, q, gains.thr_min, gains.thr_max)
-        thrust = np.where(on, hold, thrust)
-        if len(self.stab_cols):
-            cols = self.stab_cols[on[self.stab_cols]]
-            if len(cols):
-                q_sp = q_sp.copy()
-                q_sp[cols] = self.q_stab[k][on[self.stab_cols]]
+        thrust = np.where(self._on, hold, thrust)
+        cols, rows = self._stab
+        if len(cols):
+            q_sp = q_sp.copy()
+            q_sp[cols] = self.q_stab.rows(k)[0][rows]
         return q_sp, thrust
 
     def rates(self, k: int, t: float, rate_sp, q):
         """Acro: the stick rates plus the pilot's levelling."""
         if not len(self.acro_cols):
             return rate_sp
-        sel = t >= self.start_s[self.acro_cols]
-        if not sel.any():
+        self._update(t)
+        cols, rows = self._acro
+        if not len(cols):
             return rate_sp
-        cols = self.acro_cols[sel]
         rate_sp = rate_sp.copy()
-        rate_sp[cols] = pilot.acro_rates(self.acro_sticks[k][sel], Q.to_euler(q[cols]), self.level_per_s,
-                                         DEFAULT_PARAMS)
+        rate_sp[cols] = pilot.acro_rates(self.acro_sticks.rows(k)[0][rows], Q.roll_pitch(q[cols]), self.level_per_s,
+                                         DEFAULT_PARAMS, self._rmax)
         return rate_sp
 
 
-def _batch_manual(specs, tracks, n_ctrl: int, cfg: SimConfig) -> _BatchManual | None:
+def _batch_manual(specs, tracks, cfg: SimConfig) -> _BatchManual | None:
     stab = np.flatnonzero([s.mission == "manual_stabilized" for s in specs])
     acro = np.flatnonzero([s.mission == "manual_acro" for s in specs])
     if not (len(stab) or len(acro)):
         return None
-    q_stab = np.zeros((n_ctrl, len(stab), 4))
-    for j, b in enumerate(stab):
-        q_stab[:, j] = tracks[b].q_manual[:n_ctrl]
-    acro_sticks = np.zeros((n_ctrl, len(acro), 3))
-    for j, b in enumerate(acro):
-        acro_sticks[:, j] = tracks[b].sticks[:n_ctrl, :3]
+    q_stab = _Blocks([[tracks[b].q_manual for b in stab] or [np.zeros((1, 4))]], len(stab))
+    acro_sticks = _Blocks([[tracks[b].sticks[:, :3] for b in acro] or [np.zeros((1, 3))]], len(acro))
     manual = np.zeros(len(specs), bool)
     manual[stab], manual[acro] = True, True
     return _BatchManual(manual, np.array([s.mission_start_s for s in specs]), stab, q_stab, acro, acro_sticks,
