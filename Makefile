@@ -8,7 +8,7 @@ export DVC_NO_ANALYTICS := 1
 export MLFLOW_DISABLE_TELEMETRY := true
 PYTEST_ARGS ?=
 
-.PHONY: setup run test bench ui exps wheel clean
+.PHONY: setup run test bench ui exps study wheel clean
 
 setup: $(STAMP)
 
@@ -39,6 +39,11 @@ ui: setup
 # the arguments and why: pipeline/headline.py).
 exps: setup
 	$(VENV)/bin/python -c 'import subprocess, sys; from pipeline.headline import EXP_SHOW_ARGS; sys.exit(subprocess.call(["dvc", "exp", "show", *EXP_SHOW_ARGS]))'
+
+# The robustness study: each params `study.variants` entry as the DVC experiment study-<variant> (after `make run`
+# and a commit: an experiment's baseline is the commit) -> reports/study.md.
+study: setup
+	$(VENV)/bin/python -m pipeline.stages.study
 
 # The vehicle's distribution: dist/hexfdi_runtime-<version>-py3-none-any.whl, the numpy-only
 # hexfdi_runtime package alone with its command hexfdi-runtime (tools/build_runtime_wheel.py).

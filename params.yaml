@@ -266,7 +266,8 @@ alarm:
                                   # and 10 h more (dvc exp run -S soak.seed=6161) the longest healthy run is 2 and 3
                                   # windows, 0 false alarms, 130 of 132 test-set faulty flights right, median delay 180 ms;
                                   # k 6 / 0.7 before: 1 and 2 false alarms (longest runs 6 and 7), the same 130, 180 ms.
-                                  # k 4 / 0.85: 160 ms, a margin of 1 window on seed 6161
+                                  # k 4 / 0.85: 160 ms, a margin of 1 window on seed 6161. A third seed (7373), not used to
+                                  # choose: 1 false alarm with k 4, 5 or 6 at 0.85, 3 with k 6 / 0.7 (docs/generalization.md)
   min_probability: 0.85           # healthy windows that name a motor mostly do so at 0.5-0.8, a failed motor's windows soon
                                   # pass 0.9 (k 3 at 0.9: 130 of 132 right, 160 ms): at 0.85 the soak's runs >= 3 windows fall from 22 to 0 (seed 5150)
                                   # and 15 to 1 (seed 6161); at 0.9 a few faulty flights are named later (k 5: 200 ms)
@@ -324,8 +325,10 @@ soak:
   ood_sets: true                  # also each ood set's healthy flights (data/test_sets)
   real_logs: true                 # also the real healthy logs of generalize.real_logs of the detector's motor count
 
-# The robustness study (python -m pipeline.stages.study; not part of dvc repro): each variant
-# changes one choice; reports/study.md is the comparison that decided the defaults above.
+# The robustness study (make study; not part of dvc repro): each variant changes params (dotted keys of this
+# file) and runs as the DVC experiment study-<variant> (dvc exp run --temp: the real stages, tracked in MLflow);
+# reports/study.md compares them. Its table at commit f85708c (an earlier study code, on earlier data) decided
+# the flight context defaults above.
 study:
   variants:
     default: {}
@@ -337,8 +340,8 @@ study:
     lstm_64: {pretrain.hidden_size: 64}
     window_5: {window.P: 5}
     noise_aug_0.5: {augment.train_level: 0.5, augment.train_copies: 1}
-    alarm_k5: {alarm.k: 5}
-    alarm_p0: {alarm.min_probability: 0.0}
+    alarm_k4: {alarm.k: 4}
+    alarm_p0.7: {alarm.min_probability: 0.7}
     leaf_1: {fit.min_samples_leaf: 1}
 
 track:

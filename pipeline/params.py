@@ -14,14 +14,17 @@ PARAMS_FILE = "params.yaml"
 
 
 def repo_root(start: str | os.PathLike | None = None) -> Path:
-    """The project root: $DVC_ROOT when DVC runs a stage, else the nearest folder upwards
-    holding params.yaml (or the current folder)."""
-    if os.environ.get("DVC_ROOT"):
-        return Path(os.environ["DVC_ROOT"]).resolve()
+    """The project root: the nearest folder upwards from ``start`` (default: the current folder,
+    where DVC runs a stage) holding params.yaml; else $DVC_ROOT when DVC runs the stage; else the
+    current folder. The current folder comes first: ``dvc exp run --temp`` / ``--queue`` runs the
+    stages in a copy under ``<repo>/.dvc/tmp/exps/`` with its own params.yaml (the experiment's)
+    while $DVC_ROOT still names the workspace, whose params are not the experiment's."""
     here = Path(start or os.getcwd()).resolve()
     for d in (here, *here.parents):
         if (d / PARAMS_FILE).exists():
             return d
+    if os.environ.get("DVC_ROOT"):
+        return Path(os.environ["DVC_ROOT"]).resolve()
     return here
 
 

@@ -1,133 +1,133 @@
-"""The robustness study: which detector choices hold up out of distribution.
+"""The robustness study: which detector choices hold up out of distribution and on the soak.
 
-Each variant changes one choice of the default pipeline (params ``study.variants``: dotted
-overrides of ``window.P``, ``window.inputs``, ``window.context``, ``pretrain.hidden_size``, ``augment.train_level`` / ``train_copies``,
-``alarm.k``, ...), is trained on the pipeline's validated flights with the pipeline's split, and is
-scored on the in-distribution test flights, the fresh in-distribution set and every ood set of
-``generalize.sets`` (as the ``simulate_tests`` stage simulated them), and on the real healthy logs
-when their motor count is the airframe's. The table it writes (reports/study.md, reports/study.json) is the
-comparison that decided the defaults; run it with ``python -m pipeline.stages.study`` (about a
-minute per trained variant here), it is not part of ``dvc repro``.
+Each variant of params ``study.variants`` changes one choice of the default pipeline (dotted
+keys of params.yaml: ``window.P``, ``window.context``, ``pretrain.hidden_size``, ``alarm.k``,
+...) and is one DVC experiment, ``dvc exp run --temp -n study-<variant> -S key=value ...``: the
+real stages, with DVC rerunning only what the change touches, the experiment kept in the
+repository (``dvc exp show``, ``make exps``) and tracked in MLflow under its name. The study reads
+each experiment's reports back (the headline, the generalization and soak reports) and writes
+the comparison, reports/study.json and reports/study.md. Run it with ``make study``
+(``python -m pipeline.stages.study``); it is not a stage of ``dvc repro``: its result decides
+params, it does not feed them.
+
+Everything here is pure (params and reports in, arguments and rows out); the stage script runs
+DVC.
 """
 
 from __future__ import annotations
 
-import copy
+import re
 from typing import Any, Mapping
 
-import numpy as np
-import pandas as pd
-
-from pipeline.augment import channel_sigma, class_weights, noisy_windows, sample_weights
 from pipeline.errors import ParamError
-from pipeline.generalization import FRESH
-from pipeline.generalization_scores import evaluate_windows
-from pipeline.windowing import Context, Normalizer, make_windows, normalize_windows
 
-STUDY_KEYS = {"window.P", "window.inputs", "window.context", "alarm.min_probability", "pretrain.hidden_size", "pretrain.max_epochs", "augment.train_level",
-              "augment.train_copies", "alarm.k", "fit.max_depth", "fit.min_samples_leaf"}
+EXP_PREFIX = "study-"
+"""DVC experiment names of the study: ``study-<variant>``."""
 
 
-def apply_overrides(params: Mapping[str, Any], overrides: Mapping[str, Any], name: str) -> dict:
-    """params with dotted ``overrides`` applied (only :data:`STUDY_KEYS`)."""
-    out = copy.deepcopy(dict(params))
-    for key, value in overrides.items():
-        if key not in STUDY_KEYS:
-            raise ParamError(f"study.variants.{name}.{key}", f"not a studied choice; known: {sorted(STUDY_KEYS)}")
-        block, k = key.split(".")
-        out.setdefault(block, {})[k] = value
-    return out
+def _has(params: Mapping[str, Any], dotted: str) -> bool:
+    d: Any = params
+    for k in dotted.split("."):
+        if not isinstance(d, Mapping) or k not in d:
+            return False
+        d = d[k]
+    return True
 
 
-def train_variant(params: Mapping[str, Any], table: pd.DataFrame, train_ids: list[str], seed: int = 0):
-    """Window, normalise, augment, pretrain and fit one variant: (detector, normaliser, P, context)."""
-    from pipeline.models.hybrid import LstmForestDetector
-    from pipeline.models.lstm import LstmForecaster
-
-    P = int(params["window"]["P"])
-    ctx = Context.from_params(params["window"].get("context"))
-    w = make_windows(table, train_ids, P, ctx)
-    norm = Normalizer.fit(w.X[w.y >= 0], inputs=str(params["window"].get("inputs", "rates_and_setpoints")))
-    wn = normalize_windows(w, norm)
-    parts = [wn]
-    aug = params.get("augment", {})
-    copies, level = int(aug.get("train_copies", 0)), float(aug.get("train_level", 0.0))
-    if copies and level > 0:
-        rng = np.random.default_rng(int(aug.get("seed", seed)))
-        sigma = channel_sigma(wn.X[wn.y >= 0])
-        parts += [noisy_windows(wn, level, sigma, rng, norm, ctx) for _ in range(copies)]
-    parts = [p.subset(p.y >= 0) for p in parts]
-    cat = lambda k: np.concatenate([getattr(p, k) for p in parts])
-    X, Xn, y, groups, has, C = cat("X"), cat("X_next"), cat("y"), cat("flight"), cat("has_next"), cat("C")
-    pre = {k: v for k, v in params["pretrain"].items()}
-    f = LstmForecaster(**pre).fit(X[has], Xn[has], groups=groups[has], progress=False)
-    fit = {k: v for k, v in params["fit"].items()}
-    fit["n_jobs"] = int(fit.get("n_jobs", 1))
-    det = LstmForestDetector(f, **fit)
-    n_classes = int(table["label"].max()) + 1
-    det.fit(X, y, sample_weight=sample_weights(y, class_weights(y, n_classes)), context=C)
-    return det, norm, P, ctx
+def _leaves(key: str, value: Any) -> list[tuple[str, Any]]:
+    """A mapping value set key by key (``window.context: {error_tau_s: []}`` ->
+    ``window.context.error_tau_s=[]``), so each -S names one param."""
+    if isinstance(value, Mapping):
+        return [kv for k, v in value.items() for kv in _leaves(f"{key}.{k}", v)]
+    return [(key, value)]
 
 
-def score_variant(det, norm: Normalizer, P: int, sets: Mapping[str, pd.DataFrame], n_classes: int,
-                  alarm: Mapping[str, Any], context: Context | None = None) -> dict:
-    """{set name: metrics} of one trained variant (with the flight ``context`` it was trained
-    with); ``sets`` maps names to flight tables."""
+def check_variants(variants: Any, params: Mapping[str, Any]) -> dict[str, list[tuple[str, Any]]]:
+    """``study.variants`` as {variant: [(dotted key, value), ...]}: every name usable in a DVC
+    experiment name, every key an existing param of params.yaml (a typo would otherwise run the
+    default pipeline under the variant's name), and no ``study.*`` key."""
+    if not isinstance(variants, Mapping) or not variants:
+        raise ParamError("study.variants", "must be a non-empty mapping {name: {dotted.key: value}}")
     out = {}
-    for name, table in sets.items():
-        w = make_windows(table, sorted(table["flight_id"].astype(str).unique()), P, context)
-        w = w.subset(w.y >= 0)
-        proba = det.predict_proba(norm.transform(w.X), w.C)
-        k = np.argmax(proba, axis=1)
-        out[name] = evaluate_windows(w.y, np.asarray(det.classes_)[k], proba[np.arange(len(k)), k], w.flight, w.step,
-                                     n_classes, alarm)
+    for name, overrides in variants.items():
+        name = str(name)
+        if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", name):
+            raise ParamError(f"study.variants.{name}", "a name of letters, digits, '_', '.' or '-' (a DVC experiment name)")
+        if overrides is None:
+            overrides = {}
+        if not isinstance(overrides, Mapping):
+            raise ParamError(f"study.variants.{name}", f"must be a mapping {{dotted.key: value}}, got {overrides!r}")
+        leaves = [kv for key, value in overrides.items() for kv in _leaves(str(key), value)]
+        for key in [str(k) for k in overrides] + [k for k, _ in leaves]:
+            if key.split(".")[0] == "study" or not _has(params, key):
+                raise ParamError(f"study.variants.{name}.{key}", "not a param of params.yaml")
+        out[name] = leaves
     return out
 
 
+def _value(v: Any) -> str:
+    """A value in the override grammar of ``dvc exp run -S`` (Hydra's)."""
+    if v is None:
+        return "null"
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ",".join(_value(x) for x in v) + "]"
+    if isinstance(v, str):
+        return v if re.fullmatch(r"[A-Za-z_][A-Za-z0-9_.-]*", v) else "'" + v.replace("'", "\\'") + "'"
+    raise ParamError("study.variants", f"cannot pass {v!r} ({type(v).__name__}) to dvc exp run -S")
 
 
-
-def real_log_scores(det, norm: Normalizer, P: int, table: pd.DataFrame, alarm: Mapping[str, Any],
-                    context: Context | None = None) -> dict:
-    """One trained variant on real healthy flights (every alarm is false): flights with an alarm,
-    airborne minutes scored, and the longest run of windows naming one motor (with the alarm's
-    probability floor) -- how close the rule (k in a row) came to firing."""
-    from pipeline.metrics import alarm_startup_steps
-    from hexfdi_runtime import alarm_runs
-
-    k, p_min = int(alarm.get("k", 3)), float(alarm.get("min_probability", 0.0))
-    alarms, windows, longest = 0, 0, 0
-    for fid in sorted(table["flight_id"].astype(str).unique()):
-        w = make_windows(table, [fid], P, context)
-        if not len(w):
-            continue
-        proba = det.predict_proba(norm.transform(w.X), w.C)
-        j = np.argmax(proba, axis=1)
-        run, hit = alarm_runs(np.asarray(det.classes_)[j], proba[np.arange(len(j)), j], k, p_min,
-                              int(np.searchsorted(w.step, alarm_startup_steps(alarm))), steps=w.step)
-        alarms += int(hit >= 0)
-        windows += len(w)
-        longest = max(longest, int(run.max()))
-    return {"false_alarm_flights": alarms, "airborne_minutes": windows / 50.0 / 60.0, "longest_run": longest, "k": k}
+def exp_run_args(variant: str, leaves: list[tuple[str, Any]]) -> list[str]:
+    """The ``dvc exp run`` arguments of one variant: a temporary copy of the workspace (the
+    workspace and its params stay as they are), the experiment's name, its params."""
+    args = ["exp", "run", "--temp", "-n", EXP_PREFIX + variant]
+    for key, value in leaves:
+        args += ["-S", f"{key}={_value(value)}"]
+    return args
 
 
-def summarize(scores: Mapping[str, Mapping[str, dict]], in_dist: str = "in_distribution") -> dict:
-    """Per variant: in-distribution (test split, and the fresh set when scored) and mean-ood
-    balanced accuracy, their drop, mean right-motor rate, mean delay and mean false alarms per
-    hour over the ood sets (every set but those two)."""
-    rows = {}
-    for variant, per_set in scores.items():
-        ood = [m for s, m in per_set.items() if s not in (in_dist, FRESH)]
-        mean = lambda key: (float(np.mean([m[key] for m in ood if m.get(key) is not None]))
-                            if any(m.get(key) is not None for m in ood) else None)
-        ind = per_set[in_dist]["balanced_accuracy"]
-        rows[variant] = {"in_distribution_balanced_accuracy": ind,
-                         "in_distribution_fresh_balanced_accuracy": per_set.get(FRESH, {}).get("balanced_accuracy"),
-                         "ood_mean_balanced_accuracy": mean("balanced_accuracy"),
-                         "drop": None if mean("balanced_accuracy") is None else ind - mean("balanced_accuracy"),
-                         "ood_worst_balanced_accuracy": min(m["balanced_accuracy"] for m in ood) if ood else None,
-                         "ood_mean_right_motor_rate": mean("right_motor_rate"),
-                         "ood_mean_delay_steps": mean("detection_delay_steps_median"),
-                         "ood_mean_false_alarms_per_hour": mean("false_alarms_per_hour"),
-                         "in_distribution_false_alarms_per_hour": per_set[in_dist]["false_alarms_per_hour"]}
-    return rows
+def _get(d: Any, *path: str) -> Any:
+    for k in path:
+        if not isinstance(d, Mapping) or k not in d:
+            return None
+        d = d[k]
+    return d
+
+
+def study_row(headline: Mapping[str, Any], generalization: Mapping[str, Any] | None,
+              soak: Mapping[str, Any] | None, model: str = "lstm_rf") -> dict:
+    """One variant's row from its experiment's reports: the headline numbers (reports/headline.json:
+    test split, fresh flights, ood mean, right motor, delay, soak, latency) and what the headline
+    does not hold: the worst ood set (reports/generalization.json) and the soak's longest run of
+    windows naming one motor (reports/soak.json), the margin to the alarm rule's k."""
+    ood = [_get(s, "models", model, "balanced_accuracy") for s in ((generalization or {}).get("ood") or {}).values()]
+    ood = [x for x in ood if x is not None]
+    test, mean = headline.get("bal_acc_test"), headline.get("bal_acc_ood")
+    return {**{k: headline.get(k) for k in ("bal_acc_test", "bal_acc_fresh", "bal_acc_ood", "right_motor", "delay_ms",
+                                            "fa_per_h", "real_fa", "soak_fa", "soak_h", "p50_us")},
+            "drop": None if test is None or mean is None else test - mean,
+            "ood_worst": min(ood) if ood else None,
+            "soak_longest_run": _get(soak, "models", model, "all", "longest_run"),
+            "k": _get(soak, "alarm", "k")}
+
+
+def table_md(rows: Mapping[str, Mapping[str, Any]], variants: Mapping[str, list], errors: Mapping[str, str]) -> str:
+    """reports/study.md: one row per variant (its change, its experiment), then the failed ones."""
+    f = lambda v, d=3: "n/a" if v is None else f"{v:.{d}f}"
+    lines = ["## Robustness study: one choice changed per variant (each a DVC experiment, `dvc exp show`)", "",
+             "| variant | change | test bal. acc. | fresh | ood mean | drop | ood worst | right motor | delay (ms) "
+             "| real logs with alarm | soak false alarms (h) | soak longest run (k) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for name, r in rows.items():
+        change = ", ".join(f"{k}={_value(v)}" for k, v in variants.get(name, [])) or "(the default)"
+        soak = "n/a" if r["soak_fa"] is None else f"{r['soak_fa']} ({f(r['soak_h'], 2)} h)"
+        run = "n/a" if r["soak_longest_run"] is None else f"{r['soak_longest_run']} ({r['k']})"
+        lines.append(f"| {name} | {change} | {f(r['bal_acc_test'])} | {f(r['bal_acc_fresh'])} | {f(r['bal_acc_ood'])} | "
+                     f"{f(r['drop'])} | {f(r['ood_worst'])} | {f(r['right_motor'], 2)} | {f(r['delay_ms'], 0)} | "
+                     f"{'n/a' if r['real_fa'] is None else r['real_fa']} | {soak} | {run} |")
+    if errors:
+        lines += ["", "Variants that did not run:", ""] + [f"- {name}: {msg}" for name, msg in errors.items()]
+    return "\n".join(lines) + "\n"

@@ -1,52 +1,59 @@
-"""The robustness study's pieces: overrides, one tiny variant trained and scored, the summary."""
+"""The robustness study's pure pieces: variants checked against params.yaml, the `dvc exp run`
+arguments, a row from an experiment's reports, the table. The study run itself (real DVC
+experiments) is in tests/test_headline_e2e.py."""
 
 from __future__ import annotations
 
 import pytest
 
 from pipeline.errors import ParamError
-from pipeline.generalization import flights_table
-from pipeline.sim.dataset import simulate_dataset
-from pipeline.study import apply_overrides, real_log_scores, score_variant, summarize, train_variant
+from pipeline.study import check_variants, exp_run_args, study_row, table_md
 
-BASE = {"window": {"P": 3}, "pretrain": {"hidden_size": 8, "max_epochs": 1, "batch_size": 64, "threads": 1},
-        "fit": {"n_estimators": 5, "n_jobs": 1, "seed": 0}, "augment": {"train_level": 0.0, "train_copies": 0},
-        "alarm": {"k": 3}}
+PARAMS = {"window": {"P": 3, "inputs": "rate_errors", "context": {"error_tau_s": [0.1, 0.5], "noise_tau_s": [1.0]}},
+          "alarm": {"k": 5, "min_probability": 0.85}, "fit": {"max_depth": None}, "study": {"variants": {}}}
 
 
-def test_overrides_change_one_choice_and_refuse_unknown_keys():
-    p = apply_overrides(BASE, {"pretrain.hidden_size": 16, "alarm.k": 5}, "v")
-    assert p["pretrain"]["hidden_size"] == 16 and p["alarm"]["k"] == 5 and BASE["pretrain"]["hidden_size"] == 8
-    with pytest.raises(ParamError, match="study.variants.v.simulate.seed"):
-        apply_overrides(BASE, {"simulate.seed": 1}, "v")
+def test_variants_are_checked_against_the_params_and_mappings_set_key_by_key():
+    v = check_variants({"default": {}, "no_context": {"window.context": {"error_tau_s": [], "noise_tau_s": []}},
+                        "k4": {"alarm.k": 4}, "none": None}, PARAMS)
+    assert v["default"] == [] and v["none"] == [] and v["k4"] == [("alarm.k", 4)]
+    assert v["no_context"] == [("window.context.error_tau_s", []), ("window.context.noise_tau_s", [])]
+    with pytest.raises(ParamError, match=r"study.variants.v.alarm.kk.*not a param"):
+        check_variants({"v": {"alarm.kk": 4}}, PARAMS)
+    with pytest.raises(ParamError, match=r"study.variants.v.study.variants"):
+        check_variants({"v": {"study.variants": {}}}, PARAMS)
+    with pytest.raises(ParamError, match="DVC experiment name"):
+        check_variants({"bad name": {}}, PARAMS)
+    with pytest.raises(ParamError, match="non-empty mapping"):
+        check_variants([], PARAMS)
+    with pytest.raises(ParamError, match="study.variants.v"):
+        check_variants({"v": [1, 2]}, PARAMS)
 
 
-def test_a_tiny_variant_trains_scores_and_summarizes(quick_sim):
-    train, _ = flights_table(simulate_dataset(quick_sim, None, flights=14, seed=1, progress=False))
-    test, _ = flights_table(simulate_dataset(quick_sim, None, flights=7, seed=2, progress=False))
-    shifted, _ = flights_table(simulate_dataset(quick_sim, None, flights=7, seed=3, progress=False))
-    for P in (3, 5):
-        p = apply_overrides(BASE, {"window.P": P, "augment.train_level": 0.3, "augment.train_copies": 1}, "v")
-        det, norm, got_P, ctx = train_variant(p, train, sorted(train["flight_id"].unique()))
-        assert got_P == P
-        scores = score_variant(det, norm, P, {"in_distribution": test, "ood": shifted}, 7, {"k": 3}, ctx)
-        assert set(scores) == {"in_distribution", "ood"}
-        assert 0.0 <= scores["ood"]["balanced_accuracy"] <= 1.0 and scores["ood"]["faulty_flights"] == 6
-        faulty = test[test["flight_id"].isin(test.loc[test["label"] > 0, "flight_id"].unique())]
-        loose = real_log_scores(det, norm, P, faulty, {"k": 1, "min_probability": 0.0}, ctx)
-        strict = real_log_scores(det, norm, P, faulty, {"k": 10**6}, ctx)
-        assert loose["airborne_minutes"] == pytest.approx(strict["airborne_minutes"]) and loose["airborne_minutes"] > 0
-        assert loose["false_alarm_flights"] >= 1 and strict["false_alarm_flights"] == 0   # k 1: any motor verdict
-        assert strict["longest_run"] == loose["longest_run"] >= 1
-    row = summarize({"v": scores})["v"]
-    assert row["drop"] == pytest.approx(row["in_distribution_balanced_accuracy"] - row["ood_mean_balanced_accuracy"])
-    assert row["ood_worst_balanced_accuracy"] == scores["ood"]["balanced_accuracy"]
+def test_exp_run_arguments_name_the_experiment_and_set_each_param():
+    args = exp_run_args("mixed", [("window.P", 5), ("alarm.min_probability", 0.9), ("window.context.error_tau_s", []),
+                                  ("window.context.noise_tau_s", [1.0, 2.0]), ("fit.max_depth", None),
+                                  ("window.inputs", "rates_and_setpoints"), ("x.flag", True), ("x.s", "a b")])
+    assert args[:5] == ["exp", "run", "--temp", "-n", "study-mixed"]
+    assert args[5::2] == ["-S"] * 8
+    assert args[6::2] == ["window.P=5", "alarm.min_probability=0.9", "window.context.error_tau_s=[]",
+                          "window.context.noise_tau_s=[1.0,2.0]", "fit.max_depth=null",
+                          "window.inputs=rates_and_setpoints", "x.flag=true", "x.s='a b'"]
+    assert exp_run_args("default", []) == ["exp", "run", "--temp", "-n", "study-default"]
 
 
-def test_the_fresh_in_distribution_set_is_not_an_ood_set():
-    m = lambda ba: {"balanced_accuracy": ba, "right_motor_rate": 1.0, "detection_delay_steps_median": 5.0,
-                    "false_alarms_per_hour": 0.0}
-    row = summarize({"v": {"in_distribution": m(0.9), "in_distribution_fresh": m(0.8), "a": m(0.7), "b": m(0.5)}})["v"]
-    assert row["in_distribution_fresh_balanced_accuracy"] == 0.8
-    assert row["ood_mean_balanced_accuracy"] == pytest.approx(0.6) and row["ood_worst_balanced_accuracy"] == 0.5
-    assert row["drop"] == pytest.approx(0.3)
+def test_a_row_comes_from_the_experiments_reports():
+    head = {"bal_acc_test": 0.96, "bal_acc_fresh": 0.94, "bal_acc_ood": 0.97, "right_motor": 1.0, "delay_ms": 190.0,
+            "fa_per_h": 0.0, "real_fa": 0, "soak_fa": 1, "soak_h": 10.2, "p50_us": 22.0}
+    gen = {"ood": {"a": {"models": {"lstm_rf": {"balanced_accuracy": 0.95}}},
+                   "b": {"models": {"lstm_rf": {"balanced_accuracy": 0.99}, "svm": {"balanced_accuracy": 0.1}}}}}
+    soak = {"alarm": {"k": 5}, "models": {"lstm_rf": {"all": {"longest_run": 3}}}}
+    r = study_row(head, gen, soak)
+    assert r["drop"] == pytest.approx(-0.01) and r["ood_worst"] == 0.95
+    assert r["soak_longest_run"] == 3 and r["k"] == 5 and r["delay_ms"] == 190.0
+    empty = study_row({}, None, None)
+    assert empty["drop"] is None and empty["ood_worst"] is None and empty["soak_longest_run"] is None
+    md = table_md({"k4": r, "x": empty}, {"k4": [("alarm.k", 4)]}, {"broken": "dvc exp run failed (exit 1): boom"})
+    assert "| k4 | alarm.k=4 | 0.960 | 0.940 | 0.970 | -0.010 | 0.950 | 1.00 | 190 | 0 | 1 (10.20 h) | 3 (5) |" in md
+    assert "| x | (the default) | n/a |" in md
+    assert "- broken: dvc exp run failed (exit 1): boom" in md

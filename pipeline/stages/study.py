@@ -1,101 +1,88 @@
-"""``python -m pipeline.stages.study``: the robustness study (see :mod:`pipeline.study`).
+"""``make study`` (``python -m pipeline.stages.study``): the robustness study (see :mod:`pipeline.study`).
 
-Reads the pipeline's validated flights, split and simulated test sets (run ``dvc repro`` first), trains every variant of
-params ``study.variants`` and writes reports/study.json and reports/study.md. Not a DVC stage:
-it takes about a minute per trained variant, and its result decides params, it does not feed them.
+Every variant of params ``study.variants`` is a DVC experiment of the real stages,
+``dvc exp run --temp -n study-<variant> -S ...``, run one after the other on the current
+workspace (its params and outputs are left as they are). An experiment of an earlier study on the
+same commit is replaced. A variant that fails is reported and the others go on. Each experiment's
+reports are read back from its experiment commit and compared in reports/study.json and
+reports/study.md. Not a DVC stage: each variant costs what its change reruns of ``dvc repro``
+(a few minutes for a training change, about two for an alarm change), and its result decides
+params, it does not feed them.
 """
 
 from __future__ import annotations
 
 import json
+import os
+import subprocess
 import sys
 import time
 from pathlib import Path
 
-import pandas as pd
-
-from pipeline.errors import ParamError
 from pipeline.io import run_stage, write_json
 from pipeline.params import block, load_params
-from pipeline.generalization import load_test_sets
-from pipeline.study import apply_overrides, real_log_scores, score_variant, summarize, train_variant
+from pipeline.study import EXP_PREFIX, check_variants, exp_run_args, study_row, table_md
 
 REPORT, TABLE = "reports/study.json", "reports/study.md"
+READS = {"headline": "reports/headline.json", "generalization": "reports/generalization.json",
+         "soak": "reports/soak.json"}
 
 
-def real_cell(r: dict | None) -> str:
-    if not r:
-        return "n/a"
-    return f"{r['false_alarm_flights']} in {r['airborne_minutes']:.1f} min / {r['longest_run']} ({r['k']})"
+def _git(*args: str) -> str:
+    return subprocess.run(["git", *args], check=True, capture_output=True, text=True).stdout
 
 
-def _real_logs(params) -> pd.DataFrame | None:
-    """The real healthy flights of ``generalize.real_logs`` whose motor count is the airframe's."""
-    from pipeline.ingest import ingest_paths
-    from pipeline.sim.airframes import airframe_from_params
+def _experiments() -> dict[str, str]:
+    """{experiment name: ref} of the DVC experiments whose baseline is the current commit."""
+    head = _git("rev-parse", "HEAD").strip()
+    prefix = f"refs/exps/{head[:2]}/{head[2:]}/"
+    out = {}
+    for line in _git("for-each-ref", "--format=%(refname)", prefix).splitlines():
+        out[line[len(prefix):]] = line
+    return out
 
-    path = block(params, "generalize").get("real_logs")
-    if not path:
+
+def _read(ref: str, path: str) -> dict | None:
+    try:
+        return json.loads(_git("show", f"{ref}:{path}"))
+    except (subprocess.CalledProcessError, json.JSONDecodeError):
         return None
-    res = ingest_paths([path], block(params, "ingest"))
-    af = block(params, "simulate").get("airframe", "typhoon_h480")
-    n_motors = airframe_from_params(af, block(params, "airframes")).n_motors
-    keep = res.meta.loc[pd.to_numeric(res.meta["n_motors"], errors="coerce") == n_motors, "flight_id"].astype(str)
-    table = res.table[res.table["flight_id"].astype(str).isin(set(keep))]
-    return table if len(table) else None
-
-
-def table_md(rows: dict, variants: dict) -> str:
-    f = lambda v, d=3: "n/a" if v is None else f"{v:.{d}f}"
-    lines = ["## Robustness study: one choice changed per variant", "",
-             "| variant | change | in-dist. bal. acc. | in-dist. fresh | ood mean | drop | ood worst | ood right motor "
-             "| ood delay (steps) | ood false alarms/h | real logs: alarms / longest run (k) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
-    for name, r in rows.items():
-        change = ", ".join(f"{k}={v}" for k, v in (variants.get(name) or {}).items()) or "(the default)"
-        lines.append(f"| {name} | {change} | {f(r['in_distribution_balanced_accuracy'])} | "
-                     f"{f(r.get('in_distribution_fresh_balanced_accuracy'))} | "
-                     f"{f(r['ood_mean_balanced_accuracy'])} | {f(r['drop'])} | {f(r['ood_worst_balanced_accuracy'])} | "
-                     f"{f(r['ood_mean_right_motor_rate'], 2)} | {f(r['ood_mean_delay_steps'], 1)} | "
-                     f"{f(r['ood_mean_false_alarms_per_hour'], 1)} | {real_cell(r.get('real_logs'))} |")
-    return "\n".join(lines) + "\n"
 
 
 def main() -> int:
     params = load_params()
-    variants = block(params, "study").get("variants") or {"default": {}}
-    if not isinstance(variants, dict):
-        raise ParamError("study.variants", "must be a mapping {name: {dotted.key: value}}")
-    table = pd.read_parquet("data/interim/valid.parquet")
-    splits = pd.read_csv("data/processed/splits.csv")
-    train_ids = splits.loc[splits["split"] == "train", "flight_id"].astype(str).tolist()
-    test_ids = set(splits.loc[splits["split"] == "test", "flight_id"].astype(str))
-    n_classes = int(table["label"].max()) + 1
-    t0 = time.perf_counter()
-    sets = {"in_distribution": table[table["flight_id"].astype(str).isin(test_ids)]}
-    sets.update({name: t["table"] for name, t in load_test_sets("data/test_sets").items()})
-    real = _real_logs(params)
-    print(f"study: {len(sets) - 1} test sets read in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
-    scores, models, real_scores = {}, {}, {}
-    for name, overrides in variants.items():
-        p = apply_overrides(params, overrides or {}, str(name))
-        key = json.dumps({k: v for k, v in (overrides or {}).items() if not k.startswith("alarm.")}, sort_keys=True)
-        t1 = time.perf_counter()
-        if key not in models:
-            models[key] = train_variant(p, table, train_ids, seed=int(p["fit"].get("seed", 0)))
-        det, norm, P, ctx = models[key]
-        scores[str(name)] = score_variant(det, norm, P, sets, n_classes, p["alarm"], ctx)
-        if real is not None:
-            real_scores[str(name)] = real_log_scores(det, norm, P, real, p["alarm"], ctx)
-        s = summarize({name: scores[str(name)]})[name]
-        print(f"study: {name}: in-dist {s['in_distribution_balanced_accuracy']:.4f}, ood mean "
-              f"{s['ood_mean_balanced_accuracy']:.4f} ({time.perf_counter() - t1:.0f} s)", file=sys.stderr)
-    rows = summarize(scores)
-    for name, r in real_scores.items():
-        rows[name]["real_logs"] = r
-    write_json(REPORT, {"variants": variants, "summary": rows, "scores": scores})
-    Path(TABLE).write_text(table_md(rows, variants))
-    return 0
+    variants = check_variants(block(params, "study").get("variants"), params)
+    dvc = [sys.executable, "-m", "dvc"]
+    env = {**os.environ, "DVC_NO_ANALYTICS": "1"}
+    old = _experiments()
+    stale = [EXP_PREFIX + name for name in variants if EXP_PREFIX + name in old]
+    if stale:
+        subprocess.run([*dvc, "exp", "remove", *stale], check=True, capture_output=True, env=env)
+    rows, errors = {}, {}
+    for name, leaves in variants.items():
+        t0 = time.perf_counter()
+        print(f"study: {name}: dvc {' '.join(exp_run_args(name, leaves))}", file=sys.stderr)
+        res = subprocess.run([*dvc, *exp_run_args(name, leaves)], capture_output=True, text=True, env=env)
+        ref = _experiments().get(EXP_PREFIX + name)
+        if res.returncode != 0 or ref is None:
+            tail = (res.stderr or res.stdout).strip().splitlines()[-3:]
+            errors[name] = f"dvc exp run failed (exit {res.returncode}): {' / '.join(tail)}"
+            print(f"study: {name}: {errors[name]}", file=sys.stderr)
+            continue
+        reports = {key: _read(ref, path) for key, path in READS.items()}
+        if reports["headline"] is None:
+            errors[name] = f"the experiment {EXP_PREFIX + name} has no {READS['headline']}"
+            continue
+        rows[name] = study_row(reports["headline"], reports["generalization"], reports["soak"])
+        r = rows[name]
+        print(f"study: {name}: test {r['bal_acc_test']}, ood mean {r['bal_acc_ood']}, soak {r['soak_fa']} false "
+              f"alarms ({time.perf_counter() - t0:.0f} s)", file=sys.stderr)
+    write_json(REPORT, {"variants": {n: [[k, v] for k, v in leaves] for n, leaves in variants.items()},
+                        "rows": rows, "errors": errors})
+    Path(TABLE).write_text(table_md(rows, variants, errors))
+    print(f"study: {len(rows)} of {len(variants)} variants -> {TABLE} (dvc exp show: the experiments "
+          f"{EXP_PREFIX}*)", file=sys.stderr)
+    return 1 if errors else 0
 
 
 if __name__ == "__main__":
