@@ -87,7 +87,7 @@ def _hour_log_noise(det, path: Path) -> None:
     """A one-hour CSV log (50 Hz) of Gaussian samples with the training statistics: the forest's
     worst case (no window is clear-cut, so none settles early)."""
     rng = np.random.default_rng(0)
-    _write_hour(path, rng.standard_normal((3600 * 50, 6)) * det._std + det._mean)
+    _write_hour(path, rng.standard_normal((3600 * 50, 6)) * det.norm_std + det.norm_mean)
 
 
 def _hour_log_flights(path: Path) -> None:

@@ -137,6 +137,18 @@ class Detector:
         return self.n_lstm_parameters + self.n_forest_parameters
 
     @property
+    def norm_mean(self) -> np.ndarray:
+        """Per-channel mean of the training flights (n_inputs,) float64, rad/s, in the order of
+        :attr:`channels` (a copy; the normaliser computes (x - mean) / std)."""
+        return self._mean.copy()
+
+    @property
+    def norm_std(self) -> np.ndarray:
+        """Per-channel standard deviation of the training flights (n_inputs,) float64, rad/s, in
+        the order of :attr:`channels` (a copy)."""
+        return self._std.copy()
+
+    @property
     def nbytes(self) -> int:
         """Bytes of the model's arrays as stored, uncompressed (the file is smaller: :attr:`file_bytes`)."""
         return int(sum(v.nbytes for v in self._arrays.values()))

@@ -31,7 +31,7 @@ def profile_latency(det: "Detector", n_windows: int = 1000, batch_size: int = 10
     microseconds per window. Samples are Gaussian with the normaliser's mean and std."""
     rng = np.random.default_rng(seed)
     n_samples = n_windows + det.P + 20
-    samples = (rng.standard_normal((n_samples, det.n_inputs)) * det._std + det._mean).astype(np.float32)
+    samples = (rng.standard_normal((n_samples, det.n_inputs)) * det.norm_std + det.norm_mean).astype(np.float32)
     det.reset()
     clock = time.perf_counter_ns
     times = []

@@ -140,7 +140,7 @@ def _cmd_profile(args: argparse.Namespace) -> int:
         source = str(sample)
     else:  # no recorded windows: Gaussian samples with the training statistics
         rng = np.random.default_rng(0)
-        sig = rng.standard_normal((args.windows + det.P, det.n_inputs)) * det._std + det._mean
+        sig = rng.standard_normal((args.windows + det.P, det.n_inputs)) * det.norm_std + det.norm_mean
         windows, labels, source = np.ascontiguousarray(sliding_windows(sig, det.P)), None, "synthetic"
         context = det.context(sig)[det.P:] if det.n_context else None
     report = profile(det, np.asarray(windows, dtype=np.float32), labels, context=context)
