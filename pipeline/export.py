@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import sklearn
 import torch
+from sklearn.utils.validation import check_is_fitted
 
 from hexfdi_runtime import DEFAULT_ALARM, FORMAT, FORMAT_VERSION, Detector
 from hexfdi_runtime.alarm import check_alarm
@@ -90,9 +91,9 @@ def detector_arrays(detector: LstmForestDetector, normalizer: Normalizer, P: int
                     alarm: dict | None = None, context: Context | None = None) -> dict[str, np.ndarray]:
     """Every entry of ``detector.npz`` as a plain array (no object arrays); ``context``: the
     flight context the forest was fitted with (None: none)."""
-    if detector.forest_ is None:
-        raise ValueError("the detector is not fitted")
-    net = detector.forecaster._check()
+    check_is_fitted(detector, "forest_")
+    check_is_fitted(detector.forecaster, "net_")
+    net = detector.forecaster.net_
     lstm = net.lstm
     if lstm.num_layers != 1 or lstm.bidirectional or getattr(lstm, "proj_size", 0) or not lstm.batch_first:
         raise ValueError("only a one-layer, unidirectional, batch-first LSTM without projection can be exported")

@@ -52,7 +52,9 @@ def block(params: dict[str, Any], name: str) -> dict[str, Any]:
 def build(cls, settings: dict[str, Any], name: str, **fixed: Any):
     """``cls(**settings, **fixed)`` with the block's keys checked against the constructor: an
     unknown key is a :class:`ParamError` naming ``<name>.<key>`` and the known keys, not a
-    TypeError from deep inside."""
+    TypeError from deep inside. Estimators store their parameters as given and check them in
+    ``fit``; one with a ``check_params()`` method is checked here too, so that a bad value is a
+    ParamError naming its key before any work starts."""
     import inspect
 
     sig = inspect.signature(cls.__init__)
@@ -61,7 +63,11 @@ def build(cls, settings: dict[str, Any], name: str, **fixed: Any):
     if unknown:
         raise ParamError(f"{name}.{unknown[0]}", f"unknown setting (known: {known})")
     try:
-        return cls(**settings, **fixed)
+        obj = cls(**settings, **fixed)
+        check = getattr(obj, "check_params", None)
+        if callable(check):
+            check()
+        return obj
     except (TypeError, ValueError) as exc:
         if isinstance(exc, ParamError):
             raise
