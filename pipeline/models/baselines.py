@@ -46,6 +46,7 @@ from sklearn.base import BaseEstimator, ClassifierMixin, clone
 from sklearn.linear_model import LogisticRegression
 from sklearn.svm import SVC
 from sklearn.tree import DecisionTreeClassifier
+from sklearn.utils.validation import check_is_fitted
 from torch import nn
 
 try:  # the ovo -> ovr transform SVC.decision_function itself applies (private, so guarded)
@@ -121,6 +122,7 @@ class _Baseline(ClassifierMixin, BaseEstimator):
         """Raise ParamError naming ``baselines.<name>.<param>`` for an invalid setting."""
 
     def predict(self, X: np.ndarray) -> np.ndarray:
+        check_is_fitted(self)
         return self.classes_[np.argmax(self.predict_proba(X), axis=1)]
 
     def _fit_flat(self, model, X, y, sample_weight):
@@ -133,6 +135,7 @@ class _Baseline(ClassifierMixin, BaseEstimator):
         return self
 
     def _proba_flat(self, X):
+        check_is_fitted(self)
         return self.model_.predict_proba(flatten_windows(X))
 
     def n_parameters(self) -> int | None:  # pragma: no cover - overridden
@@ -337,6 +340,7 @@ class SvmBaseline(_Baseline):
                 and F.shape[1] == m.support_vectors_.shape[1] and bool(np.isfinite(F).all()))
 
     def decision_function(self, X):
+        check_is_fitted(self)
         F = flatten_windows(X)
         if self._use_fast_path(F):
             return _rbf_ovr_decision_function(self.model_, F, int(self._fast_chunk_bytes))
@@ -497,6 +501,7 @@ class RotationForestBaseline(_Baseline):
         return self
 
     def predict_proba(self, X):
+        check_is_fitted(self)
         F = flatten_windows(X)
         p1 = self.detector_.predict_proba(F)  # columns [no fault, fault]
         out = np.empty((len(F), len(self.classes_)))
@@ -636,6 +641,7 @@ class MlpBaseline(_Baseline):
         return self
 
     def predict_proba(self, X):
+        check_is_fitted(self)
         return _torch_proba(self.net_, flatten_windows(X), len(self.classes_))
 
     def n_parameters(self):
@@ -700,6 +706,7 @@ class LstmClassifierBaseline(_Baseline):
         return self
 
     def predict_proba(self, X):
+        check_is_fitted(self)
         return _torch_proba(self.head_, self.features(X), len(self.classes_))
 
     def n_head_parameters(self):
@@ -839,6 +846,7 @@ class RateResidualBaseline(_Baseline):
     def scores(self, X) -> tuple[np.ndarray, np.ndarray]:
         """(exceedance (n,): max over axes of |e_a| / thr_a at the last step, > 1 means fault;
         cosine (n, N): similarity of the scored error vector with each motor's signature)."""
+        check_is_fitted(self)
         e = self.tracking_error(X)
         exceed = np.max(np.abs(e[:, -1, :]) / self.thresholds_rad_s_, axis=1)
         v = e[:, -1, :] if self.score_on == "latest" else e[:, -1, :] - e[:, 0, :]
