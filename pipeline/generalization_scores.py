@@ -2,13 +2,14 @@
 
 :func:`evaluate_windows` scores one model's window predictions the same way for every set:
 balanced accuracy, the alarm rule's per-flight right-motor rate, median detection delay and false
-alarms per flight hour; :func:`real_log_false_alarms` runs the exported runtime over real healthy
+alarms per flight hour; :func:`ood_mean` averages those over the ood sets (the generalize stage's
+``ood_mean`` and the study's ``ood_mean_*`` columns); :func:`real_log_false_alarms` runs the exported runtime over real healthy
 flights.
 """
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+from typing import Any, Iterable, Mapping
 
 import numpy as np
 import pandas as pd
@@ -33,6 +34,22 @@ def evaluate_windows(y: np.ndarray, pred: np.ndarray, proba: np.ndarray, flight:
             "detection_delay_ms_median": rule["detection_delay_ms_median"],
             "false_alarms_per_hour": rule["false_alarms_per_hour"], "false_alarm_flights": rule["false_alarm_flights"],
             "healthy_hours": rule["healthy_hours"], "faulty_flights": faulty, "windows": int(keep.sum())}
+
+
+OOD_MEAN_KEYS = ("balanced_accuracy", "right_motor_rate", "detection_delay_steps_median", "false_alarms_per_hour")
+
+
+def ood_mean(scores: Iterable[Mapping[str, Any]], keys: tuple[str, ...] = OOD_MEAN_KEYS) -> dict[str, float | None]:
+    """Mean over the ood sets of each of ``keys`` of their :func:`evaluate_windows` scores (one
+    mapping per set, one model): a set whose value is None (e.g. no faulty flight, so no
+    right-motor rate) is left out of that key's mean; None when no set has a value. Units as the
+    scores': balanced accuracy and rate 0..1, delay in 50 Hz steps, false alarms per flight hour."""
+    scores = list(scores)
+    out: dict[str, float | None] = {}
+    for key in keys:
+        xs = [s[key] for s in scores if s.get(key) is not None]
+        out[key] = float(np.mean(xs)) if xs else None
+    return out
 
 
 def real_log_false_alarms(det, table: pd.DataFrame, meta: pd.DataFrame) -> dict:

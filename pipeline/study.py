@@ -21,7 +21,7 @@ import pandas as pd
 from pipeline.augment import channel_sigma, class_weights, noisy_windows, sample_weights
 from pipeline.errors import ParamError
 from pipeline.generalization import FRESH
-from pipeline.generalization_scores import evaluate_windows
+from pipeline.generalization_scores import evaluate_windows, ood_mean
 from pipeline.windowing import Context, Normalizer, make_windows, normalize_windows
 
 STUDY_KEYS = {"window.P", "window.inputs", "window.context", "alarm.min_probability", "pretrain.hidden_size", "pretrain.max_epochs", "augment.train_level",
@@ -118,16 +118,15 @@ def summarize(scores: Mapping[str, Mapping[str, dict]], in_dist: str = "in_distr
     rows = {}
     for variant, per_set in scores.items():
         ood = [m for s, m in per_set.items() if s not in (in_dist, FRESH)]
-        mean = lambda key: (float(np.mean([m[key] for m in ood if m.get(key) is not None]))
-                            if any(m.get(key) is not None for m in ood) else None)
+        mean = ood_mean(ood)
         ind = per_set[in_dist]["balanced_accuracy"]
         rows[variant] = {"in_distribution_balanced_accuracy": ind,
                          "in_distribution_fresh_balanced_accuracy": per_set.get(FRESH, {}).get("balanced_accuracy"),
-                         "ood_mean_balanced_accuracy": mean("balanced_accuracy"),
-                         "drop": None if mean("balanced_accuracy") is None else ind - mean("balanced_accuracy"),
+                         "ood_mean_balanced_accuracy": mean["balanced_accuracy"],
+                         "drop": None if mean["balanced_accuracy"] is None else ind - mean["balanced_accuracy"],
                          "ood_worst_balanced_accuracy": min(m["balanced_accuracy"] for m in ood) if ood else None,
-                         "ood_mean_right_motor_rate": mean("right_motor_rate"),
-                         "ood_mean_delay_steps": mean("detection_delay_steps_median"),
-                         "ood_mean_false_alarms_per_hour": mean("false_alarms_per_hour"),
+                         "ood_mean_right_motor_rate": mean["right_motor_rate"],
+                         "ood_mean_delay_steps": mean["detection_delay_steps_median"],
+                         "ood_mean_false_alarms_per_hour": mean["false_alarms_per_hour"],
                          "in_distribution_false_alarms_per_hour": per_set[in_dist]["false_alarms_per_hour"]}
     return rows

@@ -20,7 +20,7 @@ import joblib
 import numpy as np
 
 from pipeline.generalization import FRESH, GENERALIZE_KEYS, load_test_sets
-from pipeline.generalization_scores import evaluate_windows, real_log_false_alarms
+from pipeline.generalization_scores import evaluate_windows, ood_mean, real_log_false_alarms
 from pipeline.io import read_json, run_stage, stage_timer, write_json
 from pipeline.params import block, check_keys, load_params
 from pipeline.windowing import Context, Normalizer, Windows, make_windows
@@ -121,12 +121,8 @@ def main() -> int:
         for m in report[IN_DIST]:
             vals = [s["models"].get(m, {}) for s in report["ood"].values()]
             vals = [v for v in vals if "balanced_accuracy" in v]
-            if not vals:
-                continue
-            mean[m] = {}
-            for key in ("balanced_accuracy", "right_motor_rate", "detection_delay_steps_median", "false_alarms_per_hour"):
-                xs = [v[key] for v in vals if v.get(key) is not None]
-                mean[m][key] = float(np.mean(xs)) if xs else None
+            if vals:
+                mean[m] = ood_mean(vals)
         report["ood_mean"] = mean
         ind, ood = report[IN_DIST]["lstm_rf"]["balanced_accuracy"], mean.get("lstm_rf", {}).get("balanced_accuracy")
         report["lstm_rf_drop"] = None if ood is None else float(ind - ood)
