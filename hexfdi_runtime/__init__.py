@@ -17,6 +17,7 @@ context             the flight context: causal averages over the flight, batch a
 alarm               the alarm rule: streaming latch, vectorised runs, settings, verdicts
 scan                a recorded flight scanned at batch speed (forked workers), sliding windows
 profiling           latency profiling on synthetic samples
+parameters          the detector's parameter count: LSTM weights + forest node and leaf values
 detector            :class:`Detector`, composing the above
 cli                 the ``hexfdi-runtime`` command: ``profile``, ``score`` of CSV flights
 ==================  ==========================================================================

@@ -35,6 +35,7 @@ from .alarm import AlarmLatch, Verdict, check_alarm, startup_steps
 from .context import CONTEXT_AXES, compile_context, context_features, context_names, ema_coefficient
 from .detector_file import check_arrays, read_npz
 from .forest import Forest
+from .parameters import detector_parameter_count
 from .lstm import Lstm, LstmStream
 from .scan import Scan, scan_arrays
 
@@ -122,19 +123,27 @@ class Detector:
 
     # ------------------------------------------------------------------ sizes and cost
     @property
+    def parameter_counts(self) -> dict[str, int]:
+        """``n_lstm_parameters``, ``n_forest_parameters`` and their sum ``n_parameters``, as
+        :func:`~hexfdi_runtime.parameters.detector_parameter_count` defines them (the one
+        definition the training side uses too)."""
+        return detector_parameter_count(self.n_inputs, self.hidden_size, self.n_tree_nodes, self.n_leaves,
+                                        self.n_classes)
+
+    @property
     def n_lstm_parameters(self) -> int:
         """4H d + 4H H + 8H (weight_ih, weight_hh, bias_ih, bias_hh)."""
-        return self.lstm.n_parameters
+        return self.parameter_counts["n_lstm_parameters"]
 
     @property
     def n_forest_parameters(self) -> int:
         """2 per internal node (feature, threshold) + C per leaf (its class distribution)."""
-        return 2 * (self.n_tree_nodes - self.n_leaves) + self.n_classes * self.n_leaves
+        return self.parameter_counts["n_forest_parameters"]
 
     @property
     def n_parameters(self) -> int:
         """LSTM parameters + forest parameters (see :attr:`n_lstm_parameters`, :attr:`n_forest_parameters`)."""
-        return self.n_lstm_parameters + self.n_forest_parameters
+        return self.parameter_counts["n_parameters"]
 
     @property
     def norm_mean(self) -> np.ndarray:

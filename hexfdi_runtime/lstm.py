@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .parameters import lstm_parameter_count
+
 
 class Lstm:
     """One LSTM layer from the file's ``lstm_*`` arrays, prepared for the kernels.
@@ -35,9 +37,9 @@ class Lstm:
 
     @property
     def n_parameters(self) -> int:
-        """4H d + 4H H + 8H (weight_ih, weight_hh, bias_ih, bias_hh)."""
-        H, d = self.hidden_size, self.n_inputs
-        return 4 * H * d + 4 * H * H + 8 * H
+        """4H d + 4H H + 8H (weight_ih, weight_hh, bias_ih, bias_hh), as
+        :func:`~hexfdi_runtime.parameters.lstm_parameter_count` defines it."""
+        return lstm_parameter_count(self.n_inputs, self.hidden_size)
 
     # ------------------------------------------------------------------ batch
     def project(self, X: np.ndarray) -> np.ndarray:

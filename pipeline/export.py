@@ -180,8 +180,9 @@ def export_detector(detector: LstmForestDetector, normalizer: Normalizer, P: int
     the runtime and compared with ``detector.predict_proba`` on them (summary keys ``parity_*``);
     with a ``context`` (the one the forest was fitted with), ``check_context`` is theirs (n, c).
 
-    Summary: path, bytes (file size), nbytes (uncompressed), n_parameters (LSTM + forest, as
-    :attr:`hexfdi_runtime.Detector.n_parameters` counts them), n_lstm_parameters, n_trees,
+    Summary: path, bytes (file size), nbytes (uncompressed), n_parameters = n_lstm_parameters +
+    n_forest_parameters (:func:`hexfdi_runtime.parameters.detector_parameter_count`, the count
+    ``LstmForestDetector.n_parameters`` and ``reports/metrics.json`` give too), n_trees,
     n_tree_nodes, n_leaves, max_depth, hidden_size, flops_per_window, format_version."""
     arrays = detector_arrays(detector, normalizer, P, airframe, n_motors, alarm, context)
     H = arrays["lstm_weight_hh"].shape[1]
@@ -191,8 +192,7 @@ def export_detector(detector: LstmForestDetector, normalizer: Normalizer, P: int
     Detector(arrays, source=str(path))  # validate before anything is written
     size = write_npz(path, arrays, compress=compress)
     det = Detector.load(path)  # and read back what was written
-    out = {"path": str(path), "bytes": size, "nbytes": det.nbytes, "n_parameters": det.n_parameters,
-           "n_lstm_parameters": det.n_lstm_parameters, "n_trees": det.n_trees, "n_tree_nodes": det.n_tree_nodes,
+    out = {"path": str(path), "bytes": size, "nbytes": det.nbytes, **det.parameter_counts, "n_trees": det.n_trees, "n_tree_nodes": det.n_tree_nodes,
            "n_leaves": det.n_leaves, "max_depth": int(det.tree_max_depth.max()), "hidden_size": H,
            "n_inputs": d, "flops_per_window": det.flops_per_window(), "format_version": FORMAT_VERSION,
            "compressed": bool(compress)}

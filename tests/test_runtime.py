@@ -433,7 +433,8 @@ def test_export_layout_summary_and_determinism(trained, tmp_path):
     assert summary["n_tree_nodes"] == rt.n_tree_nodes == n_nodes
     assert rt.tree_max_depth.tolist() == [e.tree_.max_depth for e in det.forest_.estimators_]
     assert summary["bytes"] == path.stat().st_size == rt.file_bytes
-    assert summary["n_parameters"] == rt.n_parameters
+    assert summary["n_parameters"] == rt.n_parameters == det.n_parameters()  # export.json and metrics.json agree
+    assert det.parameter_counts() == rt.parameter_counts == {k: summary[k] for k in rt.parameter_counts}
     n_lstm = sum(p.numel() for p in det.forecaster.net_.lstm.parameters())
     assert rt.n_lstm_parameters == 4 * 16 * 6 + 4 * 16 * 16 + 8 * 16 == n_lstm
     assert rt.nbytes == sum(a.nbytes for a in arrays.values())

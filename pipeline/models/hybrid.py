@@ -19,6 +19,7 @@ from sklearn.base import BaseEstimator, ClassifierMixin, clone
 from sklearn.ensemble import RandomForestClassifier
 from sklearn.utils.validation import check_is_fitted
 
+from hexfdi_runtime.parameters import detector_parameter_count
 from pipeline.errors import ParamError
 
 from pipeline.models.lstm import LstmForecaster
@@ -84,8 +85,8 @@ class LstmForestDetector(ClassifierMixin, BaseEstimator):
     def check_params(self) -> None:
         """Raise :class:`ParamError` naming ``fit.<key>`` for an invalid forest setting, or
         ``fit.forecaster`` when no forecaster is given (``fit`` calls it first)."""
-        for name, low, allow_none in (("n_estimators", 1, False), ("max_depth", 1, True), ("min_samples_leaf", 1, False),
-                                      ("seed", 0, False)):
+        for name, low, allow_none in (("n_estimators", 1, False), ("max_depth", 1, True),
+                                      ("min_samples_leaf", 1, False), ("seed", 0, False)):
             value = getattr(self, name)
             if value is None and allow_none:
                 continue
@@ -146,9 +147,21 @@ class LstmForestDetector(ClassifierMixin, BaseEstimator):
         return self.classes_[np.argmax(self.predict_proba(X, context), axis=1)]
 
     def n_parameters(self) -> int:
-        """LSTM weights (its projection head included) plus forest tree nodes."""
+        """What the detector computes with: :func:`hexfdi_runtime.detector_parameter_count` of its
+        LSTM layer and forest (the forecaster's projection head, used only in pretraining, is not
+        counted), the same number ``detector.npz`` reports."""
+        return self.parameter_counts()["n_parameters"]
+
+    def parameter_counts(self) -> dict[str, int]:
+        """``n_lstm_parameters``, ``n_forest_parameters`` and their sum ``n_parameters``
+        (:func:`hexfdi_runtime.detector_parameter_count`)."""
         check_is_fitted(self, "forest_")
-        return self.forecaster.n_parameters() + tree_nodes(self.forest_.estimators_)
+        check_is_fitted(self.forecaster, "net_")
+        lstm = self.forecaster.net_.lstm
+        trees = [t.tree_ for t in self.forest_.estimators_]
+        nodes = int(sum(t.node_count for t in trees))
+        leaves = int(sum(t.n_leaves for t in trees))
+        return detector_parameter_count(lstm.input_size, lstm.hidden_size, nodes, leaves, len(self.classes_))
 
     def save(self, path: str | os.PathLike) -> None:
         """Forest to ``<path>/forest.joblib``; the forecaster is saved separately (pretrain stage)."""

@@ -63,7 +63,7 @@ def main() -> int:
         m, pred = evaluate(det, test, n_classes, with_context=True,
                            alarm=check_keys(block(load_params(), "alarm"), ["rule", "k", "min_probability", "startup_s"], "alarm"))
         fit_cost, pre_cost = _cost("reports/fit.json"), _cost("reports/pretrain.json")
-        m.update(status="ok", n_parameters=det.n_parameters(), note="fit time includes LSTM pretraining",
+        m.update(status="ok", **det.parameter_counts(), note="fit time includes LSTM pretraining",
                  fit_seconds=fit_cost.get("fit_seconds", 0.0) + pre_cost.get("seconds", 0.0),
                  fit_peak_rss_increase_mb=max(fit_cost.get("fit_peak_rss_increase_mb", 0.0),
                                               pre_cost.get("peak_rss_increase_mb", 0.0)))
