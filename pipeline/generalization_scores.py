@@ -3,7 +3,7 @@
 :func:`evaluate_windows` scores one model's window predictions the same way for every set:
 balanced accuracy, the alarm rule's per-flight right-motor rate, median detection delay and false
 alarms per flight hour; :func:`ood_mean` averages those over the ood sets (the generalize stage's
-``ood_mean`` and the study's ``ood_mean_*`` columns); :func:`real_log_false_alarms` runs the
+``ood_mean``, which the headline and the study read); :func:`real_log_false_alarms` runs the
 exported runtime over real healthy flights.
 """
 
