@@ -2,7 +2,7 @@
 ``min_probability``, latch an alarm for that motor; windows ending in the first ``startup_s`` of a
 sequence name no motor.
 
-It holds the rule's settings (:data:`DEFAULT_ALARM`, :func:`check_alarm`), the streaming latch
+It holds the rule's settings (:data:`DEFAULT_ALARM`, :func:`check_alarm`, :func:`alarm_settings`), the streaming latch
 (:class:`AlarmLatch`, one window at a time, giving a :class:`Verdict`) and the same rule over a
 whole sequence of window verdicts at once (:func:`alarm_runs`).
 
@@ -136,3 +136,9 @@ def check_alarm(alarm: dict) -> dict:
     if "startup_s" in out and not 0.0 <= float(out["startup_s"]) <= 60.0:
         raise ValueError(f"alarm.startup_s must be in [0, 60] s, got {out['startup_s']!r}")
     return out
+
+
+def alarm_settings(alarm: dict | None = None) -> dict:
+    """The rule's full settings: :data:`DEFAULT_ALARM` under the checked override ``alarm`` (a
+    partial or the whole ``alarm`` block of params.yaml); ValueError naming a bad key."""
+    return {**DEFAULT_ALARM, **check_alarm(alarm or {})}

@@ -30,12 +30,12 @@ def _flight_inputs(p: argparse.ArgumentParser) -> None:
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from pipeline.parallel import ParallelConfig
-    from pipeline.params import block, load_params
+    from pipeline.params import block, load_params, require
     from pipeline.sim.dataset import simulate_dataset, write_dataset
 
     params = load_params(args.params)
     sim = block(params, "simulate")
-    args.format = args.format or sim.get("format", "csv")
+    args.format = args.format or require(sim, "format", "simulate")
     if args.format not in ("csv", "ulog"):
         raise HexfdiError(f"simulate.format must be csv or ulog, got {args.format!r}")
     results = simulate_dataset(sim, block(params, "airframes"), flights=args.flights,

@@ -6,6 +6,7 @@ import time
 
 import numpy as np
 
+from hexfdi_runtime.alarm import alarm_settings
 from pipeline.metrics import (alarm_rule_metrics, alarm_startup_steps, balanced_accuracy, classification_metrics,
                               confusion_matrix)
 from pipeline.windowing import Windows
@@ -27,11 +28,11 @@ def evaluate(model, test: Windows, n_classes: int, alarm: dict | None = None,
     m["predict_seconds"] = seconds
     m["predict_ms_per_1000_windows"] = 1000.0 * seconds / max(len(test), 1) * 1000.0
     if alarm is not None:
-        keep = test.y >= 0
+        keep, rule = test.y >= 0, alarm_settings(alarm)
         m["alarm_rule"] = alarm_rule_metrics(test.y[keep], pred[keep], proba[np.arange(len(k)), k][keep],
-                                             test.flight[keep], test.step[keep], int(alarm.get("k", 3)),
-                                             float(alarm.get("min_probability", 0.0)),
-                                             startup_steps=alarm_startup_steps(alarm))
+                                             test.flight[keep], test.step[keep], int(rule["k"]),
+                                             float(rule["min_probability"]),
+                                             startup_steps=alarm_startup_steps(rule))
     return m, pred
 
 

@@ -22,8 +22,8 @@ import numpy as np
 import sklearn
 import torch
 
-from hexfdi_runtime import DEFAULT_ALARM, FORMAT, FORMAT_VERSION, Detector
-from hexfdi_runtime.alarm import check_alarm
+from hexfdi_runtime import FORMAT, FORMAT_VERSION, Detector
+from hexfdi_runtime.alarm import alarm_settings
 from pipeline import __version__
 from pipeline.models.hybrid import LstmForestDetector
 from pipeline.sources.table import SIGNALS
@@ -110,7 +110,7 @@ def detector_arrays(detector: LstmForestDetector, normalizer: Normalizer, P: int
     labels = np.asarray(forest.classes_)
     if labels.dtype.kind not in "iu":
         raise ValueError(f"class labels must be integers 0..n_motors, got {labels.tolist()}")
-    cfg = {**DEFAULT_ALARM, **check_alarm(alarm or {})}
+    cfg = alarm_settings(alarm)
     producer = (f"hexfdi {__version__}; torch {torch.__version__}; scikit-learn {sklearn.__version__}; "
                 f"numpy {np.__version__}")
     arrays = {

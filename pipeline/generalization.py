@@ -24,6 +24,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.errors import ParamError
+from pipeline.params import require
 from pipeline.sources.table import TABLE_COLUMNS, as_table
 
 
@@ -129,7 +130,7 @@ def simulate_test_sets(simulate: Mapping[str, Any], airframes: Mapping[str, Any]
     sets = g.get("sets") or {}
     if not isinstance(sets, Mapping):
         raise ParamError("generalize.sets", "must be a mapping {name: {scale: {...}, set: {...}}}")
-    if int(g.get("seed", 0)) == int(simulate.get("seed", 0)):
+    if int(require(g, "seed", "generalize")) == int(require(simulate, "seed", "simulate")):
         raise ParamError("generalize.seed", "must differ from simulate.seed (the test flights must be new)")
     n_fresh = int(g.get("in_distribution_flights") or 0)
     if n_fresh < 0:
@@ -145,7 +146,7 @@ def simulate_test_sets(simulate: Mapping[str, Any], airframes: Mapping[str, Any]
                      str((shift or {}).get("note", ""))))
     out = {}
     for name, s_sim, s_afs, changed, n, note in todo:
-        res = simulate_dataset(s_sim, s_afs, flights=n, seed=int(g.get("seed", 0)), progress=False, parallel=parallel,
+        res = simulate_dataset(s_sim, s_afs, flights=n, seed=int(g["seed"]), progress=False, parallel=parallel,
                                batches=SET_BATCHES)
         table, meta = flights_table(res)
         out[name] = {"table": table, "meta": meta, "changed": changed, "flights": n, "note": note}

@@ -13,6 +13,7 @@ from typing import Any, Mapping
 import numpy as np
 import pandas as pd
 
+from hexfdi_runtime.alarm import alarm_settings
 from pipeline.metrics import SAMPLE_RATE_HZ, alarm_rule_metrics, alarm_startup_steps, balanced_accuracy, confusion_matrix
 
 
@@ -20,11 +21,11 @@ def evaluate_windows(y: np.ndarray, pred: np.ndarray, proba: np.ndarray, flight:
                      n_classes: int, alarm: Mapping[str, Any]) -> dict:
     """One model on one set's labelled windows: the generalization table's columns."""
     y, pred = np.asarray(y, int), np.asarray(pred, int)
-    keep = y >= 0
+    keep, alarm = y >= 0, alarm_settings(dict(alarm))
     ba = balanced_accuracy(confusion_matrix(y[keep], pred[keep], n_classes)) if keep.any() else None
     rule = alarm_rule_metrics(y[keep], pred[keep], np.asarray(proba)[keep], np.asarray(flight)[keep],
-                              np.asarray(step)[keep], k=int(alarm.get("k", 3)),
-                              min_probability=float(alarm.get("min_probability", 0.0)),
+                              np.asarray(step)[keep], k=int(alarm["k"]),
+                              min_probability=float(alarm["min_probability"]),
                               startup_steps=alarm_startup_steps(alarm))
     faulty = rule["faulty_flights"]
     return {"balanced_accuracy": ba,

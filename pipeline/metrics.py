@@ -15,6 +15,7 @@ import numpy as np
 from sklearn.metrics import precision_recall_fscore_support
 
 from hexfdi_runtime import alarm_runs
+from hexfdi_runtime.alarm import alarm_settings, startup_steps
 
 SAMPLE_RATE_HZ = 50.0
 
@@ -128,9 +129,9 @@ def classification_metrics(y_true: np.ndarray, y_pred: np.ndarray, flight: np.nd
 
 
 def alarm_startup_steps(alarm) -> int:
-    """The alarm rule's start-up hold in samples (steps): ``alarm["startup_s"]`` (s, default 0) at
-    the sample rate."""
-    return int(round(float((alarm or {}).get("startup_s", 0.0)) * SAMPLE_RATE_HZ))
+    """The alarm rule's start-up hold in samples (steps): ``alarm["startup_s"]`` (s; absent: the
+    runtime's :data:`~hexfdi_runtime.alarm.DEFAULT_ALARM`) at the sample rate."""
+    return startup_steps(alarm_settings(alarm)["startup_s"], SAMPLE_RATE_HZ)
 
 
 def latch_alarm(pred: np.ndarray, proba: np.ndarray, step: np.ndarray, k: int, min_probability: float = 0.0,

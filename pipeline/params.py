@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping
 
 import yaml
 
@@ -25,12 +25,17 @@ def repo_root(start: str | os.PathLike | None = None) -> Path:
     return here
 
 
-def load_params(path: str | os.PathLike | None = None) -> dict[str, Any]:
-    """Load params.yaml (default: the one at the repo root); {} when there is none."""
+def load_params(path: str | os.PathLike | None = None, required: bool = True) -> dict[str, Any]:
+    """Load params.yaml (default: the one at the repo root).
+
+    A missing file is a :class:`ParamError` naming it and the working directory: the stages and
+    the CLI read every knob from it and have no defaults of their own. ``required=False`` (for a
+    caller that can do without, the default path only) gives {} when there is none."""
     p = Path(path) if path else repo_root() / PARAMS_FILE
     if not p.exists():
-        if path:
-            raise ParamError(str(p), "params file not found")
+        if path or required:
+            raise ParamError(str(p), f"params file not found (working directory {os.getcwd()}); every knob "
+                                     "is read from it")
         return {}
     try:
         data = yaml.safe_load(p.read_text()) or {}
@@ -47,6 +52,37 @@ def block(params: dict[str, Any], name: str) -> dict[str, Any]:
     if not isinstance(b, dict):
         raise ParamError(name, f"must be a mapping, got {type(b).__name__}")
     return dict(b)
+
+
+def require(settings: Mapping[str, Any], key: str, where: str) -> Any:
+    """``settings[key]`` of the params block ``where`` (e.g. ``"window"`` or ``"ingest.ulog"``); a
+    missing key is a :class:`ParamError` naming ``<where>.<key>`` (the value may be null)."""
+    if not isinstance(settings, Mapping):
+        raise ParamError(where, f"must be a mapping, got {type(settings).__name__}")
+    if key not in settings:
+        raise ParamError(f"{where}.{key}", f"missing from {PARAMS_FILE}")
+    return settings[key]
+
+
+def require_all(settings: Mapping[str, Any], keys, where: str) -> Mapping[str, Any]:
+    """``settings`` itself, after :func:`require` of each of ``keys``: a stage hands a block to a
+    library config whose own defaults it must not fall back on."""
+    for key in keys:
+        require(settings, key, where)
+    return settings
+
+
+def alarm_block(params: Mapping[str, Any]) -> dict[str, Any]:
+    """params.yaml's ``alarm`` block, every key of the runtime's rule (:data:`DEFAULT_ALARM`) set
+    and none other: a missing or unknown key is a :class:`ParamError` naming ``alarm.<key>``."""
+    from hexfdi_runtime.alarm import DEFAULT_ALARM, check_alarm
+
+    a = check_keys(block(dict(params), "alarm"), list(DEFAULT_ALARM), "alarm")
+    require_all(a, DEFAULT_ALARM, "alarm")
+    try:
+        return check_alarm(a)
+    except ValueError as exc:
+        raise ParamError("alarm", str(exc)) from exc
 
 
 def build(cls, settings: dict[str, Any], name: str, **fixed: Any):

@@ -28,6 +28,7 @@ import pandas as pd
 
 from hexfdi_runtime import alarm_runs
 from pipeline.metrics import SAMPLE_RATE_HZ
+from pipeline.params import require
 from pipeline.sources.table import SIGNALS
 
 SIM = "simulated"
@@ -108,8 +109,10 @@ def flight_phase(t_s: float, meta: Mapping[str, Any], mission: Mapping[str, Any]
     land = meta.get("land_s")
     if land is not None and np.isfinite(float(land)) and t_s >= float(land):
         return "landing"
-    climb_s = float(meta.get("altitude_m") or 0.0) / max(float(mission.get("takeoff_speed_ms", 1.0)), 1e-6)
-    return "take-off" if t_s < float(liftoff) + climb_s + float(mission.get("hover_settle_s", 0.0)) else "mission"
+    climb_s = float(meta.get("altitude_m") or 0.0) / max(float(require(mission, "takeoff_speed_ms", "simulate.mission")),
+                                                         1e-6)
+    settle_s = float(require(mission, "hover_settle_s", "simulate.mission"))
+    return "take-off" if t_s < float(liftoff) + climb_s + settle_s else "mission"
 
 
 MAX_EVENTS = 50

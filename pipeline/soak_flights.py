@@ -8,6 +8,7 @@ import math
 from typing import Any, Mapping
 
 from pipeline.errors import ParamError
+from pipeline.params import require
 
 SOAK_KEYS = ["seed", "hours", "flight_s", "mission_weights", "batches", "confidence", "ood_sets", "real_logs",
              "rule_variants"]
@@ -31,11 +32,12 @@ def soak_simulate_params(simulate: Mapping[str, Any], soak: Mapping[str, Any]) -
         raise ParamError("soak.flight_s", f"must be [min, max] seconds with 0 < min <= max, got {fs!r}")
     sim = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in simulate.items()}
     mission = dict(sim.get("mission") or {})
-    post = float(mission.get("post_fault_s", 0.0))
+    post = float(require(mission, "post_fault_s", "simulate.mission"))
     mission["onset_s"] = [float(fs[0]) - post, float(fs[1]) - post] if float(fs[0]) > post else \
         [float(fs[0]), float(fs[1])]
-    lead = float(mission.get("arm_idle_s", 0.0)) + float(mission.get("hover_settle_s", 0.0)) + \
-        max(mission.get("altitude_m") or [0.0]) / max(float(mission.get("takeoff_speed_ms", 1.0)), 1e-6)
+    m = lambda key: require(mission, key, "simulate.mission")
+    lead = float(m("arm_idle_s")) + float(m("hover_settle_s")) + \
+        max(m("altitude_m") or [0.0]) / max(float(m("takeoff_speed_ms")), 1e-6)
     mission["max_duration_s"] = float(fs[1]) + post + lead + 1.0
     if s.get("mission_weights"):
         mission["weights"] = dict(s["mission_weights"])

@@ -47,7 +47,7 @@ def train_variant(params: Mapping[str, Any], table: pd.DataFrame, train_ids: lis
     P = int(params["window"]["P"])
     ctx = Context.from_params(params["window"].get("context"))
     w = make_windows(table, train_ids, P, ctx)
-    norm = Normalizer.fit(w.X[w.y >= 0], inputs=str(params["window"].get("inputs", "rates_and_setpoints")))
+    norm = Normalizer.fit(w.X[w.y >= 0], inputs=str(params["window"]["inputs"]))
     wn = normalize_windows(w, norm)
     parts = [wn]
     aug = params.get("augment", {})
@@ -94,8 +94,10 @@ def real_log_scores(det, norm: Normalizer, P: int, table: pd.DataFrame, alarm: M
     probability floor) -- how close the rule (k in a row) came to firing."""
     from pipeline.metrics import alarm_startup_steps
     from hexfdi_runtime import alarm_runs
+    from hexfdi_runtime.alarm import alarm_settings
 
-    k, p_min = int(alarm.get("k", 3)), float(alarm.get("min_probability", 0.0))
+    alarm = alarm_settings(dict(alarm))
+    k, p_min = int(alarm["k"]), float(alarm["min_probability"])
     alarms, windows, longest = 0, 0, 0
     for fid in sorted(table["flight_id"].astype(str).unique()):
         w = make_windows(table, [fid], P, context)

@@ -30,6 +30,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
+from hexfdi_runtime.alarm import alarm_settings
 from pipeline.metrics import alarm_startup_steps, balanced_accuracy, confusion_matrix
 
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
@@ -238,6 +239,9 @@ def file_sha256(path: str | os.PathLike) -> str:
     return hashlib.sha256(p.read_bytes()).hexdigest() if p.exists() else "none"
 
 
+GATE_KEYS = ["balanced_accuracy_margin", "no_more_false_alarms", "latency_budget_ms", "no_more_soak_false_alarms"]
+
+
 @dataclass(frozen=True)
 class GateConfig:
     """When a challenger replaces the champion (params ``track.gate``).
@@ -258,8 +262,7 @@ class GateConfig:
     def from_params(cls, p: Mapping[str, Any] | None) -> "GateConfig":
         from pipeline.params import ParamError, check_keys
 
-        p = check_keys(dict(p or {}), ["balanced_accuracy_margin", "no_more_false_alarms", "latency_budget_ms",
-                                       "no_more_soak_false_alarms"], "track.gate")
+        p = check_keys(dict(p or {}), GATE_KEYS, "track.gate")
         m = p.get("balanced_accuracy_margin", 0.0)
         if isinstance(m, bool) or not isinstance(m, (int, float)) or not 0.0 <= m < 1.0:
             raise ParamError("track.gate.balanced_accuracy_margin", f"must be a number in [0, 1), got {m!r}")
@@ -325,8 +328,9 @@ def gate_scores(model, windows, n_classes: int, alarm: Mapping[str, Any]) -> dic
     k = np.argmax(proba, axis=1)
     pred = classes[k].astype(int)
     ba = balanced_accuracy(confusion_matrix(np.asarray(windows.y, int), pred, n_classes))
+    alarm = alarm_settings(dict(alarm))
     rule = alarm_rule_metrics(windows.y, pred, proba[np.arange(len(k)), k], windows.flight, windows.step,
-                              k=int(alarm.get("k", 3)), min_probability=float(alarm.get("min_probability", 0.0)),
+                              k=int(alarm["k"]), min_probability=float(alarm["min_probability"]),
                               startup_steps=alarm_startup_steps(alarm))
     return {"balanced_accuracy": ba, "false_alarms_per_hour": rule["false_alarms_per_hour"],
             "false_alarm_flights": rule["false_alarm_flights"], "healthy_hours": rule["healthy_hours"],
@@ -346,9 +350,9 @@ def soak_scores(model, windows, alarm: Mapping[str, Any]) -> dict:
     proba = np.asarray(inner.predict_proba({"windows": windows.X, "context": windows.C}))
     k = np.argmax(proba, axis=1)
     pred, prob = np.asarray(inner.detector.classes_)[k].astype(int), proba[np.arange(len(k)), k]
+    alarm = alarm_settings(dict(alarm))
     events = sum(len(ev) for _, _, ev, _ in flight_events(pred, prob, windows.flight, windows.step,
-                                                          int(alarm.get("k", 3)),
-                                                          float(alarm.get("min_probability", 0.0)),
+                                                          int(alarm["k"]), float(alarm["min_probability"]),
                                                           alarm_startup_steps(alarm)))
     hours = len(pred) / SAMPLE_RATE_HZ / 3600.0
     return {"soak_false_alarms": int(events), "soak_hours": hours, "soak_false_alarms_per_hour": events / hours}

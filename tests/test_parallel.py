@@ -175,7 +175,9 @@ def _run_stages(project: Path, parallel: dict, monkeypatch) -> tuple[pd.DataFram
     from pipeline.stages import ingest, simulate
 
     _user_folder(project / "data" / "raw" / "real")
-    params = {"parallel": parallel, "simulate": TINY_SIM, "ingest": {"ulog": {"airborne_only": True}}}
+    ingest_block = {"sim_dir": "data/raw/sim", "real_dir": "data/raw/real",
+                    "ulog": {"sample_rate_hz": 50.0, "max_gap_s": 0.2, "airborne_only": True, "min_segment_s": 1.0}}
+    params = {"parallel": parallel, "simulate": {**TINY_SIM, "format": "csv"}, "ingest": ingest_block}
     (project / "params.yaml").write_text(yaml.safe_dump(params))
     monkeypatch.chdir(project)  # the stages' paths are relative: the workers are elsewhere
     assert simulate.main() == 0 and ingest.main() == 0

@@ -7,7 +7,7 @@ import pytest
 from pipeline.errors import ParamError
 from pipeline.models.hybrid import LstmForestDetector
 from pipeline.models.lstm import LstmForecaster
-from pipeline.params import build, check_keys, load_params
+from pipeline.params import alarm_block, build, check_keys, load_params, require, require_all
 
 
 def test_unknown_key_names_the_parameter():
@@ -30,3 +30,40 @@ def test_the_projects_params_build(tmp_path):
     bad.write_text("simulate: [1, 2\n")
     with pytest.raises(ParamError, match="not valid YAML"):
         load_params(bad)
+
+
+def test_require_names_the_missing_key():
+    assert require({"k": 5, "x": None}, "x", "alarm") is None
+    with pytest.raises(ParamError) as exc:
+        require({"k": 5}, "min_probability", "alarm")
+    assert exc.value.name == "alarm.min_probability" and "missing" in str(exc.value)
+    with pytest.raises(ParamError, match=r"ingest\.ulog\.max_gap_s"):
+        require_all({"sample_rate_hz": 50.0}, ["sample_rate_hz", "max_gap_s"], "ingest.ulog")
+
+
+def test_alarm_block_is_the_whole_rule_of_the_params():
+    params = load_params()
+    assert alarm_block(params) == params["alarm"]
+    assert alarm_block(params)["k"] == 5
+    for key in ("rule", "k", "min_probability", "startup_s"):
+        with pytest.raises(ParamError, match=rf"alarm\.{key}"):
+            alarm_block({"alarm": {k: v for k, v in params["alarm"].items() if k != key}})
+    with pytest.raises(ParamError, match=r"alarm\.kk"):
+        alarm_block({"alarm": {**params["alarm"], "kk": 1}})
+    with pytest.raises(ParamError, match=r"alarm"):
+        alarm_block({"alarm": {**params["alarm"], "k": 0}})
+
+
+def test_a_stage_refuses_a_block_with_a_missing_key(tmp_path, monkeypatch):
+    """The window stage reads window.seed from params.yaml, never a default of its own."""
+    import yaml
+
+    from pipeline.stages import window
+
+    params = load_params()
+    del params["window"]["seed"]
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
+    monkeypatch.delenv("DVC_ROOT", raising=False)
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ParamError, match=r"window\.seed"):
+        window.main()

@@ -9,7 +9,7 @@ from pipeline.generalization import flights_table
 from pipeline.sim.dataset import simulate_dataset
 from pipeline.study import apply_overrides, real_log_scores, score_variant, summarize, train_variant
 
-BASE = {"window": {"P": 3}, "pretrain": {"hidden_size": 8, "max_epochs": 1, "batch_size": 64, "threads": 1},
+BASE = {"window": {"P": 3, "inputs": "rates_and_setpoints"}, "pretrain": {"hidden_size": 8, "max_epochs": 1, "batch_size": 64, "threads": 1},
         "fit": {"n_estimators": 5, "n_jobs": 1, "seed": 0}, "augment": {"train_level": 0.0, "train_copies": 0},
         "alarm": {"k": 3}}
 

@@ -17,6 +17,7 @@ import pandas as pd
 
 from pipeline.errors import ParamError
 from pipeline.parallel import ParallelConfig
+from pipeline.params import require
 from pipeline.sim.airframes import airframe_from_params
 from pipeline.sim.config import sim_config_from_params
 from pipeline.sim.flyability import flyable_specs
@@ -53,12 +54,12 @@ def simulate_dataset(params: Mapping[str, Any], airframes: Mapping[str, Any] | N
     cfg = sim_config_from_params(params)
     name = airframe or params.get("airframe", "typhoon_h480")
     af = airframe_from_params(name, airframes)
-    seed = int(params.get("seed", 0) if seed is None else seed)
+    seed = int(require(params, "seed", "simulate") if seed is None else seed)
     if severity is None and params.get("severity") is not None:
         severity = float(params["severity"])
     if flights is None:
-        specs = dataset_specs(seed, af.n_motors, cfg, int(params.get("flights_per_motor", 10)),
-                              int(params.get("healthy_flights", 10)), severity)
+        specs = dataset_specs(seed, af.n_motors, cfg, int(require(params, "flights_per_motor", "simulate")),
+                              int(require(params, "healthy_flights", "simulate")), severity)
         if fault_motor is not None:
             raise ParamError("fault_motor", "needs --flights (the default dataset has its own mix)")
     else:

@@ -13,7 +13,7 @@ import numpy as np
 
 from pipeline.augment import channel_sigma, noise_levels, noisy_windows
 from pipeline.io import read_json, run_stage, save_npz, stage_timer, write_json
-from pipeline.params import block, check_keys, load_params
+from pipeline.params import block, check_keys, load_params, require
 
 from pipeline.windowing import Context, Normalizer, Windows
 
@@ -23,14 +23,14 @@ TRAIN, SWEEP, INFO = "data/processed/train_aug.npz", "data/processed/noise_sweep
 
 def main() -> int:
     p = check_keys(block(load_params(), "augment"), ["seed", "train_level", "train_copies", "sweep"], "augment")
-    level, copies = float(p.get("train_level", 0.0)), int(p.get("train_copies", 0))
-    sweep = p.get("sweep") or {}
-    levels = noise_levels(float(sweep.get("start", 0.0)), float(sweep.get("stop", 1.8)), float(sweep.get("step", 0.2)))
+    level, copies = float(require(p, "train_level", "augment")), int(require(p, "train_copies", "augment"))
+    sweep = require(p, "sweep", "augment")
+    levels = noise_levels(*(float(require(sweep, k, "augment.sweep")) for k in ("start", "stop", "step")))
     with stage_timer("augment"):
         d = np.load(WINDOWS)
         info = read_json(NORM)
         norm, ctx = Normalizer.from_dict(info), Context.of_norm(info)
-        rng = np.random.default_rng(int(p.get("seed", 0)))
+        rng = np.random.default_rng(int(require(p, "seed", "augment")))
         train = Windows.from_npz(d, "train")
         sigma = channel_sigma(train.X)
         parts = [train] + [noisy_windows(train, level, sigma, rng, norm, ctx) for _ in range(copies)]

@@ -20,7 +20,7 @@ from pipeline.errors import ParamError
 from pipeline.io import run_stage, read_json, save_npz, stage_timer, write_json
 from pipeline.models.baselines import make_baseline
 from pipeline.models.lstm import LstmForecaster
-from pipeline.params import block, load_params
+from pipeline.params import block, load_params, require
 
 TRAIN, WINDOWS, SWEEP = "data/processed/train_aug.npz", "data/processed/windows.npz", "data/processed/noise_sweep.npz"
 NORM, WEIGHTS, FORECASTER = "data/processed/norm.json", "reports/class_weights.json", "models/forecaster"
@@ -77,8 +77,8 @@ def run_baselines(items, X, y, w, X_test, noisy_tests, *, models_dir=None, **con
 
 def main() -> int:
     params = load_params()
-    seed = int(block(params, "fit").get("seed", 0))
-    airframe = block(params, "simulate").get("airframe", "typhoon_h480")
+    seed = int(require(block(params, "fit"), "seed", "fit"))
+    airframe = require(block(params, "simulate"), "airframe", "simulate")
     with stage_timer("baselines"):
         tr, d, s = np.load(TRAIN), np.load(WINDOWS), np.load(SWEEP)
         w = sample_weights(tr["y"], read_json(WEIGHTS)["weights"])

@@ -15,7 +15,7 @@ from pipeline.io import run_stage, read_json, stage_timer, write_json
 from pipeline.metrics import balanced_accuracy, classification_metrics, confusion_matrix, detection_delays
 from pipeline.models.hybrid import LstmForestDetector
 from pipeline.models.lstm import LstmForecaster
-from pipeline.params import block, check_keys, load_params
+from pipeline.params import alarm_block, load_params
 from pipeline.sources.table import RATES
 from pipeline.windowing import Windows
 
@@ -61,7 +61,7 @@ def main() -> int:
         levels = s["levels"].tolist()
         det = LstmForestDetector.load("models/detector", LstmForecaster.load("models/forecaster"))
         m, pred = evaluate(det, test, n_classes, with_context=True,
-                           alarm=check_keys(block(load_params(), "alarm"), ["rule", "k", "min_probability", "startup_s"], "alarm"))
+                           alarm=alarm_block(load_params()))
         fit_cost, pre_cost = _cost("reports/fit.json"), _cost("reports/pretrain.json")
         m.update(status="ok", n_parameters=det.n_parameters(), note="fit time includes LSTM pretraining",
                  fit_seconds=fit_cost.get("fit_seconds", 0.0) + pre_cost.get("seconds", 0.0),

@@ -10,7 +10,7 @@ from pipeline.export import export_detector
 from pipeline.io import run_stage, read_json, save_npz, stage_timer, write_json
 from pipeline.models.hybrid import LstmForestDetector
 from pipeline.models.lstm import LstmForecaster
-from pipeline.params import block, check_keys, load_params
+from pipeline.params import alarm_block, block, check_keys, load_params, require
 from pipeline.windowing import Context, Normalizer
 
 WINDOWS, NORM = "data/processed/windows.npz", "data/processed/norm.json"
@@ -26,15 +26,15 @@ def main() -> int:
         ctx = Context.of_norm(norm_info)
         d = np.load(WINDOWS)
         det = LstmForestDetector.load("models/detector", LstmForecaster.load("models/forecaster"))
-        airframe = block(params, "simulate").get("airframe", "typhoon_h480")
-        n = int(p.get("parity_windows", 5000))
+        airframe = require(block(params, "simulate"), "airframe", "simulate")
+        n = int(require(p, "parity_windows", "export"))
         summary = export_detector(det, norm, int(norm_info["P"]), str(airframe), int(norm_info["n_classes"]) - 1, OUT,
-                                  alarm=block(params, "alarm") or None, check_windows=d["test_X"][:n],
-                                  compress=bool(p.get("compress", True)), context=ctx,
+                                  alarm=alarm_block(params), check_windows=d["test_X"][:n],
+                                  compress=bool(require(p, "compress", "export")), context=ctx,
                                   check_context=d["test_C"][:n] if "test_C" in d else None)
         # Labelled raw test windows for `hexfdi profile` (the latency by class heatmap).
-        m = int(p.get("profile_windows", 1000))
-        rng = np.random.default_rng(int(p.get("seed", 0)))
+        m = int(require(p, "profile_windows", "export"))
+        rng = np.random.default_rng(int(require(p, "seed", "export")))
         idx = np.sort(rng.choice(len(d["test_y"]), size=min(m, len(d["test_y"])), replace=False))
         extra = {"context": d["test_C"][idx]} if ctx.n_features else {}
         save_npz(SAMPLE, windows=norm.inverse(d["test_X"][idx]), labels=d["test_y"][idx], **extra)

@@ -22,7 +22,7 @@ import numpy as np
 from pipeline.generalization import FRESH, GENERALIZE_KEYS, load_test_sets
 from pipeline.generalization_scores import evaluate_windows, real_log_false_alarms
 from pipeline.io import read_json, run_stage, stage_timer, write_json
-from pipeline.params import block, check_keys, load_params
+from pipeline.params import alarm_block, block, check_keys, load_params, require
 from pipeline.windowing import Context, Normalizer, Windows, make_windows
 
 WINDOWS, NORM, BASELINES = "data/processed/windows.npz", "data/processed/norm.json", "models/baselines"
@@ -94,7 +94,7 @@ def table_md(report: dict) -> str:
 def main() -> int:
     params = load_params()
     g = check_keys(block(params, "generalize"), GENERALIZE_KEYS, "generalize")
-    alarm = check_keys(block(params, "alarm"), ["rule", "k", "min_probability", "startup_s"], "alarm")
+    alarm = alarm_block(params)
     with stage_timer("generalize"):
         from hexfdi_runtime import Detector
 
@@ -133,7 +133,7 @@ def main() -> int:
         if FRESH in report:
             fresh = report[FRESH]["lstm_rf"]["balanced_accuracy"]
             report["lstm_rf_drop_fresh"] = None if ood is None or fresh is None else float(fresh - ood)
-        real_dir = g.get("real_logs")
+        real_dir = require(g, "real_logs", "generalize")
         if real_dir:
             from pipeline.ingest import ingest_paths
 

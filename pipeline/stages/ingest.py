@@ -3,6 +3,7 @@ files are read where params ``parallel`` says."""
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -10,8 +11,9 @@ from pipeline.errors import HexfdiError
 from pipeline.ingest import ingest_folder, tidy_meta
 from pipeline.io import run_stage, stage_timer, write_json
 from pipeline.parallel import ParallelConfig
-from pipeline.params import block, check_keys, load_params
+from pipeline.params import block, check_keys, load_params, require, require_all
 from pipeline.sources.table import concat
+from pipeline.sources.ulog import UlogConfig
 
 TABLE = "data/interim/flights.parquet"
 META = "data/interim/flights_meta.parquet"
@@ -21,10 +23,11 @@ REPORT = "reports/ingest.json"
 def main() -> int:
     params = load_params()
     p = check_keys(block(params, "ingest"), ["sim_dir", "real_dir", "ulog"], "ingest")
+    require_all(require(p, "ulog", "ingest"), [f.name for f in dataclasses.fields(UlogConfig)], "ingest.ulog")
     par = ParallelConfig.from_params(block(params, "parallel"))
     with stage_timer("ingest"):
-        res = concat([ingest_folder(p.get("sim_dir", "data/raw/sim"), p, parallel=par),
-                      ingest_folder(p.get("real_dir", "data/raw/real"), p, parallel=par)])
+        res = concat([ingest_folder(require(p, "sim_dir", "ingest"), p, parallel=par),
+                      ingest_folder(require(p, "real_dir", "ingest"), p, parallel=par)])
         for q in res.quarantine:
             print(f"ingest: quarantined {q['file']}: {q['reason']}", file=sys.stderr)
         if len(res.meta) == 0:

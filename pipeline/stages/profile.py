@@ -14,7 +14,7 @@ import numpy as np  # noqa: E402
 
 from hexfdi_runtime import Detector  # noqa: E402
 from pipeline.io import run_stage, read_json, stage_timer, write_json  # noqa: E402
-from pipeline.params import block, check_keys, load_params  # noqa: E402
+from pipeline.params import block, check_keys, load_params, require  # noqa: E402
 from pipeline.profiling import latency_table, profile  # noqa: E402
 from pipeline.windowing import Normalizer  # noqa: E402
 
@@ -45,17 +45,17 @@ def main() -> int:
 
         det = Detector.load(MODEL)
         s = np.load(SAMPLE)
-        n = int(p.get("windows", 1000))
+        n = int(require(p, "windows", "profile"))
         windows, labels = s["windows"][:n], s["labels"][:n]
         context = s["context"][:n] if "context" in s else None
         norm = Normalizer.from_dict(read_json(NORM))
         ref = one_thread(LstmForestDetector.load("models/detector", LstmForecaster.load("models/forecaster")))
         one_thread(ref.forest_)
         others = {"reference": lambda w, c=None: ref.predict_proba(norm.transform(w), c)}
-        for path in sorted(Path("models/baselines").glob("*.joblib")) if p.get("baselines", True) else []:
+        for path in sorted(Path("models/baselines").glob("*.joblib")) if require(p, "baselines", "profile") else []:
             model = one_thread(joblib.load(path))
             others[path.stem] = (lambda m: (lambda w, c=None: m.predict_proba(norm.transform(w))))(model)
-        nb = int(p.get("baseline_windows", n))
+        nb = int(require(p, "baseline_windows", "profile"))
         report = profile(det, windows, labels, others, context=context,
                          others_windows={name: nb for name in others if name != "reference"})
         write_json(OUT, report)

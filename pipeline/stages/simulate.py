@@ -8,7 +8,7 @@ import time
 
 from pipeline.io import run_stage
 from pipeline.parallel import ParallelConfig
-from pipeline.params import block, load_params
+from pipeline.params import block, load_params, require
 from pipeline.sim.dataset import simulate_dataset, write_dataset
 from pipeline.sim.flyability import describe_redraws, redraw_summary
 
@@ -21,7 +21,7 @@ def main() -> int:
     sim = block(params, "simulate")
     results = simulate_dataset(sim, block(params, "airframes"),
                                parallel=ParallelConfig.from_params(block(params, "parallel")))
-    if sim.get("format", "csv") == "ulog":  # PX4 logs with the fault as a failure-injection command
+    if require(sim, "format", "simulate") == "ulog":  # PX4 logs with the fault as a failure-injection command
         from pipeline.sim.ulog_writer import write_dataset_ulog
 
         manifest = write_dataset_ulog(results, OUT, overwrite=True)

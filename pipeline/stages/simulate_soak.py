@@ -12,7 +12,7 @@ from pipeline.errors import ParamError
 from pipeline.generalization import flights_table
 from pipeline.io import run_stage, stage_timer
 from pipeline.parallel import ParallelConfig
-from pipeline.params import block, check_keys, load_params
+from pipeline.params import block, check_keys, load_params, require
 from pipeline.soak_flights import SOAK_KEYS, soak_simulate_params
 from pipeline.sources.table import SAMPLE_RATE_HZ
 
@@ -22,9 +22,9 @@ OUT = "data/soak"
 def main() -> int:
     params = load_params()
     s = check_keys(block(params, "soak"), SOAK_KEYS, "soak")
-    seed = int(s.get("seed", 0))
-    taken = {"simulate.seed": int(block(params, "simulate").get("seed", 0)),
-             "generalize.seed": int(block(params, "generalize").get("seed", 0))}
+    seed = int(require(s, "seed", "soak"))
+    taken = {"simulate.seed": int(require(block(params, "simulate"), "seed", "simulate")),
+             "generalize.seed": int(require(block(params, "generalize"), "seed", "generalize"))}
     for name, other in taken.items():
         if seed == other:
             raise ParamError("soak.seed", f"must differ from {name} ({other}): the soak's flights must be new")
@@ -34,7 +34,7 @@ def main() -> int:
         sim, n = soak_simulate_params(block(params, "simulate"), s)
         res = simulate_dataset(sim, block(params, "airframes"), flights=n, seed=seed, fault_motor=0, progress=False,
                                parallel=ParallelConfig.from_params(block(params, "parallel")),
-                               batches=int(s.get("batches", 2)))
+                               batches=int(require(s, "batches", "soak")))
         table, meta = flights_table(res)
         out = Path(OUT)
         out.mkdir(parents=True, exist_ok=True)

@@ -21,7 +21,7 @@ import pandas as pd
 from pipeline.figures import soak_figure
 from pipeline.generalization import GENERALIZE_KEYS, load_test_sets
 from pipeline.io import read_json, run_stage, stage_timer, write_json
-from pipeline.params import block, check_keys, load_params
+from pipeline.params import alarm_block, block, check_keys, load_params, require
 from pipeline.errors import ParamError
 from pipeline.soak import SIM, rule_tradeoff, score_runtime, score_windows, table_md, totals
 from pipeline.soak_flights import SOAK_KEYS
@@ -38,12 +38,12 @@ def _conditions(params: dict, s: dict, det, test_sets: dict) -> dict[str, tuple[
     """{condition: (flight table, metadata)} of healthy flights (``test_sets``: data/test_sets)."""
     out = {SIM: (pd.read_parquet(f"{SOAK_FLIGHTS}/flights.parquet"),
                  pd.read_parquet(f"{SOAK_FLIGHTS}/flights_meta.parquet"))}
-    if s.get("ood_sets", True):
+    if require(s, "ood_sets", "soak"):
         for name, t in test_sets.items():
             meta = t["meta"][t["meta"]["fault_motor"] == 0]
             out[name] = (t["table"][t["table"]["flight_id"].isin(meta["flight_id"])], meta)
-    real_dir = check_keys(block(params, "generalize"), GENERALIZE_KEYS, "generalize").get("real_logs")
-    if s.get("real_logs", True) and real_dir:
+    real_dir = require(check_keys(block(params, "generalize"), GENERALIZE_KEYS, "generalize"), "real_logs", "generalize")
+    if require(s, "real_logs", "soak") and real_dir:
         from pipeline.ingest import ingest_paths
 
         res = ingest_paths([real_dir], block(params, "ingest"))
@@ -88,9 +88,9 @@ def _variants(v) -> list[tuple[int, float]]:
 def main() -> int:
     params = load_params()
     s = check_keys(block(params, "soak"), SOAK_KEYS, "soak")
-    alarm = check_keys(block(params, "alarm"), ["rule", "k", "min_probability", "startup_s"], "alarm")
-    confidence = float(s.get("confidence", 0.95))
-    mission = block(params, "simulate").get("mission") or {}
+    alarm = alarm_block(params)
+    confidence = float(require(s, "confidence", "soak"))
+    mission = require(block(params, "simulate"), "mission", "simulate")
     with stage_timer("soak"):
         from hexfdi_runtime import Detector
 
@@ -128,7 +128,7 @@ def main() -> int:
                     report["models"][name] = {"error": f"{type(exc).__name__}: {exc}"}
                     continue
                 report["models"][name]["conditions"][cond] = score_windows(
-                    pred, w.flight, w.step, w.t, meta, cond, mission, int(alarm.get("k", 3)), confidence,
+                    pred, w.flight, w.step, w.t, meta, cond, mission, int(alarm["k"]), confidence,
                     det.startup_steps)
             print(f"soak: {cond}: {r['flights']} flights, {r['hours']:.2f} h, lstm_rf {r['false_alarms']} false "
                   f"alarms, longest run {r['longest_run']}", file=sys.stderr)
@@ -136,7 +136,7 @@ def main() -> int:
             if "error" not in per:
                 per["all"] = totals(per["conditions"], confidence)
         print("soak: scoring time " + ", ".join(f"{k} {v:.1f} s" for k, v in seconds.items()), file=sys.stderr)
-        variants = s.get("rule_variants") or []
+        variants = require(s, "rule_variants", "soak") or []
         if variants:
             t0 = time.perf_counter()
             faulty = {name: t["table"] for name, t in test_sets.items()}

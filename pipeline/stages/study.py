@@ -16,7 +16,7 @@ import pandas as pd
 
 from pipeline.errors import ParamError
 from pipeline.io import run_stage, write_json
-from pipeline.params import block, load_params
+from pipeline.params import block, load_params, require
 from pipeline.generalization import load_test_sets
 from pipeline.study import apply_overrides, real_log_scores, score_variant, summarize, train_variant
 
@@ -34,11 +34,11 @@ def _real_logs(params) -> pd.DataFrame | None:
     from pipeline.ingest import ingest_paths
     from pipeline.sim.airframes import airframe_from_params
 
-    path = block(params, "generalize").get("real_logs")
+    path = require(block(params, "generalize"), "real_logs", "generalize")
     if not path:
         return None
     res = ingest_paths([path], block(params, "ingest"))
-    af = block(params, "simulate").get("airframe", "typhoon_h480")
+    af = require(block(params, "simulate"), "airframe", "simulate")
     n_motors = airframe_from_params(af, block(params, "airframes")).n_motors
     keep = res.meta.loc[pd.to_numeric(res.meta["n_motors"], errors="coerce") == n_motors, "flight_id"].astype(str)
     table = res.table[res.table["flight_id"].astype(str).isin(set(keep))]
@@ -63,7 +63,7 @@ def table_md(rows: dict, variants: dict) -> str:
 
 def main() -> int:
     params = load_params()
-    variants = block(params, "study").get("variants") or {"default": {}}
+    variants = require(block(params, "study"), "variants", "study")
     if not isinstance(variants, dict):
         raise ParamError("study.variants", "must be a mapping {name: {dotted.key: value}}")
     table = pd.read_parquet("data/interim/valid.parquet")
@@ -82,7 +82,7 @@ def main() -> int:
         key = json.dumps({k: v for k, v in (overrides or {}).items() if not k.startswith("alarm.")}, sort_keys=True)
         t1 = time.perf_counter()
         if key not in models:
-            models[key] = train_variant(p, table, train_ids, seed=int(p["fit"].get("seed", 0)))
+            models[key] = train_variant(p, table, train_ids, seed=int(require(p["fit"], "seed", "fit")))
         det, norm, P, ctx = models[key]
         scores[str(name)] = score_variant(det, norm, P, sets, n_classes, p["alarm"], ctx)
         if real is not None:

@@ -12,8 +12,8 @@ import numpy as np
 import pandas as pd
 
 from pipeline.io import run_stage, read_json, stage_timer, write_json
-from pipeline.params import block, check_keys, load_params, repo_root
-from pipeline.tracking import GateConfig, track_run
+from pipeline.params import alarm_block, block, check_keys, load_params, repo_root, require, require_all
+from pipeline.tracking import GATE_KEYS, GateConfig, track_run
 from pipeline.windowing import make_windows
 
 OUT = "reports/mlflow.json"
@@ -49,15 +49,15 @@ def _latency_p50_ms() -> float | None:
 def main() -> int:
     params = load_params()
     p = check_keys(block(params, "track"), ["experiment", "model_name", "champion_alias", "gate"], "track")
-    gate = GateConfig.from_params(p.get("gate"))
-    alarm = check_keys(block(params, "alarm"), ["rule", "k", "min_probability", "startup_s"], "alarm")
+    gate = GateConfig.from_params(require_all(require(p, "gate", "track"), GATE_KEYS, "track.gate"))
+    alarm = alarm_block(params)
     root = repo_root()
     with stage_timer("track"):
         import mlflow
 
         from pipeline.models.pyfunc import DetectorPyfunc
 
-        name = p.get("model_name", "hexfdi-detector")
+        name = require(p, "model_name", "track")
 
         def log_detector():
             return mlflow.pyfunc.log_model(
@@ -77,8 +77,8 @@ def main() -> int:
         res = track_run(root=root, params=params, metrics=metrics, curves=curves, reports_dir="reports",
                         log_detector=log_detector, windows_of=_windows_of, soak_windows_of=_soak_windows_of,
                         test_flights=_test_flights(),
-                        n_classes=n_classes, experiment=p.get("experiment", "hexfdi"), model_name=name,
-                        alias=p.get("champion_alias", "champion"), gate=gate, alarm=alarm,
+                        n_classes=n_classes, experiment=require(p, "experiment", "track"), model_name=name,
+                        alias=require(p, "champion_alias", "track"), gate=gate, alarm=alarm,
                         latency_p50_ms=_latency_p50_ms(), headline=read_json(HEADLINE))
         write_json(OUT, res)
         print(f"track: run {res['run_name']} ({res['run_id']}), {name} v{res['model_version']}, "

@@ -6,13 +6,14 @@ rest go on; the stage fails only when nothing valid remains or too large a fract
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 
 import pandas as pd
 
 from pipeline.io import run_stage, stage_timer, write_json
-from pipeline.params import block, load_params
+from pipeline.params import block, load_params, require_all
 
 TABLE, META = "data/interim/flights.parquet", "data/interim/flights_meta.parquet"
 OUT_TABLE, OUT_META = "data/interim/valid.parquet", "data/interim/valid_meta.parquet"
@@ -22,7 +23,8 @@ REPORT = "reports/validation.json"
 def main() -> int:
     from pipeline.validation import ValidationConfig, check_failed_fraction, validate_flights
 
-    cfg = ValidationConfig.from_params(block(load_params(), "validate"))
+    v = block(load_params(), "validate")
+    cfg = ValidationConfig.from_params(require_all(v, [f.name for f in dataclasses.fields(ValidationConfig)], "validate"))
     with stage_timer("validate"):
         table, meta = pd.read_parquet(TABLE), pd.read_parquet(META)
         result = validate_flights(table, meta, cfg)

@@ -10,7 +10,7 @@ import pandas as pd
 
 from pipeline.errors import HexfdiError
 from pipeline.io import run_stage, save_npz, stage_timer, write_json
-from pipeline.params import block, check_keys, load_params
+from pipeline.params import block, check_keys, load_params, require
 from pipeline.windowing import Context, Normalizer, check_inputs, make_windows, normalize_windows, split_flights
 
 TABLE, META = "data/interim/valid.parquet", "data/interim/valid_meta.parquet"
@@ -19,12 +19,13 @@ WINDOWS, NORM, SPLITS = "data/processed/windows.npz", "data/processed/norm.json"
 
 def main() -> int:
     p = check_keys(block(load_params(), "window"), ["P", "test_fraction", "seed", "inputs", "context"], "window")
-    P = int(p.get("P", 3))
-    inputs = check_inputs(str(p.get("inputs", "rates_and_setpoints")))
-    context = Context.from_params(p.get("context"))
+    P = int(require(p, "P", "window"))
+    inputs = check_inputs(str(require(p, "inputs", "window")))
+    context = Context.from_params(require(p, "context", "window"))
+    test_fraction, seed = float(require(p, "test_fraction", "window")), int(require(p, "seed", "window"))
     with stage_timer("window"):
         table, meta = pd.read_parquet(TABLE), pd.read_parquet(META)
-        splits = split_flights(meta, float(p.get("test_fraction", 0.3)), int(p.get("seed", 0)))
+        splits = split_flights(meta, test_fraction, seed)
         ids = {s: sorted(f for f, v in splits.items() if v == s) for s in ("train", "test", "unlabelled")}
         raw = {s: make_windows(table, ids[s], P, context) for s in ids}
         if len(raw["train"]) == 0:
