@@ -67,3 +67,18 @@ def test_a_stage_refuses_a_block_with_a_missing_key(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     with pytest.raises(ParamError, match=r"window\.seed"):
         window.main()
+
+
+def test_no_params_file_is_an_error_naming_it_and_the_folder(tmp_path, monkeypatch):
+    monkeypatch.delenv("DVC_ROOT", raising=False)
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ParamError) as exc:
+        load_params()
+    assert exc.value.name == str(tmp_path / "params.yaml") and str(tmp_path) in exc.value.problem
+    assert load_params(required=False) == {}
+    with pytest.raises(ParamError, match="params file not found"):
+        load_params(tmp_path / "other.yaml", required=False)   # a file named explicitly must exist
+    from pipeline.stages import fit
+
+    with pytest.raises(ParamError, match="params file not found"):
+        fit.main()
