@@ -27,12 +27,12 @@ No module imports torch, sklearn, pandas, pyarrow or anything of ``pipeline``, a
 __version__ = "0.1.0"   # the hexfdi-runtime distribution's version: tools/runtime-wheel/pyproject.toml reads it
 
 from .alarm import ALARM_RULES, DEFAULT_ALARM, Verdict, alarm_runs
-from .context import context_features, context_names, ema_coefficient
+from .context import SAMPLE_RATE_HZ, context_features, context_names, ema_coefficient
 from .detector import Detector
 from .detector_file import FORMAT, FORMAT_VERSION, INPUT_TRANSFORMS, DetectorFileError
 from .profiling import profile_latency
 from .scan import Scan, sliding_windows
 
 __all__ = ["ALARM_RULES", "DEFAULT_ALARM", "Detector", "DetectorFileError", "FORMAT", "FORMAT_VERSION",
-           "INPUT_TRANSFORMS", "Scan", "Verdict", "__version__", "alarm_runs", "context_features",
+           "INPUT_TRANSFORMS", "SAMPLE_RATE_HZ", "Scan", "Verdict", "__version__", "alarm_runs", "context_features",
            "context_names", "ema_coefficient", "profile_latency", "sliding_windows"]

@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .context import SAMPLE_RATE_HZ
+
 ALARM_RULES = ("consecutive",)
 DEFAULT_ALARM = {"rule": "consecutive", "k": 3, "min_probability": 0.0, "startup_s": 0.0}
 
@@ -46,7 +48,7 @@ class Verdict:
     steps_since_alarm: int
 
 
-def startup_steps(startup_s: float, rate_hz: float = 1.0 / 0.02) -> int:
+def startup_steps(startup_s: float, rate_hz: float = SAMPLE_RATE_HZ) -> int:
     """The samples (steps) of the alarm rule's start-up hold: ``round(startup_s * rate_hz)``."""
     return int(round(float(startup_s) * rate_hz))
 

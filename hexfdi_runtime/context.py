@@ -13,7 +13,8 @@ from array import array
 
 import numpy as np
 
-SAMPLE_DT_S = 0.02          # the 50 Hz grid of every flight table and stream
+SAMPLE_RATE_HZ = 50.0       # the detector's sample rate: the grid of every flight table and stream, Hz
+SAMPLE_DT_S = 1.0 / SAMPLE_RATE_HZ   # its step, s (0.02)
 _EMA_BLOCK = 32             # samples per block of the vectorised exponential average (fastest here)
 CONTEXT_AXES = ("roll", "pitch", "yaw")
 

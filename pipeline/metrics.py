@@ -14,10 +14,8 @@ from typing import Iterable
 import numpy as np
 from sklearn.metrics import precision_recall_fscore_support
 
-from hexfdi_runtime import alarm_runs
+from hexfdi_runtime import SAMPLE_RATE_HZ, alarm_runs
 from hexfdi_runtime.alarm import alarm_settings, startup_steps
-
-SAMPLE_RATE_HZ = 50.0
 
 
 def confusion_matrix(y_true: np.ndarray, y_pred: np.ndarray, n_classes: int) -> np.ndarray:

@@ -11,6 +11,8 @@ import yaml
 from pipeline.errors import ParamError
 
 PARAMS_FILE = "params.yaml"
+# The knobs that set a flight table's grid: each must be the detector's sample rate.
+GRID_RATE_KEYS = (("simulate", "timing", "log_hz"), ("ingest", "ulog", "sample_rate_hz"), ("validate", "sample_rate_hz"))
 
 
 def repo_root(start: str | os.PathLike | None = None) -> Path:
@@ -43,7 +45,25 @@ def load_params(path: str | os.PathLike | None = None, required: bool = True) ->
         raise ParamError(str(p), f"not valid YAML: {exc}") from exc
     if not isinstance(data, dict):
         raise ParamError(str(p), "must hold a mapping of stage blocks")
+    check_grid_rates(data)
     return data
+
+
+def check_grid_rates(params: Mapping[str, Any]) -> None:
+    """Each grid-rate knob of ``params`` that is set (:data:`GRID_RATE_KEYS`) must equal
+    :data:`hexfdi_runtime.SAMPLE_RATE_HZ`: the detector works on that grid, and a flight table on
+    another one would be read as if it were on it. Else a :class:`ParamError` naming the knob."""
+    from hexfdi_runtime import SAMPLE_RATE_HZ
+
+    for path in GRID_RATE_KEYS:
+        node: Any = params
+        for key in path:
+            node = node.get(key) if isinstance(node, Mapping) else None
+        if node is None:
+            continue
+        if isinstance(node, bool) or not isinstance(node, (int, float)) or float(node) != SAMPLE_RATE_HZ:
+            raise ParamError(".".join(path), f"must be {SAMPLE_RATE_HZ:g} Hz, got {node!r}: the detector works on a "
+                                             f"{SAMPLE_RATE_HZ:g} Hz grid (hexfdi_runtime.SAMPLE_RATE_HZ)")
 
 
 def block(params: dict[str, Any], name: str) -> dict[str, Any]:

@@ -28,11 +28,10 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 import pandas as pd
 
-from hexfdi_runtime import Detector
+from hexfdi_runtime import SAMPLE_RATE_HZ, Detector
 from pipeline.ingest import ingest_checked
 from pipeline.sources.table import SIGNALS, finite_or_none
 
-SAMPLE_RATE_HZ = 50.0
 FIELDS = ["file", "flight_id", "status", "verdict", "alarm_motor", "alarm_t_s", "alarm_probability", "true_motor",
           "onset_s", "delay_s", "delay_steps", "outcome", "windows", "duration_s", "error"]
 

@@ -93,7 +93,7 @@ def real_log_scores(det, norm: Normalizer, P: int, table: pd.DataFrame, alarm: M
     airborne minutes scored, and the longest run of windows naming one motor (with the alarm's
     probability floor) -- how close the rule (k in a row) came to firing."""
     from pipeline.metrics import alarm_startup_steps
-    from hexfdi_runtime import alarm_runs
+    from hexfdi_runtime import SAMPLE_RATE_HZ, alarm_runs
     from hexfdi_runtime.alarm import alarm_settings
 
     alarm = alarm_settings(dict(alarm))
@@ -110,7 +110,7 @@ def real_log_scores(det, norm: Normalizer, P: int, table: pd.DataFrame, alarm: M
         alarms += int(hit >= 0)
         windows += len(w)
         longest = max(longest, int(run.max()))
-    return {"false_alarm_flights": alarms, "airborne_minutes": windows / 50.0 / 60.0, "longest_run": longest, "k": k}
+    return {"false_alarm_flights": alarms, "airborne_minutes": windows / SAMPLE_RATE_HZ / 60.0, "longest_run": longest, "k": k}
 
 
 def summarize(scores: Mapping[str, Mapping[str, dict]], in_dist: str = "in_distribution") -> dict:

@@ -48,6 +48,7 @@ from typing import Any, Mapping
 import numpy as np
 import pandas as pd
 
+from hexfdi_runtime import SAMPLE_RATE_HZ
 from pipeline.errors import HexfdiError, ParamError
 from pipeline.sources.table import SIGNALS, TABLE_COLUMNS, UNKNOWN_LABEL, IngestResult
 
@@ -67,7 +68,7 @@ _GE_TYPES = {"flight_id": "str", "t": "float64", **{c: "float32" for c in SIGNAL
 class ValidationConfig:
     """Knobs of the validation suite (params.yaml block ``validate``)."""
 
-    sample_rate_hz: float = 50.0         # the flight table's grid, Hz
+    sample_rate_hz: float = SAMPLE_RATE_HZ   # the flight table's grid, Hz
     grid_tolerance_s: float = 1e-3       # |dt - 1/rate| allowed, s
     rate_limit_rad_s: float = 35.0       # a gyro's range (2000 deg/s ~ 34.9 rad/s); setpoints too
     min_duration_s: float = 2.0          # t_last - t_first of a flight, s

@@ -82,3 +82,23 @@ def test_no_params_file_is_an_error_naming_it_and_the_folder(tmp_path, monkeypat
 
     with pytest.raises(ParamError, match="params file not found"):
         fit.main()
+
+
+@pytest.mark.parametrize("path", [("simulate", "timing", "log_hz"), ("ingest", "ulog", "sample_rate_hz"),
+                                  ("validate", "sample_rate_hz")])
+def test_a_grid_rate_other_than_the_detectors_is_refused(tmp_path, path):
+    import yaml
+
+    from hexfdi_runtime import SAMPLE_RATE_HZ
+
+    params = load_params()
+    node = params
+    for key in path[:-1]:
+        node = node[key]
+    assert node[path[-1]] == SAMPLE_RATE_HZ == 50.0
+    node[path[-1]] = 100.0
+    f = tmp_path / "params.yaml"
+    f.write_text(yaml.safe_dump(params))
+    with pytest.raises(ParamError, match="50 Hz grid") as exc:
+        load_params(f)
+    assert exc.value.name == ".".join(path)

@@ -10,6 +10,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
+from hexfdi_runtime import SAMPLE_RATE_HZ
 from pipeline.errors import ParamError
 from pipeline.sim.manual import STICK_KINDS
 
@@ -24,7 +25,7 @@ MANOEUVRES = STICK_KINDS
 class Timing:
     physics_hz: float = 500.0  # rigid-body integration rate
     rate_loop_hz: float = 250.0  # rate, attitude and position controllers (PX4 runs rate >= 250 Hz)
-    log_hz: float = 50.0  # rows of the flight table
+    log_hz: float = SAMPLE_RATE_HZ  # rows of the flight table (the detector's rate)
 
 
 @dataclass(frozen=True)

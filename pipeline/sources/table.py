@@ -29,7 +29,6 @@ TABLE_COLUMNS = ["flight_id", "t"] + SIGNALS + ["label"]
 TABLE_DTYPES = {"flight_id": "string", "t": "float64", **{c: "float32" for c in SIGNALS}, "label": "int8"}
 META_COLUMNS = ["flight_id", "source", "airframe", "n_motors", "fault_motor", "fault_onset_s", "fault_severity",
                 "split", "file"]
-SAMPLE_RATE_HZ = 50.0
 UNKNOWN_LABEL = -1
 
 

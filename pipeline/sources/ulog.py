@@ -79,6 +79,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
+from hexfdi_runtime import SAMPLE_RATE_HZ
 from pipeline.errors import InputFileError, ParamError
 from pipeline.parallel import ParallelConfig, in_root, map_tasks
 from pipeline.sources.csv_flights import LABELS, read_labels
@@ -126,7 +127,7 @@ class UlogConfig:
     min_segment_s: segments shorter than this (s, first to last grid time) are dropped with a warning.
     """
 
-    sample_rate_hz: float = 50.0
+    sample_rate_hz: float = SAMPLE_RATE_HZ
     max_gap_s: float = 0.2
     airborne_only: bool = True
     min_segment_s: float = 1.0

@@ -14,7 +14,7 @@ from pipeline.io import run_stage, stage_timer
 from pipeline.parallel import ParallelConfig
 from pipeline.params import block, check_keys, load_params, require
 from pipeline.soak_flights import SOAK_KEYS, soak_simulate_params
-from pipeline.sources.table import SAMPLE_RATE_HZ
+from hexfdi_runtime import SAMPLE_RATE_HZ
 
 OUT = "data/soak"
 
