@@ -464,25 +464,75 @@ def read_ulog_task(job: tuple[Path, UlogConfig, Mapping | None, str | None]) -> 
         return None, None, None, exc.reason
 
 
-def flights_from_ulog(ulog, path: str | os.PathLike, cfg: UlogConfig | None = None, label_row: Mapping | None = None,
-                      damage: Iterable[str] = ()) -> tuple[pd.DataFrame, pd.DataFrame, list[dict]]:
-    """The work of :func:`read_ulog` on an already parsed ``pyulog.ULog`` (loaded with at least
-    :data:`TOPICS`): tests can edit its datasets in memory first. ``path`` names the flights (its
-    stem) and the errors; ``damage`` lists parse problems to report."""
-    cfg = cfg or UlogConfig()
-    p = Path(path)
-    damage = list(damage)
-    notes: list[str] = list(damage)
+class LabelProblem(ValueError):
+    """A label source (labels.csv row or the log's failure injection) that cannot be used."""
 
-    def fail(reason: str):
-        raise InputFileError(p, reason + (f" ({'; '.join(damage)})" if damage else ""))
 
-    if not ulog.data_list:
-        fail("no data messages in the log (header or definitions only)")
-    start = int(ulog.start_timestamp)
-    params = ulog.initial_parameters
+@dataclass(frozen=True)
+class FlightLabels:
+    """What a log's flights are labelled with (:func:`resolve_labels`): fault_motor (0 healthy, i
+    motor i, NaN unknown), onset_s and severity (NaN when not known), restored_s (s, the motor
+    restored by an 'ok' failure command, else None), source (``labels.csv``, ``log`` or
+    ``none``) and the notes to report."""
 
-    # signals
+    fault_motor: float
+    onset_s: float
+    severity: float
+    restored_s: float | None
+    source: str
+    notes: tuple[str, ...] = ()
+
+
+def resolve_labels(label_row: Mapping | None, injection: Injection | None, n_motors: float, airframe: str,
+                   mav_type, failure_enabled) -> FlightLabels:
+    """The labels of one log, from its labels.csv row (which wins) or its failure injection command.
+
+    ``n_motors``: the airframe's motor count (NaN when unknown); ``mav_type`` names it in a note;
+    ``failure_enabled``: the log's SYS_FAILURE_EN (None when not logged; PX4 acts on injections
+    only when it is 1). Pure: raises :class:`LabelProblem` for a row or injection that cannot be
+    used (the reader turns it into the file's error)."""
+    nan = float("nan")
+    if label_row is not None:
+        notes = []
+        fm = _num(label_row.get("fault_motor"))
+        if not np.isfinite(fm) or fm != int(fm) or fm < 0:
+            raise LabelProblem(f"labels.csv fault_motor must be 0 (healthy) or a motor number, "
+                               f"got {label_row.get('fault_motor')!r}")
+        fm = int(fm)
+        if np.isfinite(n_motors) and fm > n_motors:
+            raise LabelProblem(f"labels.csv names motor {fm} but the airframe ({airframe}) has {int(n_motors)} motors")
+        if fm > 127:
+            raise LabelProblem(f"labels.csv names motor {fm}: more than the label column can hold")
+        if fm > 0 and not np.isfinite(n_motors):
+            notes.append(f"motor count unknown (no CA_ROTOR_COUNT, MAV_TYPE {mav_type}): motor {fm} not checked")
+        onset, severity = _num(label_row.get("fault_onset_s")), _num(label_row.get("fault_severity"))
+        if fm > 0 and not np.isfinite(onset):
+            notes.append(f"labels.csv gives motor {fm} without fault_onset_s: labels unknown")
+        if injection is not None and injection.motor != fm:
+            notes.append(f"labels.csv says fault_motor {fm} but the log's failure injection stops motor "
+                         f"{injection.motor} at t={injection.onset_s:.3f} s; labels.csv wins")
+        return FlightLabels(float(fm), onset, severity, None, "labels.csv", tuple(notes))
+    if injection is None:
+        return FlightLabels(nan, nan, nan, None, "none")
+    if np.isfinite(n_motors) and injection.motor > n_motors:
+        return FlightLabels(nan, nan, nan, None, "none", (
+            f"failure injection names motor {injection.motor} but the airframe has {int(n_motors)} motors: ignored",))
+    if failure_enabled not in (None, 1):
+        return FlightLabels(nan, nan, nan, None, "none", (
+            f"failure injection of motor {injection.motor} ignored: SYS_FAILURE_EN is "
+            f"{failure_enabled}, so PX4 does not act on it",))
+    if injection.motor > 127:
+        raise LabelProblem(f"failure injection names motor {injection.motor}")
+    notes = ()
+    if injection.restored_s is not None:
+        notes = (f"motor {injection.motor} restored by an 'ok' failure command at t={injection.restored_s:.3f} s: "
+                 "rows from then on are labelled unknown",)
+    return FlightLabels(float(injection.motor), injection.onset_s, injection.severity, injection.restored_s, "log",
+                        notes)
+
+
+def _signals(ulog, fail, notes: list[str]):
+    """The rate and setpoint topics, time-sorted: (rates topic name, t_r, rates, t_sp, setpoints)."""
     rates_topic = RATES_TOPIC
     rd = _dataset(ulog, RATES_TOPIC)
     rcols = RATES_FIELDS
@@ -503,8 +553,12 @@ def flights_from_ulog(ulog, path: str | os.PathLike, cfg: UlogConfig | None = No
         fail(f"topic {SETPOINT_TOPIC} lacks fields {missing}")
     tr, vr = _sorted_topic(rd, rcols, rates_topic, notes)
     ts, vs = _sorted_topic(sd, SETPOINT_FIELDS, SETPOINT_TOPIC, notes)
+    return rates_topic, tr, vr, ts, vs
 
-    # grid: steps where both topics are fresh, inside their overlap
+
+def _on_grid(tr, vr, ts, vs, start: int, cfg: UlogConfig, rates_topic: str, fail):
+    """The grid steps where both topics are fresh, inside their overlap: (k, grid times us, rates,
+    setpoints, rates fresh, setpoints fresh)."""
     step, gap = cfg.step_us, cfg.max_gap_us
     cs, ce = _intersect(_covered(tr, gap), _covered(ts, gap))
     lo, hi = max(tr[0], ts[0]), min(tr[-1], ts[-1])
@@ -515,34 +569,30 @@ def flights_from_ulog(ulog, path: str | os.PathLike, cfg: UlogConfig | None = No
     grid = np.int64(start) + k * np.int64(step)
     rates, ok_r = resample_zoh(tr, vr, grid, gap)
     sps, ok_s = resample_zoh(ts, vs, grid, gap)
-    keep = ok_r & ok_s
+    return k, grid, rates, sps, ok_r, ok_s
 
-    # airborne part
-    state_source = "none"
-    if cfg.airborne_only:
-        land = _dataset(ulog, LAND_TOPIC)
-        status = _dataset(ulog, STATUS_TOPIC)
-        if land is not None and "landed" in land:
-            # PX4's land detector steps through ground_contact and maybe_landed before landed: the
-            # vehicle already touches the ground there (its rates held against the setpoints)
-            flags = ["landed"] + [f for f in LAND_STAGES if f in land]
-            tl, vl = _sorted_topic(land, flags, LAND_TOPIC, notes)
-            val, okl = resample_zoh(tl, vl, grid)
-            air = okl & np.all(val == 0, axis=1)
-            state_source = " == 0 and ".join(f"{LAND_TOPIC}.{f}" for f in flags) + " == 0"
-        elif status is not None and "arming_state" in status:
-            tl, vl = _sorted_topic(status, ["arming_state"], STATUS_TOPIC, notes)
-            val, okl = resample_zoh(tl, vl, grid)
-            air = okl & (val[:, 0] == ARMING_STATE_ARMED)
-            state_source = f"{STATUS_TOPIC}.arming_state == armed"
-        else:
-            air = np.ones(len(grid), dtype=bool)
-            notes.append(f"no {LAND_TOPIC} or {STATUS_TOPIC}: cannot tell the airborne part, every step kept")
-        if not np.any(keep & air):
-            fail(f"no airborne part ({state_source} never holds while {rates_topic} and {SETPOINT_TOPIC} are logged)")
-        keep &= air
 
-    # segments: runs of consecutive kept grid steps
+def _airborne(ulog, grid: np.ndarray, notes: list[str]) -> tuple[np.ndarray, str]:
+    """Airborne grid steps (land detector, else armed state, else all) and what said so."""
+    land = _dataset(ulog, LAND_TOPIC)
+    status = _dataset(ulog, STATUS_TOPIC)
+    if land is not None and "landed" in land:
+        # PX4's land detector steps through ground_contact and maybe_landed before landed: the
+        # vehicle already touches the ground there (its rates held against the setpoints)
+        flags = ["landed"] + [f for f in LAND_STAGES if f in land]
+        tl, vl = _sorted_topic(land, flags, LAND_TOPIC, notes)
+        val, okl = resample_zoh(tl, vl, grid)
+        return okl & np.all(val == 0, axis=1), " == 0 and ".join(f"{LAND_TOPIC}.{f}" for f in flags) + " == 0"
+    if status is not None and "arming_state" in status:
+        tl, vl = _sorted_topic(status, ["arming_state"], STATUS_TOPIC, notes)
+        val, okl = resample_zoh(tl, vl, grid)
+        return okl & (val[:, 0] == ARMING_STATE_ARMED), f"{STATUS_TOPIC}.arming_state == armed"
+    notes.append(f"no {LAND_TOPIC} or {STATUS_TOPIC}: cannot tell the airborne part, every step kept")
+    return np.ones(len(grid), dtype=bool), "none"
+
+
+def _segments(k, keep, ok_r, ok_s, cfg: UlogConfig, notes: list[str], fail) -> list[np.ndarray]:
+    """Runs of consecutive kept grid steps of at least min_segment_s (indices into k)."""
     idx = np.nonzero(keep)[0]
     cut = np.nonzero(np.diff(k[idx]) != 1)[0]
     runs = np.split(idx, cut + 1)
@@ -563,61 +613,60 @@ def flights_from_ulog(ulog, path: str | os.PathLike, cfg: UlogConfig | None = No
         kept_runs.append(r)
     if not kept_runs:
         fail(f"no segment of at least min_segment_s={cfg.min_segment_s} s ({len(runs)} shorter ones)")
+    return kept_runs
 
-    # airframe
+
+def _airframe(params: Mapping):
+    """(SYS_AUTOSTART, MAV_TYPE, motor count or NaN, airframe name) from the log's parameters."""
     autostart, mav_type = _param(params, "SYS_AUTOSTART"), _param(params, "MAV_TYPE")
     rotors = _param(params, "CA_ROTOR_COUNT")
     n_motors = float(rotors) if rotors and rotors > 0 else float(MOTORS_BY_MAV_TYPE.get(mav_type, np.nan))
     airframe = (f"px4_{autostart}" if autostart else f"px4_mav_type_{mav_type}" if mav_type is not None
                 else "px4_unknown")
+    return autostart, mav_type, n_motors, airframe
 
-    # labels
+
+def flights_from_ulog(ulog, path: str | os.PathLike, cfg: UlogConfig | None = None, label_row: Mapping | None = None,
+                      damage: Iterable[str] = ()) -> tuple[pd.DataFrame, pd.DataFrame, list[dict]]:
+    """The work of :func:`read_ulog` on an already parsed ``pyulog.ULog`` (loaded with at least
+    :data:`TOPICS`): tests can edit its datasets in memory first. ``path`` names the flights (its
+    stem) and the errors; ``damage`` lists parse problems to report."""
+    cfg = cfg or UlogConfig()
+    p = Path(path)
+    damage = list(damage)
+    notes: list[str] = list(damage)
+
+    def fail(reason: str):
+        raise InputFileError(p, reason + (f" ({'; '.join(damage)})" if damage else ""))
+
+    if not ulog.data_list:
+        fail("no data messages in the log (header or definitions only)")
+    start = int(ulog.start_timestamp)
+    params = ulog.initial_parameters
+
+    rates_topic, tr, vr, ts, vs = _signals(ulog, fail, notes)
+    k, grid, rates, sps, ok_r, ok_s = _on_grid(tr, vr, ts, vs, start, cfg, rates_topic, fail)
+    keep = ok_r & ok_s
+    if cfg.airborne_only:
+        air, state_source = _airborne(ulog, grid, notes)
+        if not np.any(keep & air):
+            fail(f"no airborne part ({state_source} never holds while {rates_topic} and {SETPOINT_TOPIC} are logged)")
+        keep &= air
+    kept_runs = _segments(k, keep, ok_r, ok_s, cfg, notes, fail)
+    autostart, mav_type, n_motors, airframe = _airframe(params)
+
     inj, inj_notes = injection_from_commands(_dataset(ulog, COMMAND_TOPIC), start)
     notes.extend(inj_notes)
-    restored = None
-    if label_row is not None:
-        fm = _num(label_row.get("fault_motor"))
-        if not np.isfinite(fm) or fm != int(fm) or fm < 0:
-            fail(f"labels.csv fault_motor must be 0 (healthy) or a motor number, got {label_row.get('fault_motor')!r}")
-        fm = int(fm)
-        if np.isfinite(n_motors) and fm > n_motors:
-            fail(f"labels.csv names motor {fm} but the airframe ({airframe}) has {int(n_motors)} motors")
-        if fm > 127:
-            fail(f"labels.csv names motor {fm}: more than the label column can hold")
-        if fm > 0 and not np.isfinite(n_motors):
-            notes.append(f"motor count unknown (no CA_ROTOR_COUNT, MAV_TYPE {mav_type}): motor {fm} not checked")
-        onset, severity = _num(label_row.get("fault_onset_s")), _num(label_row.get("fault_severity"))
-        source = "labels.csv"
-        if fm > 0 and not np.isfinite(onset):
-            notes.append(f"labels.csv gives motor {fm} without fault_onset_s: labels unknown")
-        if inj is not None and inj.motor != fm:
-            notes.append(f"labels.csv says fault_motor {fm} but the log's failure injection stops motor {inj.motor} "
-                         f"at t={inj.onset_s:.3f} s; labels.csv wins")
-        fault_motor = float(fm)
-    elif inj is not None and np.isfinite(n_motors) and inj.motor > n_motors:
-        notes.append(f"failure injection names motor {inj.motor} but the airframe has {int(n_motors)} motors: ignored")
-        fault_motor = onset = severity = float("nan")
-        source = "none"
-    elif inj is not None and _param(params, "SYS_FAILURE_EN") not in (None, 1):
-        notes.append(f"failure injection of motor {inj.motor} ignored: SYS_FAILURE_EN is "
-                     f"{_param(params, 'SYS_FAILURE_EN')}, so PX4 does not act on it")
-        fault_motor = onset = severity = float("nan")
-        source = "none"
-    elif inj is not None:
-        fault_motor, onset, severity, restored = float(inj.motor), inj.onset_s, inj.severity, inj.restored_s
-        source = "log"
-        if inj.motor > 127:
-            fail(f"failure injection names motor {inj.motor}")
-        if restored is not None:
-            notes.append(f"motor {inj.motor} restored by an 'ok' failure command at t={restored:.3f} s: "
-                         "rows from then on are labelled unknown")
-    else:
-        fault_motor = onset = severity = float("nan")
-        source = "none"
-
+    try:
+        labels = resolve_labels(label_row, inj, n_motors, airframe, mav_type, _param(params, "SYS_FAILURE_EN"))
+    except LabelProblem as exc:
+        fail(str(exc))
+    notes.extend(labels.notes)
+    fault_motor, onset, severity, restored = labels.fault_motor, labels.onset_s, labels.severity, labels.restored_s
+    rate = cfg.sample_rate_hz
     last_t = k[kept_runs[-1][-1]] / rate
     if np.isfinite(fault_motor) and fault_motor > 0 and np.isfinite(onset) and onset > last_t:
-        notes.append(f"fault onset t={onset:.3f} s ({source}) is after the last kept step t={last_t:.2f} s: "
+        notes.append(f"fault onset t={onset:.3f} s ({labels.source}) is after the last kept step t={last_t:.2f} s: "
                      "every segment is labelled healthy")
 
     # rows and metadata per segment
@@ -641,7 +690,7 @@ def flights_from_ulog(ulog, path: str | os.PathLike, cfg: UlogConfig | None = No
         metas.append({
             "flight_id": fid, "source": "ulog", "airframe": airframe, "n_motors": n_motors,
             "fault_motor": seg_motor, "fault_onset_s": seg_onset, "fault_severity": seg_sev, "split": "",
-            "file": str(p), "label_source": source, "px4_version": version,
+            "file": str(p), "label_source": labels.source, "px4_version": version,
             "sys_autostart": float(autostart) if autostart is not None else float("nan"),
             "mav_type": float(mav_type) if mav_type is not None else float("nan"),
             "rates_topic": rates_topic, "t_start_s": float(t[0]), "t_end_s": float(t[-1]),
