@@ -2,6 +2,7 @@ stages:
   simulate:
     cmd: python -m pipeline.stages.simulate
     deps:
+      - hexfdi_runtime
       - pipeline/sim
       - pipeline/parallel.py
       - pipeline/stages/simulate.py
@@ -21,6 +22,7 @@ stages:
   ingest:
     cmd: python -m pipeline.stages.ingest
     deps:
+      - hexfdi_runtime
       - data/raw/sim
       - data/raw/real
       - pipeline/sources
@@ -44,6 +46,7 @@ stages:
   validate:
     cmd: python -m pipeline.stages.validate
     deps:
+      - hexfdi_runtime
       - data/interim/flights.parquet
       - data/interim/flights_meta.parquet
       - pipeline/validation.py
@@ -121,6 +124,7 @@ stages:
   pretrain:
     cmd: python -m pipeline.stages.pretrain
     deps:
+      - hexfdi_runtime
       - data/processed/train_aug.npz
       - pipeline/models/lstm.py
       - pipeline/stages/pretrain.py
@@ -307,6 +311,7 @@ stages:
   simulate_tests:
     cmd: python -m pipeline.stages.simulate_tests
     deps:
+      - hexfdi_runtime
       - pipeline/sim
       - pipeline/generalization.py
       - pipeline/stages/simulate_tests.py
@@ -363,6 +368,7 @@ stages:
   simulate_soak:
     cmd: python -m pipeline.stages.simulate_soak
     deps:
+      - hexfdi_runtime
       - pipeline/sim
       - pipeline/stages/simulate_soak.py
       - pipeline/__init__.py
