@@ -67,8 +67,9 @@ WHOLE_LOG = {"pyulog_sample_logging_tagged_and_default_params": (1.10, 10.74, 48
 
 @pytest.fixture(scope="module")
 def real() -> object:
-    """All real logs, read once."""
-    return read_ulog_paths([DATA], UlogConfig())
+    """All real logs, read once (segments of 1 s or more kept: the esc_status log's short first
+    segment is one of the cases below)."""
+    return read_ulog_paths([DATA], UlogConfig(min_segment_s=1.0))
 
 
 @pytest.fixture(scope="module")
@@ -455,14 +456,14 @@ def test_injection_file_round_trip_with_labels_csv(tmp_path):
 
 
 def test_segment_before_onset_is_healthy():
-    _, meta, _ = read_ulog(OLD, UlogConfig(), {"file": OLD.name, "fault_motor": 2, "fault_onset_s": 20.0})
+    _, meta, _ = read_ulog(OLD, UlogConfig(min_segment_s=1.0), {"file": OLD.name, "fault_motor": 2, "fault_onset_s": 20.0})
     meta = meta.set_index("flight_id")
     seg1, seg2 = meta.loc["px4-ulog-rs_esc_status_log-seg1"], meta.loc["px4-ulog-rs_esc_status_log-seg2"]
     assert seg1["fault_motor"] == 0 and np.isnan(seg1["fault_onset_s"])  # ends at 5.58 s, before the onset
     assert seg2["fault_motor"] == 2 and seg2["fault_onset_s"] == 20.0
-    table, meta, _ = read_ulog(OLD, UlogConfig(), {"file": OLD.name, "fault_motor": 0})
+    table, meta, _ = read_ulog(OLD, UlogConfig(min_segment_s=1.0), {"file": OLD.name, "fault_motor": 0})
     assert (table["label"] == 0).all() and (meta["label_source"] == "labels.csv").all()
-    table, _, warns = read_ulog(OLD, UlogConfig(), {"file": OLD.name, "fault_motor": 1, "fault_onset_s": np.nan})
+    table, _, warns = read_ulog(OLD, UlogConfig(min_segment_s=1.0), {"file": OLD.name, "fault_motor": 1, "fault_onset_s": np.nan})
     assert (table["label"] == UNKNOWN_LABEL).all() and any("without fault_onset_s" in w["warning"] for w in warns)
 
 

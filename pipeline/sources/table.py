@@ -125,7 +125,7 @@ class SegmentRule:
     """
 
     max_gap_s: float = 0.2
-    min_segment_s: float = 1.0
+    min_segment_s: float = 2.0           # params.yaml ingest.ulog
 
 
 def split_segments(t: np.ndarray, keep: np.ndarray | None, rule: SegmentRule,

@@ -130,7 +130,7 @@ class UlogConfig:
     sample_rate_hz: float = SAMPLE_RATE_HZ
     max_gap_s: float = 0.2
     airborne_only: bool = True
-    min_segment_s: float = 1.0
+    min_segment_s: float = 2.0           # params.yaml ingest.ulog; validate.min_duration_s agrees
 
     def __post_init__(self) -> None:
         for f in fields(self):
