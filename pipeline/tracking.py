@@ -397,95 +397,29 @@ def track_run(*, root: str | os.PathLike, params: Mapping[str, Any], metrics: Ma
     gate too (:func:`soak_scores`). The comparison goes to the new model version's tags
     (``gate.*``)."""
     import mlflow
-    from mlflow.exceptions import MlflowException
     from mlflow.tracking import MlflowClient
 
-    alarm = dict(alarm or {"k": 3, "min_probability": 0.0})
+    alarm = alarm_settings(alarm)
     uri = tracking_uri(root)
     mlflow.set_tracking_uri(uri)
     mlflow.set_registry_uri(uri)
     ensure_experiment(experiment, root, headline_keys=sorted(headline or {}))
     mlflow.set_experiment(experiment)
     client = MlflowClient()
-    changed = uncommitted_changes(root)
-    tags = {"git_commit": git_commit(root), "dvc_lock_sha256": file_sha256(Path(root) / "dvc.lock"),
-            "dvc_exp_name": os.environ.get("DVC_EXP_NAME", ""),
-            "git_dirty": "unknown" if changed is None else str(bool(changed)).lower(),
-            "git_changed": ", ".join(changed or [])[:5000], **(extra_tags or {})}
     with mlflow.start_run(run_name=name or run_name(root)) as run:
-        mlflow.set_tags(tags)
-        flat = {k: ("null" if v is None else str(v))[:6000] for k, v in flatten(params).items()}
-        mlflow.log_params(flat)
-        mlflow.log_metrics({**headline_metrics(headline or {}), **numeric_metrics(metrics)})
-        for curve, pts in curves.items():
-            for step, value in pts:
-                if value is not None and np.isfinite(value):
-                    mlflow.log_metric(curve, float(value), step=int(step))
-        mlflow.log_artifacts(str(reports_dir), artifact_path="reports")
-        mlflow.log_dict(sorted(map(str, test_flights)), TEST_FLIGHTS_ARTIFACT)
+        mlflow.set_tags(_run_tags(root, extra_tags))
+        _log_contents(params, metrics, headline, curves, reports_dir, test_flights)
         info = log_detector()
         version = str(info.registered_model_version)
         new_model = mlflow.pyfunc.load_model(info.model_uri)
-        try:
-            champ = client.get_model_version_by_alias(model_name, alias)
-        except MlflowException:
-            champ = None
-        L_new = new_model.unwrap_python_model().window_length
-        flights = sorted(set(map(str, test_flights)))
-        note = ""
-        if champ is None or str(champ.version) == version:
-            champ, champ_model, L = None, None, L_new
-        else:
-            champ_model = mlflow.pyfunc.load_model(f"models:/{model_name}@{alias}")
-            L = max(L_new, champ_model.unwrap_python_model().window_length)
-            old = champion_test_flights(client, champ.run_id)
-            if old is None:
-                note = "champion run has no test flight list: challenger's test flights only"
-            else:
-                flights = sorted(set(flights) | set(old))
+        champ, champ_model, L, flights, note = _gate_flights(client, new_model, version, model_name, alias, test_flights)
         # the same windows for both (each model uses its last L steps and its own flight context)
         W = windows_of(L, flights, new_model.unwrap_python_model().context)
-        new_scores = gate_scores(new_model, W, n_classes, alarm)
-        new_scores["latency_p50_ms"] = latency_p50_ms
-        if soak_windows_of is not None:
-            new_scores.update(soak_scores(new_model, soak_windows_of(L, new_model.unwrap_python_model().context),
-                                          alarm))
-        new_classes = list(new_model.unwrap_python_model().detector.classes_)
-        champ_classes = None if champ_model is None else list(champ_model.unwrap_python_model().detector.classes_)
-        if champ_model is not None and champ_classes != new_classes:
-            # another airframe (motor count): the two cannot be scored on the same windows
-            champ_scores = None
-            promote, reason = False, (f"not promoted: the champion v{champ.version} classifies {champ_classes}, "
-                                      f"this model {new_classes} (another airframe); register it under its own "
-                                      f"track.model_name")
-        else:
-            champ_scores = None if champ_model is None else gate_scores(
-                champ_model, windows_of(L, flights, champ_model.unwrap_python_model().context), n_classes, alarm)
-            if champ_scores is not None and soak_windows_of is not None:
-                champ_scores.update(soak_scores(
-                    champ_model, soak_windows_of(L, champ_model.unwrap_python_model().context), alarm))
-            promote, reason = champion_gate(new_scores, champ_scores, gate)
+        new_scores, champ_scores, promote, reason = _gate(new_model, champ, champ_model, W, L, flights, windows_of,
+                                                          soak_windows_of, n_classes, alarm, gate, latency_p50_ms)
         if promote:
             client.set_registered_model_alias(model_name, alias, version)
-
-        def fmt(x):
-            return "" if x is None else (f"{x:.6f}" if isinstance(x, float) else str(x))
-        gate_tags = {"gate.challenger_balanced_accuracy": fmt(new_scores["balanced_accuracy"]),
-                     "gate.challenger_false_alarms_per_hour": fmt(new_scores["false_alarms_per_hour"]),
-                     "gate.challenger_latency_p50_ms": fmt(latency_p50_ms),
-                     "gate.champion_balanced_accuracy": fmt(None if champ_scores is None
-                                                            else champ_scores["balanced_accuracy"]),
-                     "gate.champion_false_alarms_per_hour": fmt(None if champ_scores is None
-                                                                else champ_scores["false_alarms_per_hour"]),
-                     "gate.challenger_soak_false_alarms_per_hour": fmt(new_scores.get("soak_false_alarms_per_hour")),
-                     "gate.champion_soak_false_alarms_per_hour": fmt(None if champ_scores is None
-                                                                     else champ_scores.get("soak_false_alarms_per_hour")),
-                     "gate.champion_version": "" if champ is None else str(champ.version),
-                     "gate.margin": f"{gate.balanced_accuracy_margin:g}",
-                     "gate.latency_budget_ms": fmt(gate.latency_budget_ms),
-                     "gate.promoted": str(promote).lower(), "gate.reason": reason[:5000],
-                     "gate.test_flights": str(len(flights)), "gate.test_windows": str(len(W.y)),
-                     "gate.note": note}
+        gate_tags = _gate_tags(new_scores, champ_scores, champ, gate, latency_p50_ms, promote, reason, flights, W, note)
         for k, v in gate_tags.items():
             client.set_model_version_tag(model_name, version, k, v)
         current = client.get_model_version_by_alias(model_name, alias)
@@ -501,3 +435,96 @@ def track_run(*, root: str | os.PathLike, params: Mapping[str, Any], metrics: Ma
                 "challenger_balanced_accuracy": new_scores["balanced_accuracy"],
                 "champion_balanced_accuracy": None if champ_scores is None else champ_scores["balanced_accuracy"],
                 "tracking_uri": uri, "ui_path": ui_path(run.info.experiment_id)}
+
+
+def _run_tags(root, extra_tags: Mapping[str, str] | None) -> dict:
+    """What ran: the commit, the lock, the DVC experiment, uncommitted changes."""
+    changed = uncommitted_changes(root)
+    return {"git_commit": git_commit(root), "dvc_lock_sha256": file_sha256(Path(root) / "dvc.lock"),
+            "dvc_exp_name": os.environ.get("DVC_EXP_NAME", ""),
+            "git_dirty": "unknown" if changed is None else str(bool(changed)).lower(),
+            "git_changed": ", ".join(changed or [])[:5000], **(extra_tags or {})}
+
+
+def _log_contents(params, metrics, headline, curves, reports_dir, test_flights) -> None:
+    """Into the active run: params (flattened), the headline and numeric metrics, the curves by
+    step, the reports and the test flights the gate will use next time."""
+    import mlflow
+
+    flat = {k: ("null" if v is None else str(v))[:6000] for k, v in flatten(params).items()}
+    mlflow.log_params(flat)
+    mlflow.log_metrics({**headline_metrics(headline or {}), **numeric_metrics(metrics)})
+    for curve, pts in curves.items():
+        for step, value in pts:
+            if value is not None and np.isfinite(value):
+                mlflow.log_metric(curve, float(value), step=int(step))
+    mlflow.log_artifacts(str(reports_dir), artifact_path="reports")
+    mlflow.log_dict(sorted(map(str, test_flights)), TEST_FLIGHTS_ARTIFACT)
+
+
+def _gate_flights(client, new_model, version: str, model_name: str, alias: str, test_flights):
+    """The champion (None when there is none or it is this version), its model, the window length
+    both can be scored at, and the gate's flights: the challenger's test flights and the
+    champion's (a note when the champion's run has no list)."""
+    import mlflow
+    from mlflow.exceptions import MlflowException
+
+    try:
+        champ = client.get_model_version_by_alias(model_name, alias)
+    except MlflowException:
+        champ = None
+    L = new_model.unwrap_python_model().window_length
+    flights, note = sorted(set(map(str, test_flights))), ""
+    if champ is None or str(champ.version) == version:
+        return None, None, L, flights, note
+    champ_model = mlflow.pyfunc.load_model(f"models:/{model_name}@{alias}")
+    L = max(L, champ_model.unwrap_python_model().window_length)
+    old = champion_test_flights(client, champ.run_id)
+    if old is None:
+        note = "champion run has no test flight list: challenger's test flights only"
+    else:
+        flights = sorted(set(flights) | set(old))
+    return champ, champ_model, L, flights, note
+
+
+def _gate(new_model, champ, champ_model, W, L, flights, windows_of, soak_windows_of, n_classes, alarm, gate,
+          latency_p50_ms):
+    """Both models' scores on the same windows (and soak windows), and the gate's decision."""
+    new_scores = gate_scores(new_model, W, n_classes, alarm)
+    new_scores["latency_p50_ms"] = latency_p50_ms
+    if soak_windows_of is not None:
+        new_scores.update(soak_scores(new_model, soak_windows_of(L, new_model.unwrap_python_model().context), alarm))
+    new_classes = list(new_model.unwrap_python_model().detector.classes_)
+    champ_classes = None if champ_model is None else list(champ_model.unwrap_python_model().detector.classes_)
+    if champ_model is not None and champ_classes != new_classes:
+        # another airframe (motor count): the two cannot be scored on the same windows
+        return new_scores, None, False, (f"not promoted: the champion v{champ.version} classifies {champ_classes}, "
+                                         f"this model {new_classes} (another airframe); register it under its own "
+                                         f"track.model_name")
+    champ_scores = None if champ_model is None else gate_scores(
+        champ_model, windows_of(L, flights, champ_model.unwrap_python_model().context), n_classes, alarm)
+    if champ_scores is not None and soak_windows_of is not None:
+        champ_scores.update(soak_scores(champ_model, soak_windows_of(L, champ_model.unwrap_python_model().context),
+                                        alarm))
+    promote, reason = champion_gate(new_scores, champ_scores, gate)
+    return new_scores, champ_scores, promote, reason
+
+
+def _gate_tags(new_scores, champ_scores, champ, gate, latency_p50_ms, promote, reason, flights, W, note) -> dict:
+    """The gate's comparison as the new model version's tags (``gate.*``)."""
+    def fmt(x):
+        return "" if x is None else (f"{x:.6f}" if isinstance(x, float) else str(x))
+    champ_get = lambda key: None if champ_scores is None else champ_scores.get(key)
+    return {"gate.challenger_balanced_accuracy": fmt(new_scores["balanced_accuracy"]),
+            "gate.challenger_false_alarms_per_hour": fmt(new_scores["false_alarms_per_hour"]),
+            "gate.challenger_latency_p50_ms": fmt(latency_p50_ms),
+            "gate.champion_balanced_accuracy": fmt(champ_get("balanced_accuracy")),
+            "gate.champion_false_alarms_per_hour": fmt(champ_get("false_alarms_per_hour")),
+            "gate.challenger_soak_false_alarms_per_hour": fmt(new_scores.get("soak_false_alarms_per_hour")),
+            "gate.champion_soak_false_alarms_per_hour": fmt(champ_get("soak_false_alarms_per_hour")),
+            "gate.champion_version": "" if champ is None else str(champ.version),
+            "gate.margin": f"{gate.balanced_accuracy_margin:g}",
+            "gate.latency_budget_ms": fmt(gate.latency_budget_ms),
+            "gate.promoted": str(promote).lower(), "gate.reason": reason[:5000],
+            "gate.test_flights": str(len(flights)), "gate.test_windows": str(len(W.y)),
+            "gate.note": note}

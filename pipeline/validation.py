@@ -484,62 +484,75 @@ def validate_flights(table: pd.DataFrame, meta: pd.DataFrame, cfg: ValidationCon
     cfg.check()
     if meta is None:
         meta = pd.DataFrame(columns=["flight_id"])
-    table_columns = [str(c) for c in table.columns]
     rows, codes, code_ids, flights = _derive(table, meta, cfg)
-    exps, checks = _checks(rows, cfg, table_columns)
+    exps, checks = _checks(rows, cfg, [str(c) for c in table.columns])
     results = _run_ge(rows, flights, exps)
-
     t = pd.to_numeric(rows["t"], errors="coerce").to_numpy(dtype=float) if "t" in rows.columns else None
+    failure = _Failure(t, cfg.max_rows_reported)
     flight_ids = flights["flight_id"].astype(str).tolist()
     per_flight: dict[str, list[dict]] = {fid: [] for fid in flight_ids}
     table_failures: list[dict] = []
-    k = cfg.max_rows_reported
-
-    def failure(check: _Check, reason: str, positions: np.ndarray | None = None) -> dict:
-        positions = np.zeros(0, dtype=np.int64) if positions is None else positions
-        shown = positions[:k]
-        return {"expectation": check.name, "column": check.column, "reason": reason,
-                "rows": [_json_float(t[p]) for p in shown] if t is not None else [],
-                "row_numbers": [int(p) for p in shown], "n_rows": int(len(positions))}
-
     for check in checks:
         r = results.get(check.name)
         if r is None:
             table_failures.append(failure(check, "expectation produced no result"))
+        elif _exception(r) is not None:
+            table_failures.append(failure(check, f"could not be evaluated: {_exception(r)}"))
+        elif r.success:
             continue
-        exc = _exception(r)
-        if exc is not None:
-            table_failures.append(failure(check, f"could not be evaluated: {exc}"))
-            continue
-        if r.success:
-            continue
-        if check.level == "table":
+        elif check.level == "table":
             table_failures.append(failure(check, _table_reason(check, r)))
-            continue
-        idx = np.asarray((r.result or {}).get("unexpected_index_list") or [], dtype=np.int64)
-        if check.level == "flights":
-            vals = flights[check.value_col].to_numpy()
-            for i in np.sort(idx):
-                per_flight[flight_ids[i]].append(failure(check, check.describe.format(v=_fmt(vals[i]))))
-            continue
-        idx = np.sort(idx)
-        vals = rows[check.value_col].to_numpy() if check.value_col in rows.columns else None
-        fc = codes[idx]
-        orphan = idx[fc < 0]
-        if len(orphan):
-            table_failures.append(failure(check, f"{len(orphan)} rows without flight_id: {check.describe}", orphan))
-        idx, fc = idx[fc >= 0], fc[fc >= 0]
-        order = np.argsort(fc, kind="stable")
-        idx, fc = idx[order], fc[order]
-        bounds = np.flatnonzero(np.diff(fc)) + 1
-        for group in np.split(idx, bounds) if len(idx) else []:
-            fid = code_ids[codes[group[0]]]
-            ex = group[:3]
-            eg = ", ".join((f"{check.value_name}={_fmt(vals[p])}" if vals is not None else f"row {p}")
-                           + (f" at t={_fmt(t[p])} s" if t is not None else "") for p in ex)
-            reason = f"{len(group)} row{'s' if len(group) != 1 else ''}: {check.describe} (e.g. {eg})"
-            per_flight[fid].append(failure(check, reason, group))
+        else:
+            idx = np.sort(np.asarray((r.result or {}).get("unexpected_index_list") or [], dtype=np.int64))
+            if check.level == "flights":
+                vals = flights[check.value_col].to_numpy()
+                for i in idx:
+                    per_flight[flight_ids[i]].append(failure(check, check.describe.format(v=_fmt(vals[i]))))
+            else:
+                _row_failures(check, idx, rows, codes, code_ids, t, failure, per_flight, table_failures)
+    return _result(flight_ids, per_flight, table_failures, len(rows), checks, meta, cfg)
 
+
+class _Failure:
+    """One failure record: the expectation, its column, the reason and the first rows (their t, s,
+    and row numbers; at most ``max_rows`` of them) with the count of all."""
+
+    def __init__(self, t: np.ndarray | None, max_rows: int):
+        self.t, self.k = t, max_rows
+
+    def __call__(self, check: _Check, reason: str, positions: np.ndarray | None = None) -> dict:
+        positions = np.zeros(0, dtype=np.int64) if positions is None else positions
+        shown = positions[:self.k]
+        return {"expectation": check.name, "column": check.column, "reason": reason,
+                "rows": [_json_float(self.t[p]) for p in shown] if self.t is not None else [],
+                "row_numbers": [int(p) for p in shown], "n_rows": int(len(positions))}
+
+
+def _row_failures(check: _Check, idx: np.ndarray, rows: pd.DataFrame, codes: np.ndarray, code_ids,
+                  t: np.ndarray | None, failure: _Failure, per_flight: dict, table_failures: list) -> None:
+    """A row-level expectation's unexpected rows ``idx`` (sorted), grouped by flight: one failure
+    per flight with a few examples; rows without a flight id are a table failure."""
+    vals = rows[check.value_col].to_numpy() if check.value_col in rows.columns else None
+    fc = codes[idx]
+    orphan = idx[fc < 0]
+    if len(orphan):
+        table_failures.append(failure(check, f"{len(orphan)} rows without flight_id: {check.describe}", orphan))
+    idx, fc = idx[fc >= 0], fc[fc >= 0]
+    order = np.argsort(fc, kind="stable")
+    idx, fc = idx[order], fc[order]
+    bounds = np.flatnonzero(np.diff(fc)) + 1
+    for group in np.split(idx, bounds) if len(idx) else []:
+        fid = code_ids[codes[group[0]]]
+        eg = ", ".join((f"{check.value_name}={_fmt(vals[p])}" if vals is not None else f"row {p}")
+                       + (f" at t={_fmt(t[p])} s" if t is not None else "") for p in group[:3])
+        reason = f"{len(group)} row{'s' if len(group) != 1 else ''}: {check.describe} (e.g. {eg})"
+        per_flight[fid].append(failure(check, reason, group))
+
+
+def _result(flight_ids: list[str], per_flight: dict, table_failures: list, n_rows: int, checks, meta: pd.DataFrame,
+            cfg: ValidationConfig) -> ValidationResult:
+    """The valid flights, the failed ones with their failures (a table failure fails every
+    flight) and the JSON report."""
     files = _meta_lookup(meta, "file")
     report_flights: dict[str, dict] = {}
     failed: dict[str, list[dict]] = {}
@@ -556,7 +569,7 @@ def validate_flights(table: pd.DataFrame, meta: pd.DataFrame, cfg: ValidationCon
     n = len(flight_ids)
     report = {
         "n_flights": n,
-        "n_rows": int(len(rows)),
+        "n_rows": int(n_rows),
         "n_valid": len(valid),
         "n_failed": len(failed),
         "failed_fraction": (len(failed) / n) if n else 0.0,
