@@ -28,7 +28,7 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from pipeline.params import block, load_params  # noqa: E402
+from pipeline.params import alarm_block, block, load_params  # noqa: E402
 from pipeline.profiling import latency_stats, machine, stream_latency, time_per_window  # noqa: E402
 from pipeline.sim.dataset import simulate_dataset  # noqa: E402
 
@@ -161,7 +161,8 @@ def small_detectors(hidden_sizes=(256, 64), n_train: int = 20000) -> list[tuple[
         f = LstmForecaster(hidden_size=H, max_epochs=1, batch_size=256, lr=2e-3).fit(X, Xn, progress=False)
         det = LstmForestDetector(f, n_estimators=20, seed=0).fit(X, y)
         path = tmp / f"detector_h{H}.npz"
-        export_detector(det, norm, int(info["P"]), "bench", int(info["n_classes"]) - 1, path)
+        export_detector(det, norm, int(info["P"]), "bench", int(info["n_classes"]) - 1, path,
+                        alarm=alarm_block(load_params()))   # the shipped rule: scan timings depend on its floor
         out.append((H, path, det))
     return out
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -30,6 +31,23 @@ def repo_root(start: str | os.PathLike | None = None) -> Path:
     return here
 
 
+class ParamsLoader(yaml.SafeLoader):
+    """PyYAML's safe loader with YAML 1.2's scalars, as DVC writes them: ``1e-05`` is a float
+    (YAML 1.1 wants a decimal point, ``1.0e-5``) and only true / false are booleans (not yes, no,
+    on, off). ``dvc exp run -S`` writes an experiment's params.yaml that way; with 1.1's rules
+    a value would reach the stages as the string '1e-05' or the boolean True for 'yes'."""
+
+
+ParamsLoader.yaml_implicit_resolvers = {
+    first: [(tag, rx) for tag, rx in resolvers if tag != "tag:yaml.org,2002:bool"]
+    for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()}
+ParamsLoader.add_implicit_resolver("tag:yaml.org,2002:bool", re.compile(r"^(?:true|True|TRUE|false|False|FALSE)$"),
+                                   list("tTfF"))
+ParamsLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float", re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"))
+
+
 def load_params(path: str | os.PathLike | None = None, required: bool = True) -> dict[str, Any]:
     """Load params.yaml (default: the one at the repo root).
 
@@ -43,7 +61,7 @@ def load_params(path: str | os.PathLike | None = None, required: bool = True) ->
                                      "is read from it")
         return {}
     try:
-        data = yaml.safe_load(p.read_text()) or {}
+        data = yaml.load(p.read_text(), Loader=ParamsLoader) or {}
     except yaml.YAMLError as exc:
         raise ParamError(str(p), f"not valid YAML: {exc}") from exc
     if not isinstance(data, dict):

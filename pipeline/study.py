@@ -38,6 +38,8 @@ def _leaves(key: str, value: Any) -> list[tuple[str, Any]]:
     """A mapping value set key by key (``window.context: {error_tau_s: []}`` ->
     ``window.context.error_tau_s=[]``), so each -S names one param."""
     if isinstance(value, Mapping):
+        if not value:
+            raise ParamError(f"study.variants.{key}", "an empty mapping changes nothing: name the keys it sets")
         return [kv for k, v in value.items() for kv in _leaves(f"{key}.{k}", v)]
     return [(key, value)]
 
@@ -51,18 +53,31 @@ def check_variants(variants: Any, params: Mapping[str, Any]) -> dict[str, list[t
     out = {}
     for name, overrides in variants.items():
         name = str(name)
-        if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", name):
-            raise ParamError(f"study.variants.{name}", "a name of letters, digits, '_', '.' or '-' (a DVC experiment name)")
+        if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", name) or ".." in name or name.endswith((".", ".lock")):
+            raise ParamError(f"study.variants.{name}", "a name of letters, digits, '_', '.' or '-' (a DVC experiment "
+                                                       "name: no '..', not ending in '.' or '.lock')")
         if overrides is None:
             overrides = {}
         if not isinstance(overrides, Mapping):
             raise ParamError(f"study.variants.{name}", f"must be a mapping {{dotted.key: value}}, got {overrides!r}")
-        leaves = [kv for key, value in overrides.items() for kv in _leaves(str(key), value)]
+        try:
+            leaves = [kv for key, value in overrides.items() for kv in _leaves(str(key), value)]
+        except ParamError as exc:
+            raise ParamError(f"study.variants.{name}.{exc.name.removeprefix('study.variants.')}", exc.problem) from exc
         for key in [str(k) for k in overrides] + [k for k, _ in leaves]:
             if key.split(".")[0] == "study" or not _has(params, key):
                 raise ParamError(f"study.variants.{name}.{key}", "not a param of params.yaml")
+        for key, value in leaves:  # every value can be passed to dvc exp run -S, checked before any variant runs
+            try:
+                _value(value)
+            except ParamError as exc:
+                raise ParamError(f"study.variants.{name}.{key}", exc.problem) from exc
         out[name] = leaves
     return out
+
+
+_KEYWORDS = {"null", "true", "false", "inf", "nan", "yes", "no", "on", "off", "none"}
+"""Words Hydra or YAML would read as something other than the string: always quoted."""
 
 
 def _value(v: Any) -> str:
@@ -76,14 +91,22 @@ def _value(v: Any) -> str:
     if isinstance(v, (list, tuple)):
         return "[" + ",".join(_value(x) for x in v) + "]"
     if isinstance(v, str):
-        return v if re.fullmatch(r"[A-Za-z_][A-Za-z0-9_.-]*", v) else "'" + v.replace("'", "\\'") + "'"
+        if re.fullmatch(r"[A-Za-z_][A-Za-z0-9_.-]*", v) and v.lower() not in _KEYWORDS:
+            return v
+        # quoted: backslashes and quotes escaped, ${ kept literal (Hydra would interpolate it)
+        return "'" + v.replace("\\", "\\\\").replace("'", "\\'").replace("${", "\\${") + "'"
     raise ParamError("study.variants", f"cannot pass {v!r} ({type(v).__name__}) to dvc exp run -S")
 
 
-def exp_run_args(variant: str, leaves: list[tuple[str, Any]]) -> list[str]:
+def exp_run_args(variant: str, leaves: list[tuple[str, Any]], model_name: str | None = None) -> list[str]:
     """The ``dvc exp run`` arguments of one variant: a temporary copy of the workspace (the
-    workspace and its params stay as they are), the experiment's name, its params."""
+    workspace and its params stay as they are), the experiment's name, its params. With
+    ``model_name`` (params ``track.model_name``) the variant registers its model under
+    ``<model_name>-study`` unless it sets ``track.model_name`` itself: a study variant is never
+    a challenger of the shipped detector's champion."""
     args = ["exp", "run", "--temp", "-n", EXP_PREFIX + variant]
+    if model_name and "track.model_name" not in {k for k, _ in leaves}:
+        leaves = [*leaves, ("track.model_name", f"{model_name}-study")]
     for key, value in leaves:
         args += ["-S", f"{key}={_value(value)}"]
     return args

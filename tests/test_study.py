@@ -57,3 +57,35 @@ def test_a_row_comes_from_the_experiments_reports():
     assert "| k4 | alarm.k=4 | 0.960 | 0.940 | 0.970 | -0.010 | 0.950 | 1.00 | 190 | 0 | 1 (10.20 h) | 3 (5) |" in md
     assert "| x | (the default) | n/a |" in md
     assert "- broken: dvc exp run failed (exit 1): boom" in md
+
+
+def test_each_value_reaches_the_experiments_params_as_it_was_written(tmp_path):
+    """The -S strings through DVC's own override code into a params.yaml, read back as the stages
+    read it: numbers (1e-05 included), lists, null, booleans and awkward strings arrive unchanged."""
+    import yaml
+    from dvc.utils.hydra import apply_overrides
+
+    from pipeline.params import load_params
+
+    values = {"lr": 1e-05, "neg": -3, "big": 1e16, "p": 0.85, "lst": [0.1, 0.5, 2.0], "empty": [], "none": None,
+              "flag": False, "word": "rates_and_setpoints", "kw": "null", "yesword": "yes", "spaced": "a b, c=d",
+              "quote": "it's", "slash": "a\\", "interp": "${oc.env:HOME}", "nested": [[1, 2], ["x"]]}
+    path = tmp_path / "params.yaml"
+    path.write_text(yaml.safe_dump({"x": {k: 0 for k in values}}))
+    args = exp_run_args("v", [(f"x.{k}", v) for k, v in values.items()])
+    apply_overrides(str(path), args[6::2])
+    assert load_params(path)["x"] == values
+
+
+def test_variants_never_move_the_shipped_champion_and_bad_values_fail_before_any_run():
+    args = exp_run_args("k4", [("alarm.k", 4)], model_name="hexfdi-detector")
+    assert args[-2:] == ["-S", "track.model_name=hexfdi-detector-study"]
+    own = exp_run_args("t", [("track.model_name", "mine")], model_name="hexfdi-detector")
+    assert own.count("-S") == 1 and own[-1] == "track.model_name=mine"
+    with pytest.raises(ParamError, match="study.variants.v"):
+        check_variants({"v": {"alarm.k": {1, 2}}}, PARAMS)                # a set cannot be passed to -S
+    with pytest.raises(ParamError, match="empty mapping"):
+        check_variants({"v": {"window.context": {}}}, PARAMS)
+    for bad in ("x.", "a..b", "x.lock"):
+        with pytest.raises(ParamError, match="DVC experiment"):
+            check_variants({bad: {}}, PARAMS)

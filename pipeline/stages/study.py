@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
 import subprocess
 import sys
 import time
@@ -43,26 +44,33 @@ def _experiments() -> dict[str, str]:
 
 
 def _read(ref: str, path: str) -> dict | None:
+    """A JSON report of an experiment commit; None when it is missing or not a JSON object."""
     try:
-        return json.loads(_git("show", f"{ref}:{path}"))
+        data = json.loads(_git("show", f"{ref}:{path}"))
     except (subprocess.CalledProcessError, json.JSONDecodeError):
         return None
+    return data if isinstance(data, dict) else None
 
 
 def main() -> int:
     params = load_params()
     variants = check_variants(block(params, "study").get("variants"), params)
+    model_name = str(block(params, "track").get("model_name") or "") or None
     dvc = [sys.executable, "-m", "dvc"]
     env = {**os.environ, "DVC_NO_ANALYTICS": "1"}
     old = _experiments()
     stale = [EXP_PREFIX + name for name in variants if EXP_PREFIX + name in old]
     if stale:
-        subprocess.run([*dvc, "exp", "remove", *stale], check=True, capture_output=True, env=env)
+        res = subprocess.run([*dvc, "exp", "remove", *stale], capture_output=True, text=True, env=env)
+        if res.returncode != 0:
+            raise RuntimeError(f"dvc exp remove {' '.join(stale)} failed (exit {res.returncode}): "
+                               f"{(res.stderr or res.stdout).strip()[-2000:]}")
     rows, errors = {}, {}
     for name, leaves in variants.items():
         t0 = time.perf_counter()
-        print(f"study: {name}: dvc {' '.join(exp_run_args(name, leaves))}", file=sys.stderr)
-        res = subprocess.run([*dvc, *exp_run_args(name, leaves)], capture_output=True, text=True, env=env)
+        args = exp_run_args(name, leaves, model_name)
+        print(f"study: {name}: {shlex.join(['dvc', *args])}", file=sys.stderr)
+        res = subprocess.run([*dvc, *args], capture_output=True, text=True, env=env)
         ref = _experiments().get(EXP_PREFIX + name)
         if res.returncode != 0 or ref is None:
             tail = (res.stderr or res.stdout).strip().splitlines()[-3:]
