@@ -50,7 +50,8 @@ EXP_SHOW_ARGS = ("--no-pager", "--only-changed", "--keep", "^(?!hexfdi_runtime$)
 """The arguments of ``dvc exp show`` that fit the experiments into 200 columns (module docstring)."""
 
 
-def _get(d: Any, *path: str) -> Any:
+def nested_get(d: Any, *path: str) -> Any:
+    """``d[path[0]][path[1]]...`` of a report read from JSON; None where a key (or a mapping) is missing."""
     for k in path:
         if not isinstance(d, Mapping) or k not in d:
             return None
@@ -77,23 +78,23 @@ def headline(metrics: Mapping[str, Any], generalization: Mapping[str, Any] | Non
     to 4 decimals, ``fa_per_h``, ``p50_us`` and ``speedup_x`` to 2, ``delay_ms`` to 1 (the exact
     values stay in the reports). Pure: reads nothing, writes nothing."""
     gen, lat, exp = generalization or {}, latency or {}, export or {}
-    rule = _get(metrics, model, "alarm_rule") or {}
+    rule = nested_get(metrics, model, "alarm_rule") or {}
     faulty, correct = _num(rule.get("faulty_flights")), _num(rule.get("correct_flights"))
-    real = _get(gen, "real_logs")
-    p50_ms = _num(_get(lat, "models", "runtime_streaming", "p50_ms"))
+    real = nested_get(gen, "real_logs")
+    p50_ms = _num(nested_get(lat, "models", "runtime_streaming", "p50_ms"))
     out = {
-        "bal_acc_test": _num(_get(metrics, model, "balanced_accuracy"), 4),
-        "bal_acc_fresh": _num(_get(gen, "in_distribution_fresh", model, "balanced_accuracy"), 4),
-        "bal_acc_ood": _num(_get(gen, "ood_mean", model, "balanced_accuracy"), 4),
+        "bal_acc_test": _num(nested_get(metrics, model, "balanced_accuracy"), 4),
+        "bal_acc_fresh": _num(nested_get(gen, "in_distribution_fresh", model, "balanced_accuracy"), 4),
+        "bal_acc_ood": _num(nested_get(gen, "ood_mean", model, "balanced_accuracy"), 4),
         "right_motor": None if not faulty or correct is None else round(correct / faulty, 4),
         "fa_per_h": _num(rule.get("false_alarms_per_hour"), 2),
         "delay_ms": _num(rule.get("detection_delay_ms_median"), 1),
-        "real_fa": _num(_get(real, "false_alarm_flights")),
-        "soak_fa": _num(_get(soak, "models", model, "all", "false_alarms")),
-        "soak_h": _num(_get(soak, "models", model, "all", "hours"), 2),
+        "real_fa": _num(nested_get(real, "false_alarm_flights")),
+        "soak_fa": _num(nested_get(soak, "models", model, "all", "false_alarms")),
+        "soak_h": _num(nested_get(soak, "models", model, "all", "hours"), 2),
         "p50_us": None if p50_ms is None else round(p50_ms * 1000.0, 2),
-        "speedup_x": _num(_get(lat, "speedup_p50_reference_over_runtime_streaming"), 2),
-        "npz_bytes": _num(_get(exp, "bytes")),
+        "speedup_x": _num(nested_get(lat, "speedup_p50_reference_over_runtime_streaming"), 2),
+        "npz_bytes": _num(nested_get(exp, "bytes")),
     }
     assert tuple(out) == HEADLINE_KEYS
     return out

@@ -20,6 +20,7 @@ import re
 from typing import Any, Mapping
 
 from pipeline.errors import ParamError
+from pipeline.headline import nested_get
 
 EXP_PREFIX = "study-"
 """DVC experiment names of the study: ``study-<variant>``."""
@@ -112,29 +113,21 @@ def exp_run_args(variant: str, leaves: list[tuple[str, Any]], model_name: str | 
     return args
 
 
-def _get(d: Any, *path: str) -> Any:
-    for k in path:
-        if not isinstance(d, Mapping) or k not in d:
-            return None
-        d = d[k]
-    return d
-
-
 def study_row(headline: Mapping[str, Any], generalization: Mapping[str, Any] | None,
               soak: Mapping[str, Any] | None, model: str = "lstm_rf") -> dict:
     """One variant's row from its experiment's reports: the headline numbers (reports/headline.json:
     test split, fresh flights, ood mean, right motor, delay, soak, latency) and what the headline
     does not hold: the worst ood set (reports/generalization.json) and the soak's longest run of
     windows naming one motor (reports/soak.json), the margin to the alarm rule's k."""
-    ood = [_get(s, "models", model, "balanced_accuracy") for s in ((generalization or {}).get("ood") or {}).values()]
+    ood = [nested_get(s, "models", model, "balanced_accuracy") for s in (nested_get(generalization, "ood") or {}).values()]
     ood = [x for x in ood if x is not None]
     test, mean = headline.get("bal_acc_test"), headline.get("bal_acc_ood")
     return {**{k: headline.get(k) for k in ("bal_acc_test", "bal_acc_fresh", "bal_acc_ood", "right_motor", "delay_ms",
                                             "fa_per_h", "real_fa", "soak_fa", "soak_h", "p50_us")},
             "drop": None if test is None or mean is None else test - mean,
             "ood_worst": min(ood) if ood else None,
-            "soak_longest_run": _get(soak, "models", model, "all", "longest_run"),
-            "k": _get(soak, "alarm", "k")}
+            "soak_longest_run": nested_get(soak, "models", model, "all", "longest_run"),
+            "k": nested_get(soak, "alarm", "k")}
 
 
 def table_md(rows: Mapping[str, Mapping[str, Any]], variants: Mapping[str, list], errors: Mapping[str, str]) -> str:

@@ -496,8 +496,8 @@ def validate_flights(table: pd.DataFrame, meta: pd.DataFrame, cfg: ValidationCon
         r = results.get(check.name)
         if r is None:
             table_failures.append(failure(check, "expectation produced no result"))
-        elif _exception(r) is not None:
-            table_failures.append(failure(check, f"could not be evaluated: {_exception(r)}"))
+        elif (exc := _exception(r)) is not None:
+            table_failures.append(failure(check, f"could not be evaluated: {exc}"))
         elif r.success:
             continue
         elif check.level == "table":
