@@ -325,6 +325,25 @@ soak:
   ood_sets: true                  # also each ood set's healthy flights (data/test_sets)
   real_logs: true                 # also the real healthy logs of generalize.real_logs of the detector's motor count
 
+
+# The live monitor on a vehicle's MAVLink telemetry (hexfdi monitor; not a stage): its settings, in seconds of the
+# monitor clock and Hz. hexfdi_runtime/monitor/settings.py holds the same defaults (a test keeps them equal); the
+# vehicle's wheel reads this block as JSON (hexfdi-runtime monitor --settings). docs/monitor.md.
+monitor:
+  autopilot: auto               # px4 | ardupilot | auto (from the autopilot's HEARTBEAT)
+  action: statustext            # on alarm: none | statustext | land | rtl | terminate (terminate needs --allow-terminate)
+  max_age_s: 0.2                # an input older than this is stale: the ULog reader's rule (ingest.ulog.max_gap_s)
+  min_rate_hz: 20.0             # a slower stream is not used: the training's slowest topics (simulate.domain.topic_rate_hz)
+  rate_window_s: 2.0            # each stream's rate is measured over this much of the latest time
+  heartbeat_timeout_s: 3.0      # no autopilot HEARTBEAT this long: link lost (stream reset, still listening)
+  heartbeat_hz: 1.0             # the monitor's own HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER, component 191)
+  request_retry_s: 1.0          # a stream still below 50 Hz this long after MAV_CMD_SET_MESSAGE_INTERVAL: ask again,
+  request_attempts: 5           # at most this many times per link, then warn that the autopilot does not honour it
+  command_timeout_s: 1.0        # the action without COMMAND_ACK this long: resend (confirmation + 1),
+  command_attempts: 3           # at most this many sends
+  reboot_jump_s: 1.0            # the autopilot's time_boot_ms going back more than this: a reboot (reset, ask again)
+  clock_speed: 1.0              # 1 on a vehicle; N only for an autopilot replaying N times faster than real time
+
 # The robustness study (make study; not part of dvc repro): each variant changes params (dotted keys of this
 # file) and runs as the DVC experiment study-<variant> (dvc exp run --temp: the real stages, tracked in MLflow);
 # reports/study.md compares them. Its table at commit f85708c (an earlier study code, on earlier data) decided

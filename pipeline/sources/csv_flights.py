@@ -121,20 +121,35 @@ def _read_csv_fast(path) -> pd.DataFrame:
         return pd.read_csv(path)
 
 
+def _flag_column(df: pd.DataFrame, col: str) -> np.ndarray:
+    """A 0/1 or true/false column as booleans; ValueError naming the column and the first bad row."""
+    v = df[col]
+    if v.dtype == object:
+        v = v.astype(str).str.strip().str.lower().map({"true": 1, "false": 0, "1": 1, "0": 0})
+    v = pd.to_numeric(v, errors="coerce")
+    if v.isna().any():
+        raise ValueError(f"column {col} must hold 0/1 or true/false (row {int(np.argmax(v.isna().to_numpy())) + 2})")
+    return v.to_numpy() != 0
+
+
 def airborne_rows(df: pd.DataFrame, t: np.ndarray, meta: dict) -> tuple[np.ndarray | None, str]:
     """Which rows of a flight CSV are airborne, and from what: a column ``airborne`` (1/true in the
     air) or ``on_ground`` (1/true on the ground), else the metadata's ``liftoff_s`` (and
     ``landing_s``, s since the log start; the simulator's manifest has liftoff_s); (None, "") when
-    the flight says nothing, and then all of it is used."""
+    the flight says nothing, and then all of it is used. A column ``usable`` (0/1, the monitor's
+    log: a sample whose inputs were stale, slow or missing is 0) also takes its 0 rows out, so they
+    end a segment as a stretch on the ground does."""
+    air, source = _airborne_rows(df, t, meta)
+    if "usable" in df.columns:
+        usable = _flag_column(df, "usable")
+        return (usable if air is None else air & usable), (f"{source} and column usable" if source else "column usable")
+    return air, source
+
+
+def _airborne_rows(df: pd.DataFrame, t: np.ndarray, meta: dict) -> tuple[np.ndarray | None, str]:
     for col, air_when in (("airborne", True), ("on_ground", False)):
         if col in df.columns:
-            v = df[col]
-            if v.dtype == object:
-                v = v.astype(str).str.strip().str.lower().map({"true": 1, "false": 0, "1": 1, "0": 0})
-            v = pd.to_numeric(v, errors="coerce")
-            if v.isna().any():
-                raise ValueError(f"column {col} must hold 0/1 or true/false (row {int(np.argmax(v.isna().to_numpy())) + 2})")
-            flag = v.to_numpy() != 0
+            flag = _flag_column(df, col)
             return (flag if air_when else ~flag), f"column {col}"
     lift, land = finite_or_none(meta.get("liftoff_s")), finite_or_none(meta.get("landing_s"))
     if lift is None and land is None:
