@@ -327,7 +327,7 @@ soak:
 
 
 # The live monitor on a vehicle's MAVLink telemetry (hexfdi monitor; not a stage): its settings, in seconds of the
-# monitor clock and Hz. hexfdi_runtime/monitor/settings.py holds the same defaults (a test keeps them equal); the
+# monitor clock and Hz. hexfdi_monitor/settings.py holds the same defaults (a test keeps them equal); the
 # vehicle's wheel reads this block as JSON (hexfdi-runtime monitor --settings). docs/monitor.md.
 monitor:
   autopilot: auto               # px4 | ardupilot | auto (from the autopilot's HEARTBEAT)

@@ -10,9 +10,9 @@
   sample (trim the log to its airborne part first; ``hexfdi score`` does that, validates the
   flights, reads PX4 logs and compares with labels). A file that cannot be scored is reported
   with its reason and the others are scored.
-- ``hexfdi-runtime monitor --model detector.npz --connect udpin:0.0.0.0:14540 [--settings
-  monitor.json] ...``: the live monitor on the autopilot's MAVLink telemetry
-  (:mod:`hexfdi_runtime.monitor`; needs the wheel's ``[monitor]`` extra, pymavlink).
+- ``hexfdi-runtime monitor ...``: the live monitor on the autopilot's MAVLink telemetry, the same
+  as ``hexfdi-monitor ...`` (the :mod:`hexfdi_monitor` package of the same wheel; needs its
+  ``[monitor]`` extra, pymavlink).
 
 Exit codes: 0 done (score: at least one flight scored), 1 nothing scored or an unusable detector
 file, 2 usage. numpy and the standard library only: never import torch, sklearn, pandas, pyarrow
@@ -33,8 +33,6 @@ import numpy as np
 
 from . import __version__
 from .detector import Detector
-from .monitor.command import add_monitor_arguments, read_settings_file, run_command
-from .monitor.settings import MonitorSettingsError
 from .profiling import profile_latency
 
 
@@ -179,21 +177,21 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--workers", type=_positive, help="processes for a long flight (default: the CPUs, at most 4)")
     s.add_argument("flights", nargs="+", metavar="FLIGHT.csv", help="flight CSV files")
     s.set_defaults(func=_cmd_score)
-    m = sub.add_parser("monitor", help="the live monitor on an autopilot's MAVLink telemetry (needs pymavlink)")
-    add_monitor_arguments(m)
-    m.add_argument("--settings", help="the monitor settings as JSON (the monitor block of params.yaml; default: "
-                                      "the built-in defaults)")
-    m.set_defaults(func=_cmd_monitor)
+    m = sub.add_parser("monitor", add_help=False,
+                       help="the live monitor on an autopilot's MAVLink telemetry (hexfdi-monitor; needs pymavlink)")
+    m.set_defaults(func=None)
     return p
 
 
-def _cmd_monitor(args: argparse.Namespace) -> int:
+def _cmd_monitor(argv: Sequence[str]) -> int:
+    """``hexfdi-runtime monitor ...`` is ``hexfdi-monitor ...`` (the hexfdi_monitor package of the same
+    wheel: the runtime does not depend on it)."""
     try:
-        settings = read_settings_file(args.settings)
-    except MonitorSettingsError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    return run_command(args, settings)
+        from hexfdi_monitor.command import main as monitor_main
+    except ImportError as e:
+        print(f"error: the monitor is not installed ({e})", file=sys.stderr)
+        return 1
+    return monitor_main(argv, prog="hexfdi-runtime monitor")
 
 
 def _positive(text: str) -> int:
@@ -207,6 +205,9 @@ def _positive(text: str) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["monitor"]:
+        return _cmd_monitor(argv[1:])
     args = build_parser().parse_args(argv)
     return int(args.func(args))
 

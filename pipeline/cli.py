@@ -220,7 +220,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     m = sub.add_parser("monitor", help="the live monitor on an autopilot's MAVLink telemetry (PX4 / ArduPilot): "
                                        "alarm, STATUSTEXT, action, and a flight log that ingest reads back")
-    from hexfdi_runtime.monitor.command import add_monitor_arguments
+    from hexfdi_monitor.command import add_monitor_arguments
 
     add_monitor_arguments(m)
     m.add_argument("--params", help="params.yaml whose monitor block holds the settings (default: the project's)")
@@ -230,7 +230,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _cmd_monitor(args: argparse.Namespace) -> int:
     """``hexfdi monitor``: the runtime's monitor with params.yaml's ``monitor`` block."""
-    from hexfdi_runtime.monitor.command import run_command
+    from hexfdi_monitor.command import run_command
     from pipeline.params import block, load_params
 
     return run_command(args, block(load_params(args.params, required=False), "monitor"))

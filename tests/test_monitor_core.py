@@ -1,4 +1,4 @@
-"""The monitor's logic (hexfdi_runtime.monitor.core) fed real pymavlink messages with chosen receipt
+"""The monitor's logic (hexfdi_monitor.core) fed real pymavlink messages with chosen receipt
 times: deterministic, no sockets. The end-to-end tests over UDP are in test_monitor_live.py."""
 
 from __future__ import annotations
@@ -14,9 +14,9 @@ import yaml
 from monitor_support import (LEAD_S, MONITOR_SIM, Encoder, attitude, attitude_target, flight_messages, heartbeat,
                              landed, mavlink, train_detector)
 from hexfdi_runtime import Detector
-from hexfdi_runtime.monitor import DEFAULT_MONITOR, MonitorCore, MonitorSettingsError, check_settings
-from hexfdi_runtime.monitor import core as C
-from hexfdi_runtime.monitor.log import MonitorLog, events_path
+from hexfdi_monitor import DEFAULT_MONITOR, MonitorCore, MonitorSettingsError, check_settings
+from hexfdi_monitor import core as C
+from hexfdi_monitor.log import MonitorLog, events_path
 from pipeline.params import ParamsLoader
 from pipeline.sim.dataset import simulate_dataset
 

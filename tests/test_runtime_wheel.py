@@ -57,16 +57,29 @@ def vehicle(tmp_path_factory):
     return {"root": root, "wheel": wheel, "py": py, "command": venv / "bin" / "hexfdi-runtime", "env": env}
 
 
-def test_the_wheel_holds_the_runtime_alone_with_numpy_its_only_dependency(vehicle):
+def test_the_wheel_holds_the_runtime_and_the_monitor_with_numpy_its_only_dependency(vehicle):
     with zipfile.ZipFile(vehicle["wheel"]) as z:
         names = z.namelist()
         meta = z.read(f"hexfdi_runtime-{__version__}.dist-info/METADATA").decode()
         entry = z.read(f"hexfdi_runtime-{__version__}.dist-info/entry_points.txt").decode()
-    assert {n.split("/")[0] for n in names} == {"hexfdi_runtime", f"hexfdi_runtime-{__version__}.dist-info"}
-    assert {Path(n).name for n in names if n.startswith("hexfdi_runtime/")} == \
-        {p.name for p in (ROOT / "hexfdi_runtime").glob("*.py")}
-    assert [line for line in meta.splitlines() if line.startswith("Requires-Dist:")] == ["Requires-Dist: numpy>=2.0"]
-    assert "hexfdi-runtime = hexfdi_runtime.cli:main" in entry
+    assert {n.split("/")[0] for n in names} == {"hexfdi_runtime", "hexfdi_monitor",
+                                                 f"hexfdi_runtime-{__version__}.dist-info"}
+    for package in ("hexfdi_runtime", "hexfdi_monitor"):
+        assert {Path(n).name for n in names if n.startswith(f"{package}/")} == \
+            {p.name for p in (ROOT / package).glob("*.py")}
+    requires = [line for line in meta.splitlines() if line.startswith("Requires-Dist:")]
+    assert requires == ["Requires-Dist: numpy>=2.0", 'Requires-Dist: pymavlink>=2.4.40; extra == "monitor"']
+    assert "hexfdi-runtime = hexfdi_runtime.cli:main" in entry and "hexfdi-monitor = hexfdi_monitor.command:main" in entry
+
+
+def test_without_the_monitor_extra_the_monitor_says_how_to_install_it(vehicle):
+    r = run([vehicle["command"], "monitor", "--model", vehicle["root"] / "none.npz"], timeout=120, env=vehicle["env"],
+            cwd=vehicle["root"])
+    assert r.returncode == 1 and "none.npz" in r.stderr               # the detector file is checked first
+    write_npz(vehicle["root"] / "toy.npz", toy_arrays())
+    r = run([vehicle["command"], "monitor", "--model", vehicle["root"] / "toy.npz", "--duration", "0.1"], timeout=120,
+            env=vehicle["env"], cwd=vehicle["root"])
+    assert r.returncode == 1 and "[monitor]" in r.stderr and "pymavlink" in r.stderr, r.stderr
 
 
 def test_only_numpy_and_the_runtime_are_importable_in_the_venv(vehicle):

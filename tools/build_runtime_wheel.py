@@ -1,12 +1,13 @@
 """Build the vehicle's wheel: ``dist/hexfdi_runtime-<version>-py3-none-any.whl`` (``make wheel``).
 
-The wheel holds the ``hexfdi_runtime`` package alone (no ``pipeline``), depends on numpy only and
-installs the ``hexfdi-runtime`` command. The package is copied with
+The wheel holds the ``hexfdi_runtime`` package and the live monitor ``hexfdi_monitor`` (no
+``pipeline``), depends on numpy only (the monitor's pymavlink is the ``[monitor]`` extra) and
+installs the ``hexfdi-runtime`` and ``hexfdi-monitor`` commands. The packages are copied with
 ``tools/runtime-wheel/pyproject.toml`` into a temporary folder and built there by
 ``pip wheel --no-deps --no-build-isolation`` with this interpreter's setuptools, so nothing is
 downloaded and the working tree gets no build leftovers. The version is
 ``hexfdi_runtime.__version__``. Prints the wheel's path; exit 1 when the build fails or the wheel
-holds anything but the package and its metadata.
+holds anything but the packages and their metadata.
 
     python tools/build_runtime_wheel.py [--out dist]
 """
@@ -23,13 +24,14 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = "hexfdi_runtime"
+PACKAGES = (PACKAGE, "hexfdi_monitor")
 PROJECT = ROOT / "tools" / "runtime-wheel"
 BUILD_TIMEOUT_S = 300
 
 
 def build(out: Path) -> Path:
     """Build the wheel into ``out``; returns its path. RuntimeError when pip fails or the wheel
-    holds more than the package."""
+    holds more than the packages."""
     out = out.resolve()
     out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="hexfdi-runtime-wheel-") as tmp:
@@ -37,7 +39,8 @@ def build(out: Path) -> Path:
         src.mkdir()
         for name in ("pyproject.toml", "README.md"):
             shutil.copy2(PROJECT / name, src / name)
-        shutil.copytree(ROOT / PACKAGE, src / PACKAGE, ignore=shutil.ignore_patterns("__pycache__", "*.py[cod]"))
+        for package in PACKAGES:
+            shutil.copytree(ROOT / package, src / package, ignore=shutil.ignore_patterns("__pycache__", "*.py[cod]"))
         wheels = Path(tmp) / "wheels"
         cmd = [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "--quiet",
                "--wheel-dir", str(wheels), str(src)]
@@ -47,9 +50,9 @@ def build(out: Path) -> Path:
             raise RuntimeError(f"pip wheel failed (exit {r.returncode}):\n{r.stdout}{r.stderr}")
         with zipfile.ZipFile(built[0]) as z:
             tops = {n.split("/")[0] for n in z.namelist()}
-        extra = sorted(t for t in tops if t != PACKAGE and not t.endswith(".dist-info"))
+        extra = sorted(t for t in tops if t not in PACKAGES and not t.endswith(".dist-info"))
         if extra:
-            raise RuntimeError(f"{built[0].name} holds more than {PACKAGE}: {extra}")
+            raise RuntimeError(f"{built[0].name} holds more than {list(PACKAGES)}: {extra}")
         dest = out / built[0].name
         shutil.copy2(built[0], dest)
     return dest

@@ -1,5 +1,5 @@
 """The MAVLink link through pymavlink: open a connection string, read every waiting message, send
-the monitor's :class:`~hexfdi_runtime.monitor.core.Outgoing` items, reopen after an error.
+the monitor's :class:`~hexfdi_monitor.core.Outgoing` items, reopen after an error.
 
 The only module of the package that imports pymavlink (the wheel's ``[monitor]`` extra), and
 only when a link is made. The monitor is an onboard component: source component 191
@@ -111,7 +111,7 @@ class MavlinkLink:
             self.conn.mav.srcSystem = self.source_system
 
     def send(self, item, target: tuple[int, int] | None) -> bool:
-        """Send one :class:`~hexfdi_runtime.monitor.core.Outgoing`; False when it could not go (no
+        """Send one :class:`~hexfdi_monitor.core.Outgoing`; False when it could not go (no
         connection, no known autopilot for a command, or a write error)."""
         if self.conn is None:
             return False

@@ -16,8 +16,8 @@ import time
 from array import array
 from typing import Callable
 
-from ..context import SAMPLE_DT_S
-from ..detector import Detector
+from hexfdi_runtime.context import SAMPLE_DT_S
+from hexfdi_runtime.detector import Detector
 from .core import MonitorCore
 from .link import MavlinkLink
 from .log import MonitorLog
@@ -55,7 +55,7 @@ def run_monitor(model: str | os.PathLike, connect: str, *, baud: int = 57600, se
                 detector: Detector | None = None) -> dict:
     """Monitor the autopilot at ``connect`` with the detector ``model`` until ``stop`` is set or
     ``duration_s`` (real s) has passed; returns the summary. ``settings``: a ``monitor`` block
-    (:data:`~hexfdi_runtime.monitor.settings.DEFAULT_MONITOR` under it); ``log_path``: the
+    (:data:`~hexfdi_monitor.settings.DEFAULT_MONITOR` under it); ``log_path``: the
     sample CSV (events beside it); ``echo``: gets each event as a line (e.g. ``print``)."""
     cfg = check_settings(settings)
     det = detector if detector is not None else Detector.load(model, streaming=True)

@@ -5,8 +5,8 @@ and messages to send out.
 :meth:`~MonitorCore.advance` (run every 50 Hz grid step up to ``t`` and the timers: heartbeat,
 link loss, stream requests, the action's acknowledgement) and :meth:`~MonitorCore.on_message`
 (one received MAVLink message). Both return the messages to send as :class:`Outgoing` items,
-which :mod:`~hexfdi_runtime.monitor.link` turns into pymavlink calls; rows and events go to a
-``sink`` (:class:`~hexfdi_runtime.monitor.log.MonitorLog`, or a list in tests).
+which :mod:`~hexfdi_monitor.link` turns into pymavlink calls; rows and events go to a
+``sink`` (:class:`~hexfdi_monitor.log.MonitorLog`, or a list in tests).
 
 The rules:
 
@@ -21,7 +21,7 @@ The rules:
 - Airborne: armed (HEARTBEAT base_mode MAV_MODE_FLAG_SAFETY_ARMED) and EXTENDED_SYS_STATE's
   landed_state IN_AIR, TAKEOFF or LANDING (the ULog reader's rule: armed and not landed). With
   no EXTENDED_SYS_STATE for ``heartbeat_timeout_s`` after the link came up, armed alone (warned).
-- Each grid step's sample (:mod:`~hexfdi_runtime.monitor.signals`) goes to the detector only when
+- Each grid step's sample (:mod:`~hexfdi_monitor.signals`) goes to the detector only when
   the link is up, the vehicle airborne and the sample usable; any other step ends the detector's
   stream (:meth:`Detector.reset`): the next usable step starts a new one, as a new segment of a
   log starts a new scan. So the monitor never acts on stale, missing, slow or non-finite inputs.
@@ -44,7 +44,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Callable, Protocol
 
-from ..context import SAMPLE_DT_S, SAMPLE_RATE_HZ
+from hexfdi_runtime.context import SAMPLE_DT_S, SAMPLE_RATE_HZ
 from .settings import check_settings
 from .signals import InputSampler, Sample
 

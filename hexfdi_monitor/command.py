@@ -1,6 +1,7 @@
-"""The ``monitor`` command, shared by ``hexfdi-runtime monitor`` (the vehicle's wheel: settings
-from ``--settings FILE.json``) and ``hexfdi monitor`` (the project: settings from params.yaml's
-``monitor`` block): its arguments, and running it until SIGINT / SIGTERM or ``--duration``.
+"""The ``monitor`` command: ``hexfdi-monitor`` (= ``hexfdi-runtime monitor``, the vehicle's wheel:
+settings from ``--settings FILE.json``) and ``hexfdi monitor`` (the project: settings from
+params.yaml's ``monitor`` block): its arguments, and running it until SIGINT / SIGTERM or
+``--duration``.
 
 Exit codes: 0 stopped normally, 1 the detector file or pymavlink unusable, 2 bad usage or settings.
 """
@@ -13,6 +14,8 @@ import signal
 import sys
 import threading
 from pathlib import Path
+
+from typing import Sequence
 
 from .settings import ACTIONS, AUTOPILOTS, MonitorSettingsError, check_settings
 
@@ -52,7 +55,7 @@ def run_command(args: argparse.Namespace, settings: dict | None) -> int:
         print("error: action terminate disarms the vehicle in the air (MAV_CMD_DO_FLIGHTTERMINATION); "
               "add --allow-terminate to mean it", file=sys.stderr)
         return 2
-    from ..detector import Detector
+    from hexfdi_runtime.detector import Detector
     try:
         det = Detector.load(args.model, streaming=True)
     except (OSError, ValueError) as e:
@@ -94,3 +97,23 @@ def read_settings_file(path: str | None) -> dict | None:
     if not isinstance(data, dict):
         raise MonitorSettingsError(f"{path}: the monitor settings must be a JSON object")
     return data.get("monitor", data)
+
+
+def main(argv: Sequence[str] | None = None, prog: str = "hexfdi-monitor") -> int:
+    """``hexfdi-monitor``: the vehicle's command (settings from ``--settings``, JSON)."""
+    p = argparse.ArgumentParser(prog=prog, description="The hexfdi motor-fault detector live on an autopilot's "
+                                                       "MAVLink telemetry (PX4 or ArduPilot).")
+    add_monitor_arguments(p)
+    p.add_argument("--settings", help="the monitor settings as JSON (params.yaml's monitor block; default: the "
+                                      "built-in ones, hexfdi_monitor/settings.py)")
+    args = p.parse_args(argv)
+    try:
+        settings = read_settings_file(args.settings)
+    except MonitorSettingsError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return run_command(args, settings)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
