@@ -7,7 +7,9 @@ installs the ``hexfdi-runtime`` and ``hexfdi-monitor`` commands. The packages ar
 ``pip wheel --no-deps --no-build-isolation`` with this interpreter's setuptools, so nothing is
 downloaded and the working tree gets no build leftovers. The version is
 ``hexfdi_runtime.__version__``. Prints the wheel's path; exit 1 when the build fails or the wheel
-holds anything but the packages and their metadata.
+holds anything but the packages and their metadata. Beside the wheel it writes ``monitor.json``:
+params.yaml's ``monitor`` block (checked), the settings file of ``hexfdi-monitor --settings`` on the
+vehicle, which has no YAML reader.
 
     python tools/build_runtime_wheel.py [--out dist]
 """
@@ -15,6 +17,7 @@ holds anything but the packages and their metadata.
 from __future__ import annotations
 
 import argparse
+import json
 import shutil
 import subprocess
 import sys
@@ -58,13 +61,26 @@ def build(out: Path) -> Path:
     return dest
 
 
+def write_monitor_settings(path: Path) -> Path:
+    """params.yaml's ``monitor`` block, checked, as JSON at ``path`` (ValueError naming a bad key)."""
+    sys.path.insert(0, str(ROOT))
+    from hexfdi_monitor.settings import check_settings
+    from pipeline.params import block, load_params
+
+    settings = check_settings(block(load_params(ROOT / "params.yaml"), "monitor"))
+    path.write_text(json.dumps({"monitor": settings}, indent=2, sort_keys=True) + "\n")
+    return path
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", default=str(ROOT / "dist"), help="folder for the wheel (default: dist/)")
     args = p.parse_args(argv)
     try:
-        print(build(Path(args.out)))
-    except (RuntimeError, subprocess.TimeoutExpired) as exc:
+        wheel = build(Path(args.out))
+        write_monitor_settings(Path(args.out) / "monitor.json")
+        print(wheel)
+    except (RuntimeError, subprocess.TimeoutExpired, ValueError) as exc:
         print(f"build_runtime_wheel: {exc}", file=sys.stderr)
         return 1
     return 0
