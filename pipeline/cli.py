@@ -170,6 +170,12 @@ def _cmd_retrain(args: argparse.Namespace) -> int:
     return code
 
 
+def _cmd_autopilot(args: argparse.Namespace) -> int:
+    from pipeline.autopilot.options import run_from_args
+
+    return run_from_args(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hexfdi", description="Motor fault detection and isolation for multirotors.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -217,6 +223,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--dry-run", action="store_true", dest="dry_run",
                    help="check and plan only: nothing is moved, nothing retrained")
     r.set_defaults(func=_cmd_retrain)
+
+    from pipeline.autopilot.options import HELP as AUTOPILOT_HELP, add_arguments as autopilot_arguments
+
+    a = sub.add_parser("autopilot", help=AUTOPILOT_HELP)
+    autopilot_arguments(a)
+    a.set_defaults(func=_cmd_autopilot)
     return p
 
 
