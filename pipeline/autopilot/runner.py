@@ -356,17 +356,18 @@ class Autopilot:
                                                     self.config.command_ack)
                 entry.update(time_boot_ms=self._time_boot_ms(t), result=result,
                              result_name=E.RESULT_NAMES.get(result) if result is not None else None, note=note)
-                if int(m.command) == E.MAV_CMD_GET_MESSAGE_INTERVAL and result == S.MAV_RESULT_ACCEPTED:
-                    s = self._streams.get(int(round(params[0])))
-                    interval = -1 if s is None or s.interval_us <= 0 else s.interval_us
-                    link.send(link.dialect.MAVLink_message_interval_message(int(round(params[0])), interval))
-                if result is not None:
-                    link.send(link.dialect.MAVLink_command_ack_message(
-                        int(m.command), result, 0, 0, m.get_srcSystem(), m.get_srcComponent()))
-                    with self._lock:
-                        self._tallies[-1].add("COMMAND_ACK", t)
+            with self._lock:                      # logged before it is answered: a peer that has the ACK
+                self._commands.append(entry)      # finds its command in the summary
+            if entry["result"] is None:
+                continue
+            if int(m.command) == E.MAV_CMD_GET_MESSAGE_INTERVAL:
+                s = self._streams.get(int(round(params[0])))
+                interval = -1 if s is None or s.interval_us <= 0 else s.interval_us
+                link.send(link.dialect.MAVLink_message_interval_message(int(round(params[0])), interval))
             with self._lock:
-                self._commands.append(entry)
+                self._tallies[-1].add("COMMAND_ACK", t)
+            link.send(link.dialect.MAVLink_command_ack_message(
+                int(m.command), entry["result"], 0, 0, m.get_srcSystem(), m.get_srcComponent()))
 
 
 def _jsonable(x):

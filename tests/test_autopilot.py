@@ -1,0 +1,447 @@
+"""The simulated autopilot (pipeline/autopilot) on real UDP sockets on 127.0.0.1: a pymavlink peer
+(system 1, component 191, as ``hexfdi monitor``) checks what PX4 / ArduPilot would send and answer.
+
+Rates are measured in sim time (the messages' time_boot_ms), so they do not depend on the machine's
+speed; every wait has a wall-clock bound. The sim flight is computed once per module."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import threading
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+pytest.importorskip("pymavlink")
+from pymavlink import mavutil  # noqa: E402
+
+from pipeline.autopilot import Autopilot, AutopilotConfig, SimFlight  # noqa: E402
+from pipeline.autopilot import streams as S  # noqa: E402
+from pipeline.autopilot.sources import sim_telemetry, tlog_telemetry, ulog_telemetry  # noqa: E402
+from tests.conftest import CALM, QUICK_SIM, merged  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+QUAD_ULOG = ROOT / "tests" / "data" / "ulog" / "px4-ulog-rs_quadrotor_local.ulg"
+SPEED = 4.0                  # sim seconds per wall second
+WALL_S = 10.0                # no wait is longer than this (wall s)
+SIM_PARAMS = merged(QUICK_SIM, CALM)
+FAULT_MOTOR, ONSET_S = 3, 3.0
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def sim_tel():
+    """One quick calm hover, motor 3 stops at 3.0 s (about 4.5 s of flight)."""
+    return sim_telemetry(SimFlight(fault_motor=FAULT_MOTOR, onset_s=ONSET_S, simulate=SIM_PARAMS, airframes=None))
+
+
+class Peer:
+    """The monitor's end: ``udpin`` on a free port, as system 1 component 191."""
+
+    def __init__(self):
+        self.port = free_port()
+        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.port}", source_system=1, source_component=191)
+        self.msgs: list = []
+
+    @property
+    def connect(self) -> str:
+        return f"udpout:127.0.0.1:{self.port}"
+
+    def recv_until(self, done, wall_s: float = WALL_S) -> list:
+        """Receive (keeping every message in ``msgs``) until ``done(msg)`` is true; the messages of this
+        call. Fails after ``wall_s``."""
+        got, end = [], time.monotonic() + wall_s
+        while time.monotonic() < end:
+            m = self.conn.recv_match(blocking=True, timeout=0.2)
+            if m is None:
+                continue
+            self.msgs.append(m)
+            got.append(m)
+            if done(m):
+                return got
+        raise AssertionError(f"gave up after {wall_s} s; last messages {[x.get_type() for x in got[-5:]]}")
+
+    def recv_for(self, wall_s: float) -> list:
+        """Everything that arrives in ``wall_s`` (wall s)."""
+        got, end = [], time.monotonic() + wall_s
+        while time.monotonic() < end:
+            m = self.conn.recv_match(blocking=True, timeout=0.05)
+            if m is not None:
+                self.msgs.append(m)
+                got.append(m)
+        return got
+
+    def command(self, command: int, *params: float, target=(1, 1)) -> None:
+        p = list(params) + [0.0] * (7 - len(params))
+        self.conn.mav.command_long_send(target[0], target[1], command, 0, *p)
+
+    def ack(self, command: int) -> object:
+        return self.recv_until(lambda m: m.get_type() == "COMMAND_ACK" and m.command == command)[-1]
+
+    def close(self):
+        self.conn.close()
+
+
+def from_vehicle(msgs, kind: str) -> list:
+    return [m for m in msgs if m.get_type() == kind and m.get_srcSystem() == 1 and m.get_srcComponent() == 1]
+
+
+def rate_hz(msgs, kind: str, after_ms: int = -1) -> float:
+    """Messages per sim second from their time_boot_ms (the first to the last)."""
+    tb = [m.time_boot_ms for m in from_vehicle(msgs, kind) if m.time_boot_ms > after_ms]
+    assert len(tb) >= 3, f"only {len(tb)} {kind}"
+    return (len(tb) - 1) / ((tb[-1] - tb[0]) / 1000.0)
+
+
+def past_ms(ms: int):
+    """done() for recv_until: an ATTITUDE from the vehicle at or after time_boot_ms ``ms``."""
+    return lambda m: m.get_type() == "ATTITUDE" and m.get_srcSystem() == 1 and m.time_boot_ms >= ms
+
+
+@contextmanager
+def serving(peer: Peer, telemetry=None, **options):
+    """An Autopilot in a thread, sending to ``peer``; stopped and joined on exit."""
+    options.setdefault("speed", SPEED)
+    ap = Autopilot(AutopilotConfig(connect=peer.connect, **options), telemetry=telemetry)
+    stop = threading.Event()
+    th = threading.Thread(target=ap.run, args=(stop,), daemon=True)
+    th.start()
+    try:
+        yield ap
+    finally:
+        stop.set()
+        th.join(WALL_S)
+        peer.close()
+        assert not th.is_alive(), "the autopilot did not stop"
+        assert ap.summary()["status"] in ("finished", "stopped"), ap.summary()["error"]
+
+
+@pytest.fixture
+def peer():
+    return Peer()
+
+
+# --------------------------------------------------------------------------------------------- PX4
+
+
+def test_heartbeat_says_px4_hexarotor_armed(peer, sim_tel):
+    with serving(peer, sim_tel):
+        hb = peer.recv_until(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1)[-1]
+        ext = peer.recv_until(lambda m: m.get_type() == "EXTENDED_SYS_STATE")[-1]
+    assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, 1)
+    assert hb.type == mavutil.mavlink.MAV_TYPE_HEXAROTOR and hb.autopilot == mavutil.mavlink.MAV_AUTOPILOT_PX4
+    assert hb.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    assert hb.base_mode & mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    assert hb.system_status == mavutil.mavlink.MAV_STATE_ACTIVE      # PX4: ACTIVE whenever armed
+    assert ext.landed_state == mavutil.mavlink.MAV_LANDED_STATE_ON_GROUND   # armed, idling before take-off
+
+
+@pytest.mark.parametrize("mode", ["onboard", "normal", "onboard_low_bandwidth"])
+def test_default_rates_are_px4s_for_the_mode(peer, sim_tel, mode):
+    with serving(peer, sim_tel, mode=mode, speed=8.0):
+        msgs = peer.recv_until(past_ms(4000))
+    want = S.PX4_DEFAULT_HZ[mode]
+    assert rate_hz(msgs, "ATTITUDE") == pytest.approx(want[S.MSG_ATTITUDE], rel=0.05)
+    assert rate_hz(msgs, "ATTITUDE_TARGET") == pytest.approx(want[S.MSG_ATTITUDE_TARGET], rel=0.05)
+    landed = [m.landed_state for m in from_vehicle(msgs, "EXTENDED_SYS_STATE")]
+    assert landed[0] == mavutil.mavlink.MAV_LANDED_STATE_ON_GROUND and mavutil.mavlink.MAV_LANDED_STATE_IN_AIR in landed
+
+
+def test_511_sets_rates_never_above_the_topic(peer, sim_tel):
+    with serving(peer, sim_tel) as ap:
+        peer.recv_until(lambda m: m.get_type() == "HEARTBEAT")
+        peer.command(511, S.MSG_ATTITUDE_TARGET, 20000)           # 50 Hz
+        assert peer.ack(511).result == mavutil.mavlink.MAV_RESULT_ACCEPTED
+        peer.command(511, S.MSG_ATTITUDE, 2000)                   # 500 Hz, above the 250 Hz topic
+        ack = peer.ack(511)
+        t_ack = max(m.time_boot_ms for m in from_vehicle(peer.msgs, "ATTITUDE"))
+        msgs = peer.recv_until(past_ms(t_ack + 1500))
+        peer.command(511, 105, 10000)                             # HIGHRES_IMU: no such stream here
+        unknown = peer.ack(511)
+        peer.command(511, 0, 10000)                               # HEARTBEAT is refused
+        heartbeat = peer.ack(511)
+    assert ack.result == mavutil.mavlink.MAV_RESULT_ACCEPTED
+    assert (ack.target_system, ack.target_component) == (1, 191)
+    assert rate_hz(msgs, "ATTITUDE_TARGET", t_ack + 100) == pytest.approx(50.0, rel=0.03)
+    topic_hz = sim_tel.rates.rate_hz()
+    got = rate_hz(msgs, "ATTITUDE", t_ack + 100)
+    assert got <= topic_hz * 1.01 and got == pytest.approx(topic_hz, rel=0.03)
+    assert unknown.result == heartbeat.result == mavutil.mavlink.MAV_RESULT_FAILED
+    logged = [c for c in ap.summary()["commands"] if c["command"] == 511]
+    assert [c["params"][:2] for c in logged] == [[83.0, 20000.0], [30.0, 2000.0], [105.0, 10000.0], [0.0, 10000.0]]
+    assert [c["result"] for c in logged] == [0, 0, 4, 4]
+
+
+def test_511_minus_one_stops_and_zero_restores_the_default(peer, sim_tel):
+    with serving(peer, sim_tel):
+        peer.recv_until(lambda m: m.get_type() == "ATTITUDE_TARGET")
+        peer.command(511, S.MSG_ATTITUDE_TARGET, -1)
+        assert peer.ack(511).result == 0
+        t0 = max(m.time_boot_ms for m in from_vehicle(peer.msgs, "ATTITUDE"))
+        stopped = peer.recv_until(past_ms(t0 + 1000))
+        peer.command(511, S.MSG_ATTITUDE_TARGET, 0)
+        assert peer.ack(511).result == 0
+        t1 = max(m.time_boot_ms for m in from_vehicle(peer.msgs, "ATTITUDE"))
+        again = peer.recv_until(past_ms(t1 + 1600))
+    assert not [m for m in from_vehicle(stopped, "ATTITUDE_TARGET") if m.time_boot_ms > t0 + 200]
+    assert rate_hz(again, "ATTITUDE_TARGET", t1 + 100) == pytest.approx(10.0, rel=0.05)
+
+
+def test_ignore_511_keeps_the_default_rates_and_does_not_answer(peer, sim_tel):
+    with serving(peer, sim_tel, ignore_511=True) as ap:
+        peer.recv_until(lambda m: m.get_type() == "HEARTBEAT")
+        peer.command(511, S.MSG_ATTITUDE_TARGET, 20000)
+        t0 = max([m.time_boot_ms for m in from_vehicle(peer.msgs, "ATTITUDE")] + [0])
+        msgs = peer.recv_until(past_ms(t0 + 2000))
+    assert not [m for m in msgs if m.get_type() == "COMMAND_ACK"]
+    assert rate_hz(msgs, "ATTITUDE_TARGET", t0 + 100) == pytest.approx(10.0, rel=0.05)
+    assert ap.summary()["commands"][0]["result"] is None
+
+
+@pytest.mark.parametrize("answer", ["accepted", "denied", "none"])
+def test_alarm_commands_are_answered_as_asked(peer, sim_tel, answer):
+    land, rtl, term = 21, 20, 185
+    with serving(peer, sim_tel, command_ack=answer) as ap:
+        peer.recv_until(lambda m: m.get_type() == "HEARTBEAT")
+        for cmd in (land, rtl, term):
+            peer.command(cmd, 1.0 if cmd == term else 0.0)
+        peer.command(400, 1.0)                      # COMPONENT_ARM_DISARM: not simulated
+        assert peer.ack(400).result == mavutil.mavlink.MAV_RESULT_UNSUPPORTED
+        peer.command(land, target=(7, 1))           # another vehicle's: PX4 answers FAILED
+        other = peer.ack(land)
+        acks = [m for m in peer.msgs if m.get_type() == "COMMAND_ACK" and m.command in (land, rtl, term)][:-1]
+        summary = ap.summary()
+    assert other.result == mavutil.mavlink.MAV_RESULT_FAILED
+    want = {"accepted": mavutil.mavlink.MAV_RESULT_ACCEPTED, "denied": mavutil.mavlink.MAV_RESULT_DENIED}
+    if answer == "none":
+        assert acks == []                            # the ARM ack came after all three: none was coming
+    else:
+        assert sorted(a.command for a in acks) == [rtl, land, term]
+        assert {a.result for a in acks} == {want[answer]}
+    logged = summary["commands"]
+    assert [c["command"] for c in logged] == [land, rtl, term, 400, land]
+    assert logged[2]["params"][0] == 1.0 and logged[0]["time_boot_ms"] is not None
+    assert all(c["from"] == [1, 191] for c in logged)
+
+
+def test_reboot_restarts_the_clock_and_forgets_511(peer, sim_tel):
+    with serving(peer, sim_tel, reboot_at_s=1.5, reboot_silence_s=0.5) as ap:
+        peer.recv_until(lambda m: m.get_type() == "HEARTBEAT")
+        peer.command(511, S.MSG_ATTITUDE_TARGET, 20000)
+        assert peer.ack(511).result == 0
+        before = peer.recv_until(past_ms(1400))
+        # after the reboot time_boot_ms starts again from the reboot: about the silence, 500 ms
+        after = peer.recv_until(lambda m: m.get_type() == "ATTITUDE" and 400 <= m.time_boot_ms < 1400)
+        after += peer.recv_until(past_ms(2600))
+        summary = ap.summary()
+    assert rate_hz(before, "ATTITUDE_TARGET", 300) == pytest.approx(50.0, rel=0.05)
+    tb = [m.time_boot_ms for m in from_vehicle(before + after, "ATTITUDE")]
+    back = [i for i in range(1, len(tb)) if tb[i] < tb[i - 1]]
+    assert len(back) == 1 and tb[back[0] - 1] < 1500                  # silent from 1.5 s on
+    first = tb[back[0]]
+    assert 496 <= first <= 510
+    rebooted = from_vehicle(before + after, "ATTITUDE")[back[0]:] + [
+        m for m in after if m.get_type() == "ATTITUDE_TARGET" and m.time_boot_ms < 1400]
+    assert rate_hz(rebooted, "ATTITUDE_TARGET") == pytest.approx(10.0, rel=0.06)   # the default again
+    assert rate_hz(rebooted, "ATTITUDE") == pytest.approx(100.0, rel=0.05)
+    assert summary["reboots"] == [{"at_s": 1.5, "silent_until_s": 2.0}]
+    assert [b["boot"] for b in summary["boots"]] == [0, 1]
+
+
+def test_the_sim_source_tells_the_truth(sim_tel):
+    truth = sim_tel.truth
+    assert (truth.fault_motor, truth.onset_s, truth.onset_time_boot_ms, truth.severity) == (FAULT_MOTOR, ONSET_S,
+                                                                                           3000, 0.0)
+    flight = sim_tel.extra["flight"]
+    assert flight.label[flight.t_s >= ONSET_S].min() == FAULT_MOTOR and flight.label[flight.t_s < ONSET_S].max() == 0
+    assert sim_tel.rates.rate_hz() == pytest.approx(250.0)          # the rate loop's topics, no 50 Hz table
+    assert sim_tel.start_us == 0 and sim_tel.end_us > ONSET_S * 1e6
+
+
+def test_garbage_does_not_stop_the_stream(peer, sim_tel):
+    with serving(peer, sim_tel, garbage_rate_hz=60.0) as ap:
+        peer.recv_until(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1)
+        msgs = peer.recv_until(past_ms(2000))
+        peer.command(511, S.MSG_ATTITUDE_TARGET, 20000)
+        assert peer.ack(511).result == 0
+        msgs += peer.recv_until(past_ms(3600))
+        summary = ap.summary()
+    counts = summary["garbage"]
+    assert sum(counts.values()) >= 100 and min(counts.values()) > 0
+    assert {m.get_srcSystem() for m in msgs} >= {1, 42, 255}
+    assert summary["sent"]["ATTITUDE"]["rate_hz"] == pytest.approx(100.0, rel=0.02)
+    # pymavlink's parser keeps its state from one datagram to the next: a garbage datagram that holds
+    # a start byte can swallow the real packets after it, so some are lost here, never the stream
+    tb = [m.time_boot_ms for m in from_vehicle(msgs, "ATTITUDE") if m.time_boot_ms > 1000]
+    assert len(tb) >= 0.5 * (tb[-1] - tb[0]) / 10 and max(np.diff(tb)) < 250
+    assert rate_hz(msgs, "ATTITUDE_TARGET", 2300) == pytest.approx(50.0, rel=0.25)
+
+
+# --------------------------------------------------------------------------------------- ArduPilot
+
+
+def test_ardupilot_sends_pid_tuning_per_axis(peer, sim_tel):
+    with serving(peer, sim_tel, flavour="ardupilot", extra1_hz=25.0):
+        hb = peer.recv_until(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1)[-1]
+        msgs = peer.recv_until(past_ms(3000))
+    assert hb.autopilot == mavutil.mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+    assert hb.system_status == mavutil.mavlink.MAV_STATE_STANDBY          # ArduPilot: landed is STANDBY
+    assert not from_vehicle(msgs, "ATTITUDE_TARGET")
+    assert rate_hz(msgs, "ATTITUDE") == pytest.approx(25.0, rel=0.05)
+    ours = [m for m in msgs if m.get_srcSystem() == 1 and m.get_type() in ("ATTITUDE", "PID_TUNING")]
+    checked = 0
+    for i, m in enumerate(ours[:-3]):
+        if m.get_type() != "ATTITUDE":
+            continue
+        pids = ours[i + 1:i + 4]
+        assert [p.get_type() for p in pids] == ["PID_TUNING"] * 3 and [p.axis for p in pids] == [1, 2, 3]
+        j = int(np.searchsorted(sim_tel.setpoints.t_us, m.time_boot_ms * 1000))
+        assert sim_tel.setpoints.t_us[j] == m.time_boot_ms * 1000
+        sp = sim_tel.setpoints.values[j].astype(np.float32)
+        assert [p.desired for p in pids] == pytest.approx(list(sp), abs=1e-7)
+        assert [p.achieved for p in pids] == [m.rollspeed, m.pitchspeed, m.yawspeed]
+        checked += 1
+    assert checked >= 50
+
+
+# ------------------------------------------------------------------------------------------ replays
+
+
+def test_ulog_replay_sends_the_logged_angular_velocity(peer):
+    from pyulog import ULog
+
+    tel = ulog_telemetry(QUAD_ULOG, start_s=10.0, end_s=13.0)
+    with serving(peer, tel, speed=6.0):
+        hb = peer.recv_until(lambda m: m.get_type() == "HEARTBEAT")[-1]
+        msgs = peer.recv_until(lambda m: m.get_type() == "ATTITUDE" and m.time_boot_ms >= tel.end_us // 1000 - 100)
+    d = ULog(str(QUAD_ULOG), ["vehicle_angular_velocity"]).get_dataset("vehicle_angular_velocity").data
+    t_ms = d["timestamp"].astype(np.int64) // 1000
+    xyz = np.column_stack([d[f"xyz[{i}]"] for i in range(3)]).astype(np.float32)
+    att = from_vehicle(msgs, "ATTITUDE")
+    idx = [int(np.searchsorted(t_ms, m.time_boot_ms)) for m in att]
+    assert all(t_ms[i] == m.time_boot_ms for i, m in zip(idx, att))
+    assert np.all(np.diff(idx) > 0)                                   # in order, each sample once
+    assert [[m.rollspeed, m.pitchspeed, m.yawspeed] for m in att] == xyz[idx].tolist()
+    window = np.sum((t_ms >= tel.start_us // 1000) & (t_ms <= tel.end_us // 1000))
+    assert len(att) >= 0.95 * window                                  # close pairs: the later one wins
+    assert hb.type == mavutil.mavlink.MAV_TYPE_QUADROTOR
+    assert rate_hz(msgs, "ATTITUDE_TARGET") == pytest.approx(10.0, rel=0.05)
+
+
+def write_tlog(path: Path, seconds: float = 3.0, hz: float = 50.0) -> list:
+    """A tlog as pymavlink's mavlogfile reads it (8-byte big-endian us timestamp + the message), a
+    PX4 hexarotor in the air: HEARTBEAT 1 Hz, ATTITUDE and ATTITUDE_TARGET at ``hz``. Returns the
+    ATTITUDE rates written, in order."""
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    class Sink:
+        def write(self, b):
+            pass
+
+    enc = mav.MAVLink(Sink(), srcSystem=1, srcComponent=1)
+    rng = np.random.default_rng(3)
+    t0_us, boot_ms, rates = 1_700_000_000_000_000, 60_000, []
+    with open(path, "wb") as f:
+        def put(t_s, msg):
+            f.write(struct.pack(">Q", t0_us + int(round(t_s * 1e6))) + msg.pack(enc))
+        for k in range(int(seconds * hz)):
+            t = k / hz
+            if k % int(hz) == 0:
+                put(t, mav.MAVLink_heartbeat_message(13, 12, 129 | 16, 0, 4, 3))
+                put(t, mav.MAVLink_extended_sys_state_message(0, 2))
+            r = rng.normal(0, 0.5, 3).astype(np.float32)
+            rates.append(r.tolist())
+            put(t, mav.MAVLink_attitude_message(boot_ms + int(t * 1000), 0.0, 0.0, 0.0, *map(float, r)))
+            put(t + 0.001, mav.MAVLink_attitude_target_message(0, 0, [1, 0, 0, 0], *map(float, -r), 0.5))
+    return rates
+
+
+def test_tlog_replay_sends_the_recorded_messages(peer, tmp_path):
+    rates = write_tlog(tmp_path / "flight.tlog")
+    tel = tlog_telemetry(tmp_path / "flight.tlog")
+    assert tel.start_us == 60_000_000 and tel.rates.rate_hz() == pytest.approx(50.0, rel=1e-3)
+    with serving(peer, tel, speed=3.0):
+        peer.recv_until(lambda m: m.get_type() == "HEARTBEAT")
+        peer.command(511, S.MSG_ATTITUDE_TARGET, 20000)
+        msgs = peer.recv_until(lambda m: m.get_type() == "ATTITUDE" and m.time_boot_ms >= 62_900)
+    att = from_vehicle(msgs, "ATTITUDE")
+    assert [m.time_boot_ms for m in att] == [60_000 + 20 * k for k in range(len(att))]
+    assert [[m.rollspeed, m.pitchspeed, m.yawspeed] for m in att] == rates[:len(att)]
+    tgt = [m for m in from_vehicle(msgs, "ATTITUDE_TARGET") if m.time_boot_ms > 60_300]
+    assert tgt and all(t.body_roll_rate == -rates[(t.time_boot_ms - 60_001) // 20][0] for t in tgt)
+    assert {m.landed_state for m in from_vehicle(msgs, "EXTENDED_SYS_STATE")} == {2}
+
+
+# --------------------------------------------------------------------------------------- the process
+
+
+def test_cli_process_killed_and_restarted_boots_again(tmp_path):
+    params = tmp_path / "params.yaml"
+    params.write_text(yaml.safe_dump({"simulate": SIM_PARAMS}))
+    port = free_port()
+    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=1, source_component=191)
+
+    def start(n: int):
+        summary = tmp_path / f"summary{n}.json"
+        cmd = [sys.executable, "-m", "pipeline.autopilot", "sim", "--connect", f"udpout:127.0.0.1:{port}",
+               "--params", str(params), "--fault-motor", "2", "--onset-s", "3", "--speed", "2",
+               "--summary", str(summary)]
+        return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE), summary
+
+    def first_attitude_after(ms: int | None, wall_s: float = 30.0):
+        end = time.monotonic() + wall_s
+        while time.monotonic() < end:
+            m = conn.recv_match(type="ATTITUDE", blocking=True, timeout=0.2)
+            if m is not None and (ms is None or m.time_boot_ms >= ms):
+                return m
+        raise AssertionError("no ATTITUDE")
+
+    procs = []
+    try:
+        p1, s1 = start(1)
+        procs.append(p1)
+        first_attitude_after(1500)
+        truth = json.loads(s1.read_text())["truth"]          # written before the first message
+        p1.send_signal(signal.SIGKILL)
+        p1.wait(WALL_S)
+        p2, s2 = start(2)
+        procs.append(p2)
+        while conn.recv_match(blocking=False) is not None:    # what the first one had sent
+            pass
+        again = first_attitude_after(None)
+        assert again.time_boot_ms < 300                       # a fresh boot
+        p2.wait(30)
+        assert p2.returncode == 0, p2.stderr.read().decode()
+        done = json.loads(s2.read_text())
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait(WALL_S)
+        conn.close()
+    assert truth == {"fault_motor": 2, "onset_s": 3.0, "onset_time_boot_ms": 3000, "severity": 0.0}
+    assert done["status"] == "finished" and done["truth"] == truth
+    assert done["sent"]["ATTITUDE"]["rate_hz"] == pytest.approx(100.0, rel=0.02)
+    assert done["source"]["kind"] == "sim" and done["source"]["fault_motor"] == 2
+
+
+def test_the_hexfdi_command_has_the_subcommand():
+    from pipeline.cli import build_parser
+
+    args = build_parser().parse_args(["autopilot", "ulog:x.ulg", "--mode", "normal", "--ignore-511", "--speed", "3"])
+    assert (args.source, args.mode, args.ignore_511, args.speed) == ("ulog:x.ulg", "normal", True, 3.0)
