@@ -7,7 +7,6 @@ speed; every wait has a wall-clock bound. The sim flight is computed once per mo
 from __future__ import annotations
 
 import json
-import os
 import signal
 import socket
 import struct
@@ -445,3 +444,27 @@ def test_the_hexfdi_command_has_the_subcommand():
 
     args = build_parser().parse_args(["autopilot", "ulog:x.ulg", "--mode", "normal", "--ignore-511", "--speed", "3"])
     assert (args.source, args.mode, args.ignore_511, args.speed) == ("ulog:x.ulg", "normal", True, 3.0)
+
+
+def test_511_intervals_as_px4_and_ardupilot_read_them():
+    px4, ap = S.px4_streams("onboard"), S.ardupilot_streams(4.0)
+    assert S.set_interval(px4, "px4", S.MSG_ATTITUDE, 2500.0) == S.MAV_RESULT_ACCEPTED
+    assert px4[S.MSG_ATTITUDE].interval_us == 2500
+    assert S.set_interval(px4, "px4", S.MSG_ATTITUDE, -5.0) == 0 and px4[S.MSG_ATTITUDE].interval_us == 0
+    assert S.set_interval(px4, "px4", S.MSG_ATTITUDE, 0.0) == 0 and px4[S.MSG_ATTITUDE].interval_us == 10000
+    assert S.set_interval(px4, "px4", S.MSG_PID_TUNING, 1e4) == S.MAV_RESULT_FAILED     # PX4 has no PID_TUNING
+    assert S.set_interval(ap, "ardupilot", S.MSG_PID_TUNING, 20500.0) == 0 and ap[S.MSG_PID_TUNING].interval_us == 20000
+    assert S.set_interval(ap, "ardupilot", S.MSG_ATTITUDE, 300.0) == 0 and ap[S.MSG_ATTITUDE].interval_us == 1000
+    assert S.set_interval(ap, "ardupilot", S.MSG_ATTITUDE, -2.0) == 0 and ap[S.MSG_ATTITUDE].interval_us == 1000
+    assert S.set_interval(ap, "ardupilot", S.MSG_ATTITUDE, -1.0) == 0 and ap[S.MSG_ATTITUDE].interval_us == 0
+    assert S.set_interval(ap, "ardupilot", S.MSG_ATTITUDE, 0.0) == 0 and ap[S.MSG_ATTITUDE].interval_us == 250000
+    assert S.set_interval(ap, "ardupilot", S.MSG_ATTITUDE_TARGET, 1e4) == S.MAV_RESULT_FAILED
+
+
+def test_a_stream_goes_out_at_its_interval_only_with_new_samples():
+    s = S.Stream(S.MSG_ATTITUDE, "rates", 100.0)
+    sent = [t for k, t in enumerate(range(0, 1_000_000, 4000)) if s.due(t, k)]       # a 250 Hz topic
+    assert len(sent) == 100 and max(np.diff(sent)) <= 12000                          # 100 Hz on average
+    s = S.Stream(S.MSG_ATTITUDE, "rates", 100.0)
+    sent = [t for t in range(0, 1_000_000, 1000) if s.due(t, t // 40000)]            # a 25 Hz topic
+    assert len(sent) == 25                                                           # never above it

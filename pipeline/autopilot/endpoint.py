@@ -17,6 +17,7 @@ was computed before it was served. Anything else is MAV_RESULT_UNSUPPORTED.
 
 from __future__ import annotations
 
+import math
 import struct
 from dataclasses import dataclass
 
@@ -91,6 +92,8 @@ def command_result(who: Identity, command: int, params: tuple, target_system: in
     if command == MAV_CMD_SET_MESSAGE_INTERVAL:
         if ignore_511:
             return None, "--ignore-511: no answer, intervals unchanged"
+        if not all(map(math.isfinite, params[:2])):
+            return S.MAV_RESULT_DENIED, "param1 / param2 not finite"
         msg_id = int(round(params[0]))
         result = S.set_interval(streams, who.flavour, msg_id, float(params[1]))
         s = streams.get(msg_id)

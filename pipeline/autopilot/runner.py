@@ -346,7 +346,8 @@ class Autopilot:
             entry = {"kind": kind, "command": int(m.command), "name": E.COMMAND_NAMES.get(int(m.command), ""),
                      "params": [float(p) for p in params], "from": [m.get_srcSystem(), m.get_srcComponent()],
                      "target": [int(m.target_system), int(m.target_component)],
-                     "flight_s": round((t - tel.origin_us) / 1e6, 6), "wall_s": round(time.monotonic() - self._wall0, 6)}
+                     "flight_s": round((t - tel.origin_us) / 1e6, 6),
+                     "wall_s": round(time.monotonic() - self._wall0, 6)}
             if self._silent_until is not None and t < self._silent_until:
                 entry.update(time_boot_ms=None, result=None, result_name=None, note="rebooting: lost")
             else:
@@ -360,6 +361,11 @@ class Autopilot:
                 self._commands.append(entry)      # finds its command in the summary
             if entry["result"] is None:
                 continue
+            msg_id = int(round(params[0])) if math.isfinite(params[0]) else -1
+            if (self._who.flavour == "ardupilot" and int(m.command) == E.MAV_CMD_SET_MESSAGE_INTERVAL
+                    and msg_id not in self._streams):
+                link.send(link.dialect.MAVLink_statustext_message(
+                    6, f"No ap_message for mavlink id ({msg_id})".encode()))      # MAV_SEVERITY_INFO
             if int(m.command) == E.MAV_CMD_GET_MESSAGE_INTERVAL:
                 s = self._streams.get(int(round(params[0])))
                 interval = -1 if s is None or s.interval_us <= 0 else s.interval_us

@@ -97,10 +97,10 @@ def sim_telemetry(flight: SimFlight = SimFlight(), start_s: float | None = None,
     from pipeline.sim.scenario import draw_spec
     from pipeline.sim.simulator import simulate_flights
 
-    if flight.simulate is None or flight.airframes is None:
-        params = load_params(required=False)
-    sim_block = flight.simulate if flight.simulate is not None else block(params, "simulate") if params else {}
-    airframes = flight.airframes if flight.airframes is not None else (params.get("airframes") if params else None)
+    need = flight.simulate is None or flight.airframes is None
+    params = load_params(required=False) if need else {}
+    sim_block = flight.simulate if flight.simulate is not None else (block(params, "simulate") if params else {})
+    airframes = flight.airframes if flight.airframes is not None else params.get("airframes")
     cfg = sim_config_from_params(_stream_sim_block(sim_block))
     name = flight.airframe or sim_block.get("airframe", "typhoon_h480")
     af = airframe_from_params(name, airframes)
@@ -183,8 +183,8 @@ def ulog_telemetry(path: str | Path, start_s: float | None = None, end_s: float 
         rates=rates, setpoints=sps, armed=armed, landed=landed, attitude=attitude, start_us=start, end_us=end,
         mav_type=int(mav_type),
         source={"kind": "ulog", "file": str(p), "rates_topic": rates_topic, "airframe": airframe,
-                "log_start_us": origin, "rates_hz": round(rates.rate_hz(), 3),
-                "setpoints_hz": round(sps.rate_hz(), 3), "notes": notes},
+                "log_start_us": origin, "rates_hz": round(float(rates.rate_hz()), 3),
+                "setpoints_hz": round(float(sps.rate_hz()), 3), "notes": notes},
         origin_us=origin)
 
 
@@ -274,7 +274,7 @@ def tlog_telemetry(path: str | Path, start_s: float | None = None, end_s: float 
         start_us=start, end_us=end, mav_type=mav_type,
         source={"kind": "tlog", "file": str(p), "vehicle": list(vehicle) if vehicle else None,
                 "setpoints_from": "ATTITUDE_TARGET" if rows["tgt"] else "PID_TUNING",
-                "rates_hz": round(rates.rate_hz(), 3), "setpoints_hz": round(sps.rate_hz(), 3)},
+                "rates_hz": round(float(rates.rate_hz()), 3), "setpoints_hz": round(float(sps.rate_hz()), 3)},
         origin_us=boot0_us)
 
 

@@ -26,8 +26,8 @@ axis enabled in ``GCS_PID_MASK`` (bit 0 roll, 1 pitch, 2 yaw), with no timestamp
 PR 14382 (2020, "align GCS PID messages with logged PID values") ``desired`` and ``achieved`` are
 the rate PID's own target and measurement, rad/s for the rate loops (before it Copter sent
 ``target * 0.01`` and ``degrees(gyro)``). 511 sets one message's interval in ms
-(GCS_Common.cpp ``set_mavlink_message_id_interval``); an id with no ap_message is answered
-"No ap_message for mavlink id" and refused.
+(GCS_Common.cpp ``set_message_interval``: -1 stops, 0 the default, below 1 ms 1 ms); an id with
+no ap_message gets the STATUSTEXT "No ap_message for mavlink id" and MAV_RESULT_FAILED.
 """
 
 from __future__ import annotations
@@ -143,8 +143,10 @@ MAV_RESULT_FAILED = 4
 def set_interval(streams: dict[int, Stream], flavour: str, msg_id: int, interval_us: float) -> int:
     """Apply a MAV_CMD_SET_MESSAGE_INTERVAL (param1 ``msg_id``, param2 ``interval_us``) as
     ``flavour`` ("px4" or "ardupilot") does; returns the MAV_RESULT. PX4: HEARTBEAT, 0 and ids with
-    no stream FAILED; < 0 off, 0 the default, > 0 the interval. ArduPilot: ids with no stream
-    DENIED; -1 off, 0 the default, below 1000 us 1 ms, above 60 s 60 s, else whole ms."""
+    no stream FAILED; < 0 off, 0 the default, > 0 the interval. ArduPilot
+    (GCS_Common.cpp ``set_message_interval``): ids with no stream FAILED; exactly -1 off, 0 the
+    default, any other value below 1000 us (other negatives too) 1 ms, above 60 s 60 s, else whole
+    ms."""
     s = streams.get(msg_id)
     if flavour == "px4":
         if msg_id in (0, MSG_HEARTBEAT) or s is None:
@@ -157,12 +159,12 @@ def set_interval(streams: dict[int, Stream], flavour: str, msg_id: int, interval
             s.interval_us = hz_to_interval_us(s.default_hz)
         return MAV_RESULT_ACCEPTED
     if s is None:
-        return MAV_RESULT_DENIED
-    if interval_us == 0:
+        return MAV_RESULT_FAILED
+    us = int(interval_us)                      # (int32_t)packet.param2
+    if us == 0:
         s.interval_us = hz_to_interval_us(s.default_hz)
-    elif interval_us < 0:
+    elif us == -1:
         s.interval_us = 0
-    else:
-        ms = 1 if interval_us < 1000 else min(int(interval_us // 1000), 60000)
-        s.interval_us = ms * 1000
+    else:                                      # any other negative value is "below 1000 us": 1 ms
+        s.interval_us = 1000 if us < 1000 else min(us // 1000, 60000) * 1000
     return MAV_RESULT_ACCEPTED
