@@ -12,7 +12,6 @@ import socket
 import struct
 import subprocess
 import sys
-import threading
 import time
 from contextlib import contextmanager
 from pathlib import Path
@@ -117,17 +116,13 @@ def serving(peer: Peer, telemetry=None, **options):
     """An Autopilot in a thread, sending to ``peer``; stopped and joined on exit."""
     options.setdefault("speed", SPEED)
     ap = Autopilot(AutopilotConfig(connect=peer.connect, **options), telemetry=telemetry)
-    stop = threading.Event()
-    th = threading.Thread(target=ap.run, args=(stop,), daemon=True)
-    th.start()
+    ap.start()
     try:
         yield ap
     finally:
-        stop.set()
-        th.join(WALL_S)
+        summary = ap.stop(WALL_S)
         peer.close()
-        assert not th.is_alive(), "the autopilot did not stop"
-        assert ap.summary()["status"] in ("finished", "stopped"), ap.summary()["error"]
+        assert summary["status"] in ("finished", "stopped"), summary["error"]
 
 
 @pytest.fixture
@@ -340,6 +335,13 @@ def test_ulog_replay_sends_the_logged_angular_velocity(peer):
     assert len(att) >= 0.95 * window                                  # close pairs: the later one wins
     assert hb.type == mavutil.mavlink.MAV_TYPE_QUADROTOR
     assert rate_hz(msgs, "ATTITUDE_TARGET") == pytest.approx(10.0, rel=0.05)
+
+
+def test_an_old_ulog_serves_vehicle_attitude_rates():
+    tel = ulog_telemetry(ROOT / "tests" / "data" / "ulog" / "zlite-PX4_flight_review_3DRFlight_2.ulg")
+    assert tel.source["rates_topic"] == "vehicle_attitude"          # PX4 v1.8: no vehicle_angular_velocity
+    assert tel.mav_type == mavutil.mavlink.MAV_TYPE_HEXAROTOR and tel.truth is None
+    assert tel.is_armed(tel.start_us + 5_000_000) and tel.landed.values.min() == 0.0
 
 
 def write_tlog(path: Path, seconds: float = 3.0, hz: float = 50.0) -> list:

@@ -121,7 +121,7 @@ class Autopilot:
     """A simulated PX4 / ArduPilot flight controller on a MAVLink link.
 
     ``Autopilot(config)`` then ``run(stop_event)`` (blocks until the flight is served or the event
-    is set; safe to run in a thread). ``prepare()`` computes the flight first (``run`` does it when
+    is set; safe to run in a thread), or ``start()`` / ``stop()`` (a daemon thread). ``prepare()`` computes the flight first (``run`` does it when
     needed), so ``truth`` is known before anything is sent. ``started`` is set when the first
     message has gone out, ``finished`` when ``run`` returns; ``summary()`` is the JSON summary at
     any time (thread-safe). ``telemetry`` may be given instead of computed from ``config.source``.
@@ -201,6 +201,33 @@ class Autopilot:
         tmp = p.with_name(p.name + ".tmp")
         tmp.write_text(json.dumps(self.summary(), indent=2, default=_jsonable) + "\n")
         os.replace(tmp, p)
+
+    def start(self) -> threading.Thread:
+        """:meth:`run` in a daemon thread (after :meth:`prepare` here, so ``truth`` is known and a
+        bad source raises in the caller); :meth:`stop` ends it."""
+        self.prepare()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run_quietly, args=(self._stop,), daemon=True,
+                                        name="hexfdi-autopilot")
+        self._thread.start()
+        return self._thread
+
+    def stop(self, timeout_s: float = 10.0) -> dict:
+        """End a :meth:`start` ed run and wait for it (at most ``timeout_s``); the summary."""
+        stop, thread = getattr(self, "_stop", None), getattr(self, "_thread", None)
+        if stop is not None:
+            stop.set()
+        if thread is not None:
+            thread.join(timeout_s)
+            if thread.is_alive():
+                raise TimeoutError(f"the autopilot did not stop within {timeout_s} s")
+        return self.summary()
+
+    def _run_quietly(self, stop: threading.Event) -> None:
+        try:
+            self.run(stop)
+        except Exception:       # the summary has the error (status "failed")
+            pass
 
     def run(self, stop_event: threading.Event | None = None) -> dict:
         """Serve the flight; returns :meth:`summary`. ``stop_event`` ends it early (status "stopped")."""
