@@ -101,6 +101,7 @@ class MonitorCore:
 
     def __init__(self, detector, settings: dict | None, sink: Sink, clock: Callable[[], float]):
         self.det = detector
+        self.det.reset()                       # a detector used before starts a fresh stream here
         self.cfg = check_settings(settings)
         self.sink = sink
         self.clock = clock

@@ -309,3 +309,19 @@ def test_ardupilot_setpoints_come_from_pid_tuning_per_axis(model, flights):
     core, log, _ = drive(model, no_yaw)
     assert core.counts["used"] == 0
     assert any("PID_TUNING yaw" in e["message"] for e in log.events if e["kind"] == "inputs_unusable")
+
+
+def test_a_detector_used_before_starts_a_fresh_stream(model, flights):
+    """The same Detector object for a faulty flight, then a healthy one: the second monitor starts
+    the detector's stream afresh (no run or latch carried over)."""
+    det = Detector.load(model)
+    for r, alarms in ((flights[1], 1), (flights[0], 0)):
+        log = MonitorLog(None, det.channels)
+        clock = Clock()
+        core = MonitorCore(det, None, log, clock)
+        enc = Encoder()
+        for t, msg in of_flight(r):
+            clock.t = t
+            core.advance(t)
+            core.on_message(t, enc(msg))
+        assert kinds(log).count("alarm") == alarms

@@ -138,6 +138,7 @@ class Autopilot:
         self._streams = self._new_streams()
         self._tallies: list[_Tally] = []
         self._commands: list[dict] = []
+        self._statustexts: list[dict] = []
         self._reboots: list[dict] = []
         self._garbage: E.Garbage | None = None
         self._status = "new"
@@ -187,7 +188,8 @@ class Autopilot:
                 "options": {k: v for k, v in asdict(c).items() if k not in ("flight", "summary_path")}
                 | {"flight": asdict(c.flight) | {"simulate": None, "airframes": None}},
                 "identity": asdict(self._who),
-                "sent": total, "boots": boots, "commands": list(self._commands), "reboots": list(self._reboots),
+                "sent": total, "boots": boots, "commands": list(self._commands), "statustexts": list(self._statustexts),
+                "reboots": list(self._reboots),
                 "garbage": dict(self._garbage.counts) if self._garbage is not None else {},
             }
 
@@ -363,6 +365,13 @@ class Autopilot:
     def _handle_incoming(self, tel: Telemetry, link: E.Link) -> None:
         for m in link.receive():
             kind = m.get_type()
+            if kind == "STATUSTEXT":              # what a ground station would show: kept in the summary
+                with self._lock:
+                    self._statustexts.append({"severity": int(m.severity), "text": m.text,
+                                              "from": [m.get_srcSystem(), m.get_srcComponent()],
+                                              "flight_s": round((max(self._sim_now(tel), self._t_now)
+                                                                 - tel.origin_us) / 1e6, 6)})
+                continue
             if kind not in ("COMMAND_LONG", "COMMAND_INT"):
                 continue
             if kind == "COMMAND_LONG":

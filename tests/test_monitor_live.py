@@ -1,0 +1,235 @@
+"""The live monitor against the simulated MAVLink autopilot over real UDP sockets on 127.0.0.1
+(pymavlink on both ends, no mocks): a motor stop, healthy flights, the replayed real Typhoon H480
+log, PX4's default rates without the 511 answer, garbage on the link, ArduPilot's PID_TUNING, and
+a killed and restarted autopilot. The detector is the default run's (tests/data/monitor/).
+
+Every wait is bounded; sockets bind to 127.0.0.1 only. Flights are short and most are served
+faster than real time (the monitor's clock_speed equal to the autopilot's speed)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from hexfdi_runtime import Detector
+from hexfdi_monitor.log import events_path
+from hexfdi_monitor.run import run_monitor
+from pipeline.autopilot import Autopilot, AutopilotConfig, SimFlight
+
+ROOT = Path(__file__).resolve().parents[1]
+MODEL = ROOT / "tests" / "data" / "monitor" / "detector.npz"
+TYPHOON = ROOT / "tests" / "data" / "ulog" / "zlite-PX4_flight_review_3DRFlight_2.ulg"
+DELAY_BUDGET_MS = 500      # the default detector's test-set median is 190 ms (reports/headline.json); + live jitter
+WAIT_S = 60.0              # the longest any wait below may take (a bound, never a synchronisation)
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def detector():
+    return Detector.load(MODEL)
+
+
+class Monitor:
+    """run_monitor in a thread on udpin:127.0.0.1:<port>; ``stop()`` gives its summary."""
+
+    def __init__(self, port: int, detector, log: Path, **settings):
+        self.stop_event = threading.Event()
+        self.result: dict = {}
+        self.log = log
+
+        def target():
+            self.result.update(run_monitor(MODEL, f"udpin:127.0.0.1:{port}", settings=settings, log_path=log,
+                                           stop=self.stop_event, detector=detector))
+
+        self.thread = threading.Thread(target=target, daemon=True, name="hexfdi-monitor")
+        self.thread.start()
+
+    def stop(self) -> dict:
+        self.stop_event.set()
+        self.thread.join(WAIT_S)
+        assert not self.thread.is_alive(), "the monitor did not stop"
+        return self.result
+
+    def events(self) -> list[dict]:
+        p = events_path(self.log)
+        return [json.loads(line) for line in p.read_text().splitlines()] if p.exists() else []
+
+
+def fly(tmp_path: Path, detector, config: dict, flight: SimFlight | None = None, **settings):
+    """Serve one flight to a monitor; (autopilot summary, monitor summary, monitor events, log rows)."""
+    port = free_port()
+    speed = config.get("speed", 1.0)
+    ap = Autopilot(AutopilotConfig(connect=f"udpout:127.0.0.1:{port}", flight=flight or SimFlight(), **config))
+    ap.prepare()                                    # the flight is computed before the monitor starts
+    mon = Monitor(port, detector, tmp_path / "flight.csv", clock_speed=speed, **settings)
+    ap.start()
+    assert ap.finished.wait(WAIT_S), "the autopilot did not finish its flight"
+    time.sleep(0.2)                                 # the last packets in flight reach the monitor
+    summary = mon.stop()
+    return ap.summary(), summary, mon.events(), pd.read_csv(tmp_path / "flight.csv")
+
+
+def kinds(events):
+    return [e["kind"] for e in events]
+
+
+def test_a_motor_stop_is_named_in_time_the_action_sent_once_and_the_log_scores_the_same(tmp_path, detector):
+    """Real time (speed 1): a hover with motor 3 stopping at 7 s. The monitor names motor 3 within
+    the delay budget (autopilot time), sends STATUSTEXT and LAND once, logs the ACK; `hexfdi score`
+    on its log names the same motor at the same time."""
+    from pipeline.cli import main
+
+    flight = SimFlight(mission="hover", seed=3, fault_motor=3, onset_s=7.0, duration_s=9.0)
+    ap, mon, events, rows = fly(tmp_path, detector, {"speed": 1.0}, flight, action="land")
+    truth = ap["truth"]
+    alarms = [e for e in events if e["kind"] == "alarm"]
+    assert len(alarms) == 1 and alarms[0]["motor"] == 3, alarms
+    delay_ms = alarms[0]["fc_time_ms"] - truth["onset_time_boot_ms"]
+    assert 0 < delay_ms <= DELAY_BUDGET_MS
+    lands = [c for c in ap["commands"] if c["name"] == "MAV_CMD_NAV_LAND"]
+    assert len(lands) == 1 and lands[0]["result_name"] == "MAV_RESULT_ACCEPTED"
+    assert lands[0]["from"] == [1, 191]
+    assert [e["result"] for e in events if e["kind"] == "action_ack"] == [0]
+    critical = [s for s in ap["statustexts"] if s["severity"] == 2]
+    assert len(critical) == 1 and "MOTOR 3" in critical[0]["text"] and critical[0]["from"] == [1, 191]
+    intervals = [c for c in ap["commands"] if c["name"] == "MAV_CMD_SET_MESSAGE_INTERVAL"]
+    assert {int(c["params"][0]) for c in intervals} == {30, 83} and all(c["params"][1:3] == [20000.0, 0.0]
+                                                                           for c in intervals)
+    assert ap["sent"]["ATTITUDE"]["rate_hz"] == pytest.approx(50.0, rel=0.05)
+    used = rows[(rows.airborne == 1) & (rows.usable == 1)]
+    assert mon["verdicts"] > 200 and mon["receipt_to_verdict_us"]["n"] == len(used)
+    out = tmp_path / "score.json"
+    assert main(["score", "--model", str(MODEL), "--out", str(out), str(tmp_path / "flight.csv")]) == 0
+    scored = [f for f in json.loads(out.read_text())["flights"] if f["alarm_motor"]]
+    assert len(scored) == 1 and scored[0]["alarm_motor"] == 3
+    assert scored[0]["alarm_t_s"] == pytest.approx(alarms[0]["t"])
+
+
+def test_a_healthy_simulated_flight_raises_nothing(tmp_path, detector):
+    flight = SimFlight(mission="waypoints", seed=5, fault_motor=0, duration_s=14.0)
+    ap, mon, events, rows = fly(tmp_path, detector, {"speed": 2.0}, flight, action="land")
+    assert "alarm" not in kinds(events) and not [c for c in ap["commands"] if c["name"] == "MAV_CMD_NAV_LAND"]
+    assert mon["verdicts"] > 400
+
+
+def test_the_replayed_real_typhoon_log_raises_nothing(tmp_path, detector):
+    """The real Typhoon H480 flown hard (47 s, 31.5 Hz topics), replayed at 4x: no alarm, and the
+    log's used samples score healthy offline too."""
+    ap, mon, events, rows = fly(tmp_path, detector, {"source": f"ulog:{TYPHOON}", "speed": 4.0}, action="land")
+    assert ap["status"] == "finished" and "alarm" not in kinds(events)
+    assert mon["verdicts"] > 1500
+    assert ap["sent"]["ATTITUDE"]["rate_hz"] == pytest.approx(31.5, rel=0.1)   # the topic's rate caps the 50 Hz asked
+
+
+def test_px4_default_onboard_rates_without_the_511_answer_warn_and_do_not_pretend(tmp_path, detector):
+    flight = SimFlight(mission="hover", seed=7, fault_motor=2, onset_s=6.0, duration_s=8.0)
+    ap, mon, events, rows = fly(tmp_path, detector, {"speed": 2.0, "ignore_511": True}, flight, action="land")
+    assert ap["sent"]["ATTITUDE_TARGET"]["rate_hz"] == pytest.approx(10.0, rel=0.05)
+    assert "request_not_honoured" in kinds(events)
+    slow = [e for e in events if e["kind"] == "inputs_unusable" and "ATTITUDE_TARGET arrives at" in e["message"]]
+    assert slow and mon["verdicts"] == 0 and (rows.usable == 0).all()
+    assert "alarm" not in kinds(events) and not [c for c in ap["commands"] if c["name"] == "MAV_CMD_NAV_LAND"]
+    assert any(s["text"].startswith("hexfdi: not monitoring") for s in ap["statustexts"])
+
+
+def test_garbage_and_unknown_messages_on_the_link_do_not_stop_it(tmp_path, detector):
+    flight = SimFlight(mission="hover", seed=9, fault_motor=0, duration_s=9.0)
+    ap, mon, events, rows = fly(tmp_path, detector, {"speed": 2.0, "garbage_rate_hz": 20.0}, flight)
+    assert sum(ap["garbage"].values()) > 50
+    assert mon["counts"]["bad"] + mon["counts"]["ignored"] > 20
+    assert "alarm" not in kinds(events) and mon["verdicts"] > 150
+
+
+def test_ardupilot_pid_tuning_setpoints_name_the_motor(tmp_path, detector):
+    flight = SimFlight(mission="hover", seed=11, fault_motor=5, onset_s=7.0, duration_s=9.0)
+    ap, mon, events, rows = fly(tmp_path, detector, {"speed": 2.0, "flavour": "ardupilot", "extra1_hz": 4.0},
+                                flight)
+    assert mon["flavour"] == "ardupilot"
+    asked = {int(c["params"][0]) for c in ap["commands"] if c["name"] == "MAV_CMD_SET_MESSAGE_INTERVAL"}
+    assert asked == {30, 194}                        # ATTITUDE and PID_TUNING, from SRx_EXTRA1's 4 Hz to 50 Hz
+    alarms = [e for e in events if e["kind"] == "alarm"]
+    assert len(alarms) == 1 and alarms[0]["motor"] == 5
+    assert alarms[0]["fc_time_ms"] - ap["truth"]["onset_time_boot_ms"] <= DELAY_BUDGET_MS
+
+
+def _wait_for(predicate, what: str, timeout_s: float = WAIT_S) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
+
+
+def test_a_killed_and_restarted_autopilot_gives_a_fresh_stream(tmp_path):
+    """`hexfdi monitor` (the command, settings from a params file) and the autopilot both as
+    processes: the autopilot is killed (SIGKILL) while monitored and started again on the same
+    port. The monitor warns of the lost link, takes the new one (its clock back near 0), asks for
+    the streams again and scores a fresh stream; SIGTERM stops it with its summary written."""
+    port = free_port()
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    params = tmp_path / "params.yaml"
+    params.write_text("monitor:\n  action: none\n  heartbeat_timeout_s: 1.5\n  clock_speed: 2.0\n")
+    log, summary = tmp_path / "live.csv", tmp_path / "summary.json"
+    monitor = subprocess.Popen([sys.executable, "-m", "pipeline.cli", "monitor", "--connect", f"udpin:127.0.0.1:{port}",
+                                "--model", str(MODEL), "--params", str(params), "--log", str(log), "--summary",
+                                str(summary)], cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                               text=True)
+    autopilot = [sys.executable, "-m", "pipeline.autopilot", "sim", "--connect", f"udpout:127.0.0.1:{port}",
+                 "--fault-motor", "0", "--mission", "hover", "--duration-s", "30", "--speed", "2"]
+
+    def events():
+        p = events_path(log)
+        return [json.loads(line) for line in p.read_text().splitlines()] if p.exists() else []
+
+    def verdicts() -> int:
+        if not log.exists():
+            return 0
+        return int(pd.read_csv(log)["cls"].notna().sum())
+
+    first = second = None
+    try:
+        first = subprocess.Popen(autopilot + ["--seed", "1"], cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+                                 stderr=subprocess.DEVNULL)
+        _wait_for(lambda: verdicts() > 50, "verdicts from the first autopilot")
+        first.send_signal(signal.SIGKILL)
+        first.wait(WAIT_S)
+        _wait_for(lambda: "link_lost" in kinds(events()), "the lost link")
+        n = verdicts()
+        second = subprocess.Popen(autopilot + ["--seed", "2"], cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+                                  stderr=subprocess.DEVNULL)
+        _wait_for(lambda: verdicts() > n + 50, "verdicts from the restarted autopilot")
+    finally:
+        for p in (first, second):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.wait(WAIT_S)
+        monitor.send_signal(signal.SIGTERM)
+        out, _ = monitor.communicate(timeout=WAIT_S)
+    assert monitor.returncode == 0, out
+    k = kinds(events())
+    assert k.count("link_up") == 2 and k.count("link_lost") == 1, k
+    lost = k.index("link_lost")
+    assert "stream_reset" in k[:lost + 1] or "stream_reset" in k[lost:]
+    assert "request" in k[lost:] and "alarm" not in k
+    rows = pd.read_csv(log)
+    boot = rows["fc_time_boot_ms"].to_numpy()
+    assert (boot[1:] < boot[:-1] - 1000).sum() == 1               # the new autopilot's clock starts again
+    s = json.loads(summary.read_text())
+    assert s["events"]["link_lost"] == 1 and s["verdicts"] == verdicts()
+    assert "stopped after" in out
