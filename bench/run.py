@@ -6,7 +6,10 @@
   <= 50 us, >= 10x faster than the torch + sklearn reference path timed in the same run);
 - scoring a one-hour flight log in batch (target < 1 s): a log of simulated healthy flights and a
   log of Gaussian noise (the forest's worst case), on one process and on all CPUs; detector.npz
-  size (target < 5 MB).
+  size (target < 5 MB);
+- the live monitor on the simulated autopilot over UDP (bench/monitor.py): receipt-to-verdict
+  latency p50 / p99, CPU share of one core at 50 Hz, memory, the alarm time against offline
+  scoring of the same flight (target: within one sample).
 
 The detector is the pipeline's (models/detector.npz, after `make run`) and, for comparison,
 smaller LSTMs trained briefly here on the same windows (timing depends on the architecture, not
@@ -204,6 +207,11 @@ def main() -> None:
         name = r.pop("detector")
         for k, v in r.items():
             print(f"detector[{name}].{k}: {v}")
+    sys.stdout.flush()
+    from bench.monitor import bench_monitor
+
+    for k, v in bench_monitor(npz).items():
+        print(f"monitor.{k}: {v}")
     sys.stdout.flush()
 
 
