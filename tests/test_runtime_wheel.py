@@ -1,7 +1,8 @@
 """The vehicle's wheel (``make wheel``): built, installed into a fresh venv that has numpy and
 nothing else, its ``hexfdi-runtime`` command scores CSV flights as the runtime does in-process
 and prints the latency table, and torch, scikit-learn, pandas, pyarrow and the pipeline stay
-unimportable there."""
+unimportable there; with its ``[monitor]`` extra in another fresh venv, ``hexfdi-monitor`` names a
+stopped motor of the simulated autopilot."""
 
 from __future__ import annotations
 
@@ -31,30 +32,54 @@ def run(cmd: list, timeout: float, **kw) -> subprocess.CompletedProcess:
     return subprocess.run([str(c) for c in cmd], capture_output=True, text=True, timeout=timeout, **kw)
 
 
-@pytest.fixture(scope="module")
-def vehicle(tmp_path_factory):
-    """The built wheel and a fresh venv (no system site packages) holding numpy and the wheel."""
-    root = tmp_path_factory.mktemp("vehicle")
-    built = run([sys.executable, ROOT / "tools" / "build_runtime_wheel.py", "--out", root / "dist"], timeout=300)
-    assert built.returncode == 0, built.stdout + built.stderr
-    wheel = Path(built.stdout.strip().splitlines()[-1])
-    assert wheel.name == f"hexfdi_runtime-{__version__}-py3-none-any.whl" and wheel.is_file()
-    venv = root / "venv"
-    made = run([sys.executable, "-m", "venv", venv], timeout=180)
+def _venv(root: Path, *packages) -> tuple[Path, dict]:
+    """A fresh venv (no system site packages) at root/venv holding numpy (this interpreter's
+    version) and ``packages``; (its python, the environment to run it in). Skips without a
+    package index."""
+    made = run([sys.executable, "-m", "venv", root / "venv"], timeout=180)
     assert made.returncode == 0, made.stderr
     # nothing from this interpreter's environment may leak into the venv's processes
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME", "VIRTUAL_ENV")}
-    py = venv / "bin" / "python"
+    py = root / "venv" / "bin" / "python"
     pip = [py, "-m", "pip", "--disable-pip-version-check", "--quiet"]
     numpy = run([*pip, "install", f"numpy=={np.__version__}"], timeout=600, env=env, cwd=root)
     if numpy.returncode != 0:
         pytest.skip(f"numpy=={np.__version__} could not be installed into a fresh venv (no package index?): "
                     f"{numpy.stderr[-500:]}")
     t0 = time.perf_counter()
-    installed = run([*pip, "install", wheel], timeout=300, env=env, cwd=root)   # numpy is there: no download
-    print(f"wheel {wheel.stat().st_size} bytes, installed in {time.perf_counter() - t0:.1f} s")
+    installed = run([*pip, "install", *packages], timeout=600, env=env, cwd=root)   # numpy is there: no download
+    print(f"{[Path(str(p)).name for p in packages]} installed in {time.perf_counter() - t0:.1f} s")
     assert installed.returncode == 0, installed.stdout + installed.stderr
-    return {"root": root, "wheel": wheel, "py": py, "command": venv / "bin" / "hexfdi-runtime", "env": env}
+    return py, env
+
+
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory) -> Path:
+    built = run([sys.executable, ROOT / "tools" / "build_runtime_wheel.py", "--out",
+                 tmp_path_factory.mktemp("wheel") / "dist"], timeout=300)
+    assert built.returncode == 0, built.stdout + built.stderr
+    path = Path(built.stdout.strip().splitlines()[-1])
+    assert path.name == f"hexfdi_runtime-{__version__}-py3-none-any.whl" and path.is_file()
+    return path
+
+
+@pytest.fixture(scope="module")
+def vehicle(tmp_path_factory, wheel):
+    """The built wheel in a fresh venv holding numpy and the wheel."""
+    root = tmp_path_factory.mktemp("vehicle")
+    py, env = _venv(root, wheel)
+    print(f"wheel {wheel.stat().st_size} bytes")
+    return {"root": root, "wheel": wheel, "py": py, "command": py.parent / "hexfdi-runtime", "env": env}
+
+
+@pytest.fixture(scope="module")
+def vehicle_with_monitor(tmp_path_factory, wheel):
+    """The wheel with its [monitor] extra (pymavlink at the lock's versions) in another fresh venv."""
+    lock = {line.split("==")[0].lower(): line.strip() for line in (ROOT / "requirements.lock").read_text().splitlines()
+            if "==" in line}
+    root = tmp_path_factory.mktemp("vehicle-monitor")
+    py, env = _venv(root, *[lock[name] for name in ("pymavlink", "lxml", "fastcrc")], f"{wheel}[monitor]")
+    return {"root": root, "py": py, "env": env}
 
 
 def test_the_wheel_holds_the_runtime_and_the_monitor_with_numpy_its_only_dependency(vehicle):
@@ -150,3 +175,38 @@ def test_the_command_prints_the_latency_table(vehicle):
     missing = run([vehicle["command"], "profile", "--model", vehicle["root"] / "nowhere.npz"], timeout=120,
                   env=vehicle["env"], cwd=vehicle["root"])
     assert missing.returncode == 1 and "nowhere.npz" in missing.stderr
+
+
+def test_with_the_monitor_extra_the_vehicle_monitors_a_simulated_autopilot(vehicle_with_monitor, tmp_path):
+    """The wheel's [monitor] extra (pymavlink, at the lock's versions) in the numpy-only venv: its
+    ``hexfdi-monitor`` names a stopped motor of the simulated autopilot (this interpreter, UDP on
+    127.0.0.1) with the default detector, and pandas, torch and the pipeline are still absent."""
+    import socket
+
+    from pipeline.autopilot import Autopilot, AutopilotConfig, SimFlight
+
+    vehicle = vehicle_with_monitor
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    ap = Autopilot(AutopilotConfig(connect=f"udpout:127.0.0.1:{port}", speed=2.0,
+                                   flight=SimFlight(mission="hover", seed=3, fault_motor=4, onset_s=6.0, duration_s=8.0)))
+    ap.prepare()
+    log = tmp_path / "vehicle.csv"
+    monitor = subprocess.Popen([str(vehicle["py"].parent / "hexfdi-monitor"), "--connect", f"udpin:127.0.0.1:{port}",
+                                "--model", str(ROOT / "tests" / "data" / "monitor" / "detector.npz"), "--clock-speed",
+                                "2", "--log", str(log), "--summary", str(tmp_path / "summary.json")],
+                               env=vehicle["env"], cwd=vehicle["root"], stdout=subprocess.PIPE,
+                               stderr=subprocess.STDOUT, text=True)
+    try:
+        ap.start()
+        assert ap.finished.wait(120)
+    finally:
+        monitor.terminate()
+        out, _ = monitor.communicate(timeout=60)
+    assert monitor.returncode == 0, out
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert [a["motor"] for a in summary["alarms"]] == [4], out
+    probe = run([vehicle["py"], "-c", "import importlib.util as u; print([m for m in ('pandas', 'torch', 'pipeline', "
+                 "'pymavlink') if u.find_spec(m)])"], timeout=60, env=vehicle["env"], cwd=vehicle["root"])
+    assert probe.stdout.strip() == "['pymavlink']"
