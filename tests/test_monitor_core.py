@@ -325,3 +325,24 @@ def test_a_detector_used_before_starts_a_fresh_stream(model, flights):
             core.advance(t)
             core.on_message(t, enc(msg))
         assert kinds(log).count("alarm") == alarms
+
+
+def test_the_command_refuses_terminate_without_its_flag_and_bad_settings(model, tmp_path, capsys):
+    from hexfdi_monitor.command import main as vehicle_main
+    from pipeline.cli import main
+
+    assert vehicle_main(["--model", str(model), "--action", "terminate", "--duration", "0.1"]) == 2
+    assert "--allow-terminate" in capsys.readouterr().err
+    bad = tmp_path / "monitor.json"
+    bad.write_text(json.dumps({"monitor": {"max_age_s": -1}}))
+    assert vehicle_main(["--model", str(model), "--settings", str(bad)]) == 2
+    assert "monitor.max_age_s" in capsys.readouterr().err
+    (tmp_path / "broken.json").write_text("{not json")
+    assert vehicle_main(["--model", str(model), "--settings", str(tmp_path / "broken.json")]) == 2
+    assert "broken.json" in capsys.readouterr().err
+    params = tmp_path / "params.yaml"
+    params.write_text("monitor:\n  action: dance\n")
+    assert main(["monitor", "--model", str(model), "--params", str(params)]) == 2
+    assert "monitor.action" in capsys.readouterr().err
+    assert vehicle_main(["--model", str(tmp_path / "missing.npz")]) == 1
+    assert "missing.npz" in capsys.readouterr().err

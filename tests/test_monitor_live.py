@@ -233,3 +233,23 @@ def test_a_killed_and_restarted_autopilot_gives_a_fresh_stream(tmp_path):
     s = json.loads(summary.read_text())
     assert s["events"]["link_lost"] == 1 and s["verdicts"] == verdicts()
     assert "stopped after" in out
+
+
+def test_a_flight_controller_reboot_in_flight_resets_and_asks_again(tmp_path, detector):
+    """The autopilot reboots 4 s into a healthy hover (2 s silent, then its clock restarts and the
+    50 Hz intervals are forgotten): the monitor sees the link go and come back, asks again, and
+    scores a fresh stream at 50 Hz again."""
+    flight = SimFlight(mission="hover", seed=13, fault_motor=0, duration_s=12.0)
+    ap, mon, events, rows = fly(tmp_path, detector, {"speed": 2.0, "reboot_at_s": 4.0, "reboot_silence_s": 2.0},
+                                flight, heartbeat_timeout_s=1.5)
+    k = kinds(events)
+    assert len(ap["reboots"]) == 1 and "link_lost" in k and k.count("link_up") == 2
+    after = k[k.index("link_lost"):]
+    assert "request" in after and "alarm" not in k
+    asked = [c for c in ap["commands"] if c["name"] == "MAV_CMD_SET_MESSAGE_INTERVAL" and c["result"] == 0]
+    assert {c["flight_s"] < 4.0 for c in asked} == {True, False}               # before and after the reboot
+    assert ap["boots"][-1]["sent"]["ATTITUDE"]["rate_hz"] == pytest.approx(50.0, rel=0.1)
+    boot = rows["fc_time_boot_ms"].to_numpy()
+    assert (boot[1:] < boot[:-1] - 1000).sum() == 1
+    late = rows[(rows.usable == 1) & (rows.fc_time_boot_ms < boot.max()) & (rows.index > rows.index[-1] - 100)]
+    assert len(late) > 50
