@@ -335,10 +335,11 @@ monitor:
   max_age_s: 0.2                # an input older than this is stale: the ULog reader's rule (ingest.ulog.max_gap_s)
   min_rate_hz: 20.0             # a slower stream is not used: the training's slowest topics (simulate.domain.topic_rate_hz)
   rate_window_s: 2.0            # each stream's rate is measured over this much of the latest time
+  max_rate_rad_s: 35.0          # a larger input is a glitch and not used (validate.rate_limit_rad_s)
   heartbeat_timeout_s: 3.0      # no autopilot HEARTBEAT this long: link lost (stream reset, still listening)
   heartbeat_hz: 1.0             # the monitor's own HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER, component 191)
-  request_retry_s: 1.0          # a stream still below 50 Hz this long after MAV_CMD_SET_MESSAGE_INTERVAL: ask again,
-  request_attempts: 5           # at most this many times per link, then warn that the autopilot does not honour it
+  request_retry_s: 1.0          # a stream still below 50 Hz this long after a whole rate window after
+  request_attempts: 3           # MAV_CMD_SET_MESSAGE_INTERVAL: ask again, at most this many times per link, then warn
   command_timeout_s: 1.0        # the action without COMMAND_ACK this long: resend (confirmation + 1),
   command_attempts: 3           # at most this many sends
   reboot_jump_s: 1.0            # the autopilot's time_boot_ms going back more than this: a reboot (reset, ask again)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import os
 import select
+import socket
 from typing import Callable
 
 MAV_COMP_ID_ONBOARD_COMPUTER = 191
@@ -25,13 +26,17 @@ UDP_CLIENT_TIMEOUT_S = 5      # a udpin peer silent this long is no longer sent 
 
 
 def import_mavutil():
-    """pymavlink's mavutil, in MAVLink 2; ImportError saying how to install it when missing."""
+    """pymavlink's mavutil, speaking MAVLink 2 (its dialect is chosen again when something imported
+    it for MAVLink 1 first); ImportError saying how to install it when missing."""
     os.environ.setdefault("MAVLINK20", "1")
     try:
         from pymavlink import mavutil
     except ImportError as e:
         raise ImportError("the monitor needs pymavlink: pip install 'hexfdi_runtime-<version>-py3-none-any.whl"
                           "[monitor]' (or pip install pymavlink)") from e
+    if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":
+        os.environ["MAVLINK20"] = "1"
+        mavutil.set_dialect(mavutil.current_dialect)
     return mavutil
 
 
@@ -56,7 +61,7 @@ class MavlinkLink:
             self.conn = self.mavutil.mavlink_connection(
                 self.connect, baud=self.baud, source_system=self.source_system,
                 source_component=MAV_COMP_ID_ONBOARD_COMPUTER, autoreconnect=False, robust_parsing=True,
-                udp_timeout=UDP_CLIENT_TIMEOUT_S)
+                udp_timeout=UDP_CLIENT_TIMEOUT_S, retries=0)     # retries: tcp connects once, the loop retries
             return True
         except Exception as e:                      # a missing serial device, a refused TCP port, a bad string
             self.conn = None
@@ -100,9 +105,21 @@ class MavlinkLink:
                 if msg is None:
                     break
                 out.append(msg)
+            if not out and self._tcp_closed():
+                raise ConnectionError("the TCP peer closed the connection")
         except Exception as e:                      # OSError, serial errors, a parser failure
             self._failed(e)
         return out
+
+    def _tcp_closed(self) -> bool:
+        """A TCP connection whose peer has closed it (pymavlink reads its EOF as no data, so the
+        socket stays readable forever)."""
+        if not isinstance(self.conn, self.mavutil.mavtcp):
+            return False
+        try:
+            return self.conn.port.recv(1, socket.MSG_PEEK | socket.MSG_DONTWAIT) == b""
+        except (BlockingIOError, InterruptedError):
+            return False
 
     def set_source_system(self, system: int) -> None:
         """Speak as ``system`` (the autopilot's system id: the companion is part of that vehicle)."""

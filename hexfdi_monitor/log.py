@@ -17,7 +17,9 @@ request, request_ack, request_not_honoured, inputs_unusable, inputs_ok, stream_r
 disarmed, alarm, action, action_ack, action_no_ack, alarm_cleared, bad_message, ...), ``level``,
 ``message`` and the kind's data.
 
-Both files are line-buffered, so a power cut loses at most the row being written.
+Both files are line-buffered, so a power cut loses at most the row being written. An existing log
+is never overwritten: the new one is named ``FILE-1.csv``, ``FILE-2.csv``, ... A write error (a full
+disk) is reported once and the monitor goes on monitoring without its log.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import csv
 import json
 import math
 import os
+from collections import deque
 from pathlib import Path
 
 COLUMNS_AFTER_CHANNELS = ["airborne", "usable", "cls", "probability", "run", "alarm_motor", "fc_time_boot_ms",
@@ -33,10 +36,25 @@ COLUMNS_AFTER_CHANNELS = ["airborne", "usable", "cls", "probability", "run", "al
                           "reason"]
 
 
+KEEP_EVENTS = 1000      # events kept in memory (the file has them all); counts and alarms are kept whole
+
+
 def events_path(path: str | os.PathLike) -> Path:
     """The events file beside a sample log: ``x.csv`` -> ``x.events.jsonl``."""
     p = Path(path)
     return p.with_name(p.stem + ".events.jsonl")
+
+
+def free_log_path(path: str | os.PathLike) -> Path:
+    """``path``, or ``<stem>-<n><suffix>`` with the first n for which neither it nor its events
+    file exists: a log is never overwritten."""
+    p = Path(path)
+    n = 0
+    candidate = p
+    while candidate.exists() or events_path(candidate).exists():
+        n += 1
+        candidate = p.with_name(f"{p.stem}-{n}{p.suffix}")
+    return candidate
 
 
 def _num(v: float, digits: int | None = None, missing: str = "nan") -> str:
@@ -52,18 +70,37 @@ class MonitorLog:
     event as a line of text (the command prints warnings there)."""
 
     def __init__(self, path: str | os.PathLike | None, channels: list[str], echo=None):
-        self.path = Path(path) if path else None
         self.channels = list(channels)
         self.echo = echo
-        self.events: list[dict] = []
+        self.events: deque[dict] = deque(maxlen=KEEP_EVENTS)
+        self.kinds: dict[str, int] = {}
+        self.alarms: list[dict] = []
         self._rows = self._events = None
-        if self.path is not None:
+        self.n_rows = 0
+        self.path = None
+        if path:
+            self.path = free_log_path(path)
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._rows = open(self.path, "w", newline="", buffering=1)
+            self._rows = open(self.path, "x", newline="", buffering=1)
             self._csv = csv.writer(self._rows)
             self._csv.writerow(["t", *self.channels, *COLUMNS_AFTER_CHANNELS])
-            self._events = open(events_path(self.path), "w", buffering=1)
-        self.n_rows = 0
+            self._events = open(events_path(self.path), "x", buffering=1)
+            if self.path != Path(path):
+                self._say(f"{path} exists: logging to {self.path}")
+
+    def _say(self, line: str) -> None:
+        if self.echo is not None:
+            self.echo(line)
+
+    def _write_failed(self, e: OSError) -> None:
+        """A write error: say so once, close the files, go on without them."""
+        self._say(f"error: cannot write the log {self.path}: {e}; monitoring goes on without a log")
+        for f in (self._rows, self._events):
+            try:
+                f.close()
+            except OSError:
+                pass
+        self._rows = self._events = None
 
     def row(self, sample, airborne: bool, used: bool, verdict, latched_motor: int,
             receipt_to_verdict_us: float, tick_to_verdict_us: float) -> None:
@@ -74,19 +111,27 @@ class MonitorLog:
             cls, prob, run = str(verdict.cls), repr(float(verdict.probability)), str(verdict.run)
         else:
             cls = prob = run = ""
-        self._csv.writerow([f"{sample.t:.2f}", *(_num(v) for v in sample.values), int(airborne), int(sample.usable),
-                            cls, prob, run, latched_motor, sample.fc_time_ms,
-                            _num(sample.rates_age_s * 1e3, 1, ""), _num(sample.setpoints_age_s * 1e3, 1, ""),
-                            _num(receipt_to_verdict_us, 1, ""), _num(tick_to_verdict_us, 1, ""), sample.reason])
+        try:
+            self._csv.writerow([f"{sample.t:.2f}", *(_num(v) for v in sample.values), int(airborne),
+                                int(sample.usable), cls, prob, run, latched_motor, sample.fc_time_ms,
+                                _num(sample.rates_age_s * 1e3, 1, ""), _num(sample.setpoints_age_s * 1e3, 1, ""),
+                                _num(receipt_to_verdict_us, 1, ""), _num(tick_to_verdict_us, 1, ""), sample.reason])
+        except OSError as e:
+            self._write_failed(e)
 
     def event(self, t: float, kind: str, message: str, **data) -> None:
         rec = {"t": round(t, 4), "kind": kind, "level": data.pop("level", "info"), "message": message,
                **{k: _plain(v) for k, v in data.items()}}
         self.events.append(rec)
+        self.kinds[kind] = self.kinds.get(kind, 0) + 1
+        if kind == "alarm":
+            self.alarms.append(rec)
         if self._events is not None:
-            self._events.write(json.dumps(rec, allow_nan=False) + "\n")
-        if self.echo is not None:
-            self.echo(f"[{t:9.2f} s] {rec['level']}: {message}")
+            try:
+                self._events.write(json.dumps(rec, allow_nan=False) + "\n")
+            except OSError as e:
+                self._write_failed(e)
+        self._say(f"[{t:9.2f} s] {rec['level']}: {message}")
 
     def close(self) -> None:
         for f in (self._rows, self._events):

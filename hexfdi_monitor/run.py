@@ -79,7 +79,8 @@ def run_monitor(model: str | os.PathLike, connect: str, *, baud: int = 57600, se
             target_seen = core.target
             link.set_source_system(core.target[0])
         for item in items:
-            link.send(item, core.target)
+            if not link.send(item, core.target):
+                core.unsent(item)
 
     try:
         while not stop.is_set():
@@ -98,13 +99,9 @@ def run_monitor(model: str | os.PathLike, connect: str, *, baud: int = 57600, se
         rec.close()
     wall = time.monotonic() - t_start
     cpu = time.process_time() - cpu0
-    kinds: dict[str, int] = {}
-    for e in rec.events:
-        kinds[e["kind"]] = kinds.get(e["kind"], 0) + 1
-    alarms = [e for e in rec.events if e["kind"] == "alarm"]
     return {"connect": connect, "model": str(model), "settings": cfg, "flavour": core.flavour,
             "autopilot": list(core.target) if core.target else None, "wall_s": wall, "cpu_s": cpu,
             "cpu_share": cpu / wall if wall > 0 else math.nan, "rows": rec.n_rows, "verdicts": rec.verdicts,
-            "counts": dict(core.counts), "events": kinds, "alarms": alarms,
+            "counts": dict(core.counts), "events": dict(rec.kinds), "alarms": list(rec.alarms),
             "receipt_to_verdict_us": percentiles(rec.r2v), "tick_to_verdict_us": percentiles(rec.k2v),
-            "log": str(log_path) if log_path else None}
+            "log": str(rec.path) if rec.path else None}

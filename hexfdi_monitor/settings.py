@@ -19,10 +19,11 @@ DEFAULT_MONITOR = {
     "min_rate_hz": 20.0,          # a stream slower than this is not used (the training range's slowest topics:
                                   # simulate.domain.topic_rate_hz starts at 20 Hz)
     "rate_window_s": 2.0,         # a stream's rate is measured over this much of the latest time
+    "max_rate_rad_s": 35.0,       # a larger input is a glitch, not used (validate.rate_limit_rad_s: a gyro's range)
     "heartbeat_timeout_s": 3.0,   # no autopilot HEARTBEAT for this long: the link is lost (MAVLink's 1 Hz x 3)
     "heartbeat_hz": 1.0,          # the monitor's own HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER)
-    "request_retry_s": 1.0,       # a stream still below 50 Hz this long after asking: ask again,
-    "request_attempts": 5,        # at most this many times per link (then warn that it is not honoured)
+    "request_retry_s": 1.0,       # a stream still below 50 Hz this long after a whole rate window after asking:
+    "request_attempts": 3,        # ask again, at most this many times per link (then warn that it is not honoured)
     "command_timeout_s": 1.0,     # no COMMAND_ACK for the action this long: resend (confirmation + 1),
     "command_attempts": 3,        # at most this many sends (MAVLink's command protocol)
     "reboot_jump_s": 1.0,         # the autopilot's time_boot_ms going back by more than this: it rebooted
@@ -47,7 +48,7 @@ def check_settings(override: dict | None = None) -> dict:
         raise MonitorSettingsError(f"monitor.autopilot must be one of {AUTOPILOTS}, got {out['autopilot']!r}")
     if out["action"] not in ACTIONS:
         raise MonitorSettingsError(f"monitor.action must be one of {ACTIONS}, got {out['action']!r}")
-    for key in ("max_age_s", "min_rate_hz", "rate_window_s", "heartbeat_timeout_s", "heartbeat_hz",
+    for key in ("max_age_s", "min_rate_hz", "rate_window_s", "max_rate_rad_s", "heartbeat_timeout_s", "heartbeat_hz",
                 "request_retry_s", "command_timeout_s", "reboot_jump_s", "clock_speed"):
         v = out[key]
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:

@@ -5,7 +5,8 @@ clock, as the ULog reader uses the log's one clock). A grid sample at time t tak
 latest value received at or before t -- the ULog reader's rule (``pipeline/sources/ulog.py``
 ``resample_zoh``), with receipt on the host clock in place of the log's timestamps. The sample is
 usable only when every stream has a value, none is older than ``max_age_s``, every value is
-finite, and every stream's measured rate is known and at least ``min_rate_hz``; otherwise the
+finite and within ``max_rate_rad_s`` (the validation suite's rate limit), and every stream's
+measured rate is known and at least ``min_rate_hz``; otherwise the
 sample says why not (:attr:`Sample.reason`) and the monitor does not feed it to the detector.
 
 Where the six come from:
@@ -98,12 +99,14 @@ class InputSampler:
     """The six inputs of one link: feed messages with :meth:`on_message`, take grid samples with
     :meth:`sample`. ``flavour`` px4 (ATTITUDE_TARGET setpoints) or ardupilot (PID_TUNING)."""
 
-    def __init__(self, flavour: str, max_age_s: float, min_rate_hz: float, rate_window_s: float):
+    def __init__(self, flavour: str, max_age_s: float, min_rate_hz: float, rate_window_s: float,
+                 max_rate_rad_s: float = math.inf):
         if flavour not in ("px4", "ardupilot"):
             raise ValueError(f"flavour must be px4 or ardupilot, got {flavour!r}")
         self.flavour = flavour
         self.max_age_s = max_age_s
         self.min_rate_hz = min_rate_hz
+        self.max_rate_rad_s = max_rate_rad_s
         self.rates = Stream("ATTITUDE", ATTITUDE_FIELDS, rate_window_s)
         if flavour == "px4":
             self.setpoints = [Stream("ATTITUDE_TARGET", TARGET_FIELDS, rate_window_s)]
@@ -156,6 +159,9 @@ class InputSampler:
         if not all(math.isfinite(v) for v in s.value):
             bad = [f for f, v in zip(s.fields, s.value) if not math.isfinite(v)]
             return f"{s.name} {', '.join(bad)} not given or not finite", "not-finite"
+        if any(abs(v) > self.max_rate_rad_s for v in s.value):
+            big = max(s.value, key=abs)
+            return f"{s.name} holds {big:.3g} rad/s, beyond {self.max_rate_rad_s:g} rad/s", "out-of-range"
         rate = s.rate_hz(t)
         if rate is None:
             return f"measuring the {s.name} rate ({max(t - s.since, 0.0):.1f} of {s.window_s:g} s)", "measuring"

@@ -123,10 +123,10 @@ def test_a_motor_stop_raises_that_motor_once_with_statustext_and_the_action(mode
     assert len(alarms) == 1 and alarms[0]["motor"] == 2
     assert 0 < alarms[0]["t"] - onset < 0.5                       # the tiny detector: a few windows
     texts = [o.fields for _, o in sent if o.kind == "statustext" and o.fields["severity"] == mavlink.MAV_SEVERITY_CRITICAL]
-    assert len(texts) == 1                     # (the end of the stream, still in the air, warns: stale inputs)
-    assert "MOTOR 2" in texts[0]["text"] and len(texts[0]["text"]) <= 50
+    # no COMMAND_ACK came: the command resent with confirmation + 1 every command_timeout_s, 3 sends, then
+    # given up; each send with the STATUSTEXT (the end of the stream, still in the air, also warns: stale inputs)
+    assert len(texts) == 3 and all("MOTOR 2" in x["text"] and len(x["text"]) <= 50 for x in texts)
     commands = [(t, o.fields) for t, o in sent if o.kind == "command"]
-    # no COMMAND_ACK came: resent with confirmation + 1 every command_timeout_s, 3 sends, then given up
     assert [c["command"] for _, c in commands] == [mavlink.MAV_CMD_NAV_LAND] * 3
     assert [c["confirmation"] for _, c in commands] == [0, 1, 2]
     assert commands[0][0] == pytest.approx(alarms[0]["t"], abs=0.021)
@@ -140,10 +140,11 @@ def test_the_action_is_sent_once_when_acknowledged_and_a_rejection_is_logged(mod
     first = drive(model, stream, {"action": "rtl"})[1]
     t_alarm = next(e["t"] for e in first.events if e["kind"] == "alarm")
     for result, level in ((mavlink.MAV_RESULT_ACCEPTED, "info"), (mavlink.MAV_RESULT_DENIED, "critical")):
-        ack = mavlink.MAVLink_command_ack_message(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, result, 0, 0, 191, 1)
+        ack = mavlink.MAVLink_command_ack_message(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, result, 0, 0, 1, 191)
         with_ack = sorted(stream + [(t_alarm + 0.05, ack)], key=lambda x: x[0])
         core, log, sent = drive(model, with_ack, {"action": "rtl"})
         assert [o.fields["command"] for _, o in sent if o.kind == "command"] == [mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH]
+        assert sum(1 for _, o in sent if o.kind == "statustext" and o.fields["severity"] == 2) == 1
         acks = [e for e in log.events if e["kind"] == "action_ack"]
         assert len(acks) == 1 and acks[0]["result"] == result and acks[0]["level"] == level
         assert "action_no_ack" not in kinds(log)
@@ -206,15 +207,16 @@ def test_px4_default_onboard_rates_without_the_interval_answer_warn_and_are_not_
     asks request_attempts times, says the request is not honoured, and feeds the detector nothing."""
     core, log, sent = drive(model, of_flight(flights[1], sp_every=5))
     requests = [o for _, o in sent if o.kind == "interval"]
-    assert len(requests) == 2 * DEFAULT_MONITOR["request_attempts"]
+    assert len(requests) == 3 * DEFAULT_MONITOR["request_attempts"]
     assert {o.fields["message_id"] for o in requests} == {mavlink.MAVLINK_MSG_ID_ATTITUDE,
-                                                         mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET}
+                                                         mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET,
+                                                         mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE}
     assert "request_not_honoured" in kinds(log)
     unusable = [e for e in log.events if e["kind"] == "inputs_unusable"]
     assert unusable and "ATTITUDE_TARGET arrives at 10.0 Hz" in unusable[-1]["message"]
     assert core.counts["used"] == 0 and "alarm" not in kinds(log)
     warn = [o.fields["text"] for _, o in sent if o.kind == "statustext"]
-    assert warn and all(t.startswith("hexfdi: not monitoring") for t in warn)
+    assert warn == ["hexfdi off: slow ATTITUDE_TARGET"]
 
 
 def test_non_finite_or_masked_setpoints_are_not_used(model, flights):
@@ -300,8 +302,8 @@ def test_ardupilot_setpoints_come_from_pid_tuning_per_axis(model, flights):
             stream.append((t, m))
     core, log, sent = drive(model, stream)
     assert core.flavour == "ardupilot"
-    assert {o.fields["message_id"] for _, o in sent if o.kind == "interval"} == {mavlink.MAVLINK_MSG_ID_ATTITUDE,
-                                                                                mavlink.MAVLINK_MSG_ID_PID_TUNING}
+    assert {o.fields["message_id"] for _, o in sent if o.kind == "interval"} == {
+        mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_PID_TUNING, mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE}
     assert next(e["motor"] for e in log.events if e["kind"] == "alarm") == 3
     px4 = drive(model, of_flight(r))[0]
     assert core.counts["used"] == px4.counts["used"]
@@ -346,3 +348,96 @@ def test_the_command_refuses_terminate_without_its_flag_and_bad_settings(model, 
     assert "monitor.action" in capsys.readouterr().err
     assert vehicle_main(["--model", str(tmp_path / "missing.npz")]) == 1
     assert "missing.npz" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------------------------- safety edges
+def _alarm_time(model, r, settings=None):
+    return next(e["t"] for e in drive(model, of_flight(r), settings)[1].events if e["kind"] == "alarm")
+
+
+def test_a_pending_command_is_dropped_on_link_loss_and_never_sent_into_a_new_flight(model, flights):
+    """terminate, unacknowledged (resent every 2 s): the link goes 0.5 s after the alarm and comes
+    back 10 s later with the vehicle armed: the command is not sent again, the latch is cleared."""
+    r = flights[2]
+    settings = {"action": "terminate", "command_timeout_s": 2.0}
+    t_alarm = _alarm_time(model, r, settings)
+    stream = [(t, m) for t, m in of_flight(r) if t < t_alarm + 0.5]
+    back = t_alarm + 10.0
+    stream += [(back + i * 0.5, heartbeat(True)) for i in range(4)]
+    core, log, sent = drive(model, stream, settings)
+    lost = next(e["t"] for e in log.events if e["kind"] == "link_lost")
+    sends = [e["t"] for e in log.events if e["kind"] == "action"]
+    assert sends and max(sends) < lost < back                      # resent while the link lasted, never after
+    k = kinds(log)
+    assert "action_dropped" in k and "alarm_cleared" in k and k.count("link_up") == 2
+    assert core.latched_motor == 0 and core.action is None
+
+
+def test_another_autopilot_starts_from_nothing(model, flights):
+    r = flights[2]
+    t_alarm = _alarm_time(model, r, {"action": "rtl"})
+    stream = [(t, m) for t, m in of_flight(r) if t < t_alarm + 0.2]
+    other = Encoder(system=7, component=1)
+    stream += [(t_alarm + 5.0 + i, Decoded(other(heartbeat(False)))) for i in range(3)]
+    core, log, sent = drive(model, stream, {"action": "rtl"})
+    assert "autopilot_changed" in kinds(log) and core.target == (7, 1)
+    assert core.latched_motor == 0 and core.action is None and not core.armed
+
+
+def test_without_a_fresh_landed_state_an_alarm_sends_only_its_statustext(model, flights):
+    r = flights[4]
+    for name, change in (("UNDEFINED", lambda m: landed(mavlink.MAV_LANDED_STATE_UNDEFINED)), ("absent", None)):
+        stream = []
+        for t, m in of_flight(r):
+            if m.get_type() == "EXTENDED_SYS_STATE":
+                if change is None:
+                    continue
+                m = change(m)
+            stream.append((t, m))
+        core, log, sent = drive(model, stream, {"action": "land"})
+        assert "no_landed_state" in kinds(log), name
+        alarm = next(e for e in log.events if e["kind"] == "alarm")
+        assert alarm["motor"] == 4 and "withheld" in alarm["message"]
+        assert not [o for _, o in sent if o.kind == "command"]
+        assert [o.fields["severity"] for _, o in sent if o.kind == "statustext"].count(2) >= 1
+
+
+def test_an_input_beyond_the_rate_limit_is_not_used(model, flights):
+    stream = of_flight(flights[0])
+    t_bad = LEAD_S + 2.0
+    stream = [(t, attitude(m.time_boot_ms, [50.0, 0.0, 0.0]) if m.get_type() == "ATTITUDE" and t_bad <= t < t_bad + 0.1
+               else m) for t, m in stream]
+    core, log, _ = drive(model, stream)
+    assert any("beyond 35 rad/s" in e["message"] for e in log.events if e["kind"] == "inputs_unusable")
+    assert "stream_reset" in kinds(log) and "alarm" not in kinds(log)
+
+
+def test_acks_for_another_component_are_ignored_and_in_progress_stops_the_resends(model, flights):
+    r = flights[4]
+    t_alarm = _alarm_time(model, r, {"action": "land"})
+    for target, result, expect in (((1, 190), mavlink.MAV_RESULT_ACCEPTED, 3),        # a GCS's LAND: not ours
+                                   ((1, 191), mavlink.MAV_RESULT_IN_PROGRESS, 1)):
+        ack = mavlink.MAVLink_command_ack_message(mavlink.MAV_CMD_NAV_LAND, result, 50, 0, *target)
+        stream = sorted(of_flight(r) + [(t_alarm + 0.05, ack)], key=lambda x: x[0])
+        core, log, sent = drive(model, stream, {"action": "land"}, until=stream[-1][0] + 2.5)
+        assert len([o for _, o in sent if o.kind == "command"]) == expect, target
+
+
+def test_an_alarm_message_that_could_not_go_is_sent_at_the_next_chance(model, flights):
+    r = flights[4]
+    clock = Clock()
+    log = MonitorLog(None, Detector.load(model).channels)
+    core = MonitorCore(Detector.load(model), {"action": "land"}, log, clock)
+    enc = Encoder()
+    commands = []
+    failed = False
+    for t, msg in of_flight(r):
+        clock.t = t
+        for o in core.advance(t) + core.on_message(t, enc(msg)):
+            if o.kind == "command":
+                if not failed:                       # the first send finds no connection
+                    failed = True
+                    core.unsent(o)
+                    continue
+                commands.append((t, o.fields["confirmation"]))
+    assert failed and commands and commands[0][1] == 0              # the first real send is confirmation 0

@@ -24,7 +24,6 @@ import pytest
 from hexfdi_runtime import Detector
 from hexfdi_monitor.log import events_path
 from hexfdi_monitor.run import run_monitor
-from pipeline.autopilot import Autopilot, AutopilotConfig, SimFlight
 
 ROOT = Path(__file__).resolve().parents[1]
 MODEL = ROOT / "tests" / "data" / "monitor" / "detector.npz"
@@ -70,18 +69,36 @@ class Monitor:
         return [json.loads(line) for line in p.read_text().splitlines()] if p.exists() else []
 
 
-def fly(tmp_path: Path, detector, config: dict, flight: SimFlight | None = None, **settings):
-    """Serve one flight to a monitor; (autopilot summary, monitor summary, monitor events, log rows)."""
+OPTIONS = {"speed": "--speed", "ignore_511": "--ignore-511", "garbage_rate_hz": "--garbage-rate",
+           "flavour": "--flavour", "extra1_hz": "--extra1-hz", "reboot_at_s": "--reboot-at",
+           "reboot_silence_s": "--reboot-silence", "mission": "--mission", "seed": "--seed",
+           "fault_motor": "--fault-motor", "onset_s": "--onset-s", "duration_s": "--duration-s"}
+
+
+def autopilot_command(port: int, config: dict, summary: Path) -> list[str]:
+    """``python -m pipeline.autopilot`` with ``config`` (AutopilotConfig / SimFlight names)."""
+    cmd = [sys.executable, "-m", "pipeline.autopilot", config.get("source", "sim"), "--connect",
+           f"udpout:127.0.0.1:{port}", "--summary", str(summary)]
+    for key, value in config.items():
+        if key == "source":
+            continue
+        flag = OPTIONS[key]
+        cmd += [flag] if value is True else [flag, str(value)]
+    return cmd
+
+
+def fly(tmp_path: Path, detector, config: dict, **settings):
+    """Serve one flight from an autopilot process to a monitor thread; (autopilot summary, monitor
+    summary, monitor events, log rows). The monitor's clock runs at the autopilot's speed."""
     port = free_port()
-    speed = config.get("speed", 1.0)
-    ap = Autopilot(AutopilotConfig(connect=f"udpout:127.0.0.1:{port}", flight=flight or SimFlight(), **config))
-    ap.prepare()                                    # the flight is computed before the monitor starts
-    mon = Monitor(port, detector, tmp_path / "flight.csv", clock_speed=speed, **settings)
-    ap.start()
-    assert ap.finished.wait(WAIT_S), "the autopilot did not finish its flight"
+    summary = tmp_path / "autopilot.json"
+    mon = Monitor(port, detector, tmp_path / "flight.csv", clock_speed=config.get("speed", 1.0), **settings)
+    done = subprocess.run(autopilot_command(port, config, summary), cwd=ROOT, capture_output=True, text=True,
+                          timeout=WAIT_S * 2)
+    assert done.returncode == 0, done.stderr
     time.sleep(0.2)                                 # the last packets in flight reach the monitor
-    summary = mon.stop()
-    return ap.summary(), summary, mon.events(), pd.read_csv(tmp_path / "flight.csv")
+    result = mon.stop()
+    return json.loads(summary.read_text()), result, mon.events(), pd.read_csv(tmp_path / "flight.csv")
 
 
 def kinds(events):
@@ -94,8 +111,8 @@ def test_a_motor_stop_is_named_in_time_the_action_sent_once_and_the_log_scores_t
     on its log names the same motor at the same time."""
     from pipeline.cli import main
 
-    flight = SimFlight(mission="hover", seed=3, fault_motor=3, onset_s=7.0, duration_s=9.0)
-    ap, mon, events, rows = fly(tmp_path, detector, {"speed": 1.0}, flight, action="land")
+    flight = {"mission": "hover", "seed": 3, "fault_motor": 3, "onset_s": 7.0, "duration_s": 9.0}
+    ap, mon, events, rows = fly(tmp_path, detector, {"speed": 1.0, **flight}, action="land")
     truth = ap["truth"]
     alarms = [e for e in events if e["kind"] == "alarm"]
     assert len(alarms) == 1 and alarms[0]["motor"] == 3, alarms
@@ -107,9 +124,9 @@ def test_a_motor_stop_is_named_in_time_the_action_sent_once_and_the_log_scores_t
     assert [e["result"] for e in events if e["kind"] == "action_ack"] == [0]
     critical = [s for s in ap["statustexts"] if s["severity"] == 2]
     assert len(critical) == 1 and "MOTOR 3" in critical[0]["text"] and critical[0]["from"] == [1, 191]
-    intervals = [c for c in ap["commands"] if c["name"] == "MAV_CMD_SET_MESSAGE_INTERVAL"]
-    assert {int(c["params"][0]) for c in intervals} == {30, 83} and all(c["params"][1:3] == [20000.0, 0.0]
-                                                                           for c in intervals)
+    intervals = {int(c["params"][0]): c["params"][1:3] for c in ap["commands"]
+                 if c["name"] == "MAV_CMD_SET_MESSAGE_INTERVAL"}
+    assert intervals == {30: [20000.0, 0.0], 83: [20000.0, 0.0], 245: [200000.0, 0.0]}
     assert ap["sent"]["ATTITUDE"]["rate_hz"] == pytest.approx(50.0, rel=0.05)
     used = rows[(rows.airborne == 1) & (rows.usable == 1)]
     assert mon["verdicts"] > 200 and mon["receipt_to_verdict_us"]["n"] == len(used)
@@ -121,8 +138,8 @@ def test_a_motor_stop_is_named_in_time_the_action_sent_once_and_the_log_scores_t
 
 
 def test_a_healthy_simulated_flight_raises_nothing(tmp_path, detector):
-    flight = SimFlight(mission="waypoints", seed=5, fault_motor=0, duration_s=14.0)
-    ap, mon, events, rows = fly(tmp_path, detector, {"speed": 2.0}, flight, action="land")
+    flight = {"mission": "waypoints", "seed": 5, "fault_motor": 0, "duration_s": 14.0}
+    ap, mon, events, rows = fly(tmp_path, detector, {"speed": 2.0, **flight}, action="land")
     assert "alarm" not in kinds(events) and not [c for c in ap["commands"] if c["name"] == "MAV_CMD_NAV_LAND"]
     assert mon["verdicts"] > 400
 
@@ -137,31 +154,30 @@ def test_the_replayed_real_typhoon_log_raises_nothing(tmp_path, detector):
 
 
 def test_px4_default_onboard_rates_without_the_511_answer_warn_and_do_not_pretend(tmp_path, detector):
-    flight = SimFlight(mission="hover", seed=7, fault_motor=2, onset_s=6.0, duration_s=8.0)
-    ap, mon, events, rows = fly(tmp_path, detector, {"speed": 2.0, "ignore_511": True}, flight, action="land")
+    flight = {"mission": "hover", "seed": 7, "fault_motor": 2, "onset_s": 10.0, "duration_s": 12.0}
+    ap, mon, events, rows = fly(tmp_path, detector, {"speed": 2.0, "ignore_511": True, **flight}, action="land")
     assert ap["sent"]["ATTITUDE_TARGET"]["rate_hz"] == pytest.approx(10.0, rel=0.05)
     assert "request_not_honoured" in kinds(events)
     slow = [e for e in events if e["kind"] == "inputs_unusable" and "ATTITUDE_TARGET arrives at" in e["message"]]
     assert slow and mon["verdicts"] == 0 and (rows.usable == 0).all()
     assert "alarm" not in kinds(events) and not [c for c in ap["commands"] if c["name"] == "MAV_CMD_NAV_LAND"]
-    assert any(s["text"].startswith("hexfdi: not monitoring") for s in ap["statustexts"])
+    assert "hexfdi off: slow ATTITUDE_TARGET" in [s["text"] for s in ap["statustexts"]]
 
 
 def test_garbage_and_unknown_messages_on_the_link_do_not_stop_it(tmp_path, detector):
-    flight = SimFlight(mission="hover", seed=9, fault_motor=0, duration_s=9.0)
-    ap, mon, events, rows = fly(tmp_path, detector, {"speed": 2.0, "garbage_rate_hz": 20.0}, flight)
+    flight = {"mission": "hover", "seed": 9, "fault_motor": 0, "duration_s": 9.0}
+    ap, mon, events, rows = fly(tmp_path, detector, {"speed": 2.0, "garbage_rate_hz": 20.0, **flight})
     assert sum(ap["garbage"].values()) > 50
     assert mon["counts"]["bad"] + mon["counts"]["ignored"] > 20
     assert "alarm" not in kinds(events) and mon["verdicts"] > 150
 
 
 def test_ardupilot_pid_tuning_setpoints_name_the_motor(tmp_path, detector):
-    flight = SimFlight(mission="hover", seed=11, fault_motor=5, onset_s=7.0, duration_s=9.0)
-    ap, mon, events, rows = fly(tmp_path, detector, {"speed": 2.0, "flavour": "ardupilot", "extra1_hz": 4.0},
-                                flight)
+    flight = {"mission": "hover", "seed": 11, "fault_motor": 5, "onset_s": 7.0, "duration_s": 9.0}
+    ap, mon, events, rows = fly(tmp_path, detector, {"speed": 2.0, "flavour": "ardupilot", "extra1_hz": 4.0, **flight})
     assert mon["flavour"] == "ardupilot"
     asked = {int(c["params"][0]) for c in ap["commands"] if c["name"] == "MAV_CMD_SET_MESSAGE_INTERVAL"}
-    assert asked == {30, 194}                        # ATTITUDE and PID_TUNING, from SRx_EXTRA1's 4 Hz to 50 Hz
+    assert asked == {30, 194, 245}                   # ATTITUDE and PID_TUNING, from SRx_EXTRA1's 4 Hz to 50 Hz
     alarms = [e for e in events if e["kind"] == "alarm"]
     assert len(alarms) == 1 and alarms[0]["motor"] == 5
     assert alarms[0]["fc_time_ms"] - ap["truth"]["onset_time_boot_ms"] <= DELAY_BUDGET_MS
@@ -225,7 +241,8 @@ def test_a_killed_and_restarted_autopilot_gives_a_fresh_stream(tmp_path):
     k = kinds(events())
     assert k.count("link_up") == 2 and k.count("link_lost") == 1, k
     lost = k.index("link_lost")
-    assert "stream_reset" in k[:lost + 1] or "stream_reset" in k[lost:]
+    last_reset = max(i for i, x in enumerate(k[:lost]) if x == "stream_reset")
+    assert "inputs_ok" not in k[last_reset:lost]      # the stream ended (stale inputs) before the loss was told
     assert "request" in k[lost:] and "alarm" not in k
     rows = pd.read_csv(log)
     boot = rows["fc_time_boot_ms"].to_numpy()
@@ -236,20 +253,56 @@ def test_a_killed_and_restarted_autopilot_gives_a_fresh_stream(tmp_path):
 
 
 def test_a_flight_controller_reboot_in_flight_resets_and_asks_again(tmp_path, detector):
-    """The autopilot reboots 4 s into a healthy hover (2 s silent, then its clock restarts and the
-    50 Hz intervals are forgotten): the monitor sees the link go and come back, asks again, and
-    scores a fresh stream at 50 Hz again."""
-    flight = SimFlight(mission="hover", seed=13, fault_motor=0, duration_s=12.0)
-    ap, mon, events, rows = fly(tmp_path, detector, {"speed": 2.0, "reboot_at_s": 4.0, "reboot_silence_s": 2.0},
-                                flight, heartbeat_timeout_s=1.5)
+    """The autopilot reboots 4 s into a healthy hover, silent for 0.5 s (less than the link-loss
+    timeout), then its clock restarts and the 50 Hz intervals are forgotten: the monitor sees
+    time_boot_ms go back, resets, asks again, and scores a fresh stream at 50 Hz again."""
+    flight = {"mission": "hover", "seed": 13, "fault_motor": 0, "duration_s": 12.0}
+    ap, mon, events, rows = fly(tmp_path, detector, {"speed": 2.0, "reboot_at_s": 4.0, "reboot_silence_s": 0.5,
+                                                     **flight})
     k = kinds(events)
-    assert len(ap["reboots"]) == 1 and "link_lost" in k and k.count("link_up") == 2
-    after = k[k.index("link_lost"):]
+    assert len(ap["reboots"]) == 1 and k.count("reboot") == 1 and "link_lost" not in k
+    after = k[k.index("reboot"):]
     assert "request" in after and "alarm" not in k
     asked = [c for c in ap["commands"] if c["name"] == "MAV_CMD_SET_MESSAGE_INTERVAL" and c["result"] == 0]
     assert {c["flight_s"] < 4.0 for c in asked} == {True, False}               # before and after the reboot
     assert ap["boots"][-1]["sent"]["ATTITUDE"]["rate_hz"] == pytest.approx(50.0, rel=0.1)
     boot = rows["fc_time_boot_ms"].to_numpy()
     assert (boot[1:] < boot[:-1] - 1000).sum() == 1
-    late = rows[(rows.usable == 1) & (rows.fc_time_boot_ms < boot.max()) & (rows.index > rows.index[-1] - 100)]
-    assert len(late) > 50
+    i_reboot = int((boot[1:] < boot[:-1] - 1000).nonzero()[0][0]) + 1
+    assert rows.usable.iloc[i_reboot:].sum() > 100 and rows.cls.iloc[i_reboot:].notna().sum() > 100
+
+
+def test_a_tcp_peer_that_closes_is_reopened_without_a_busy_loop(tmp_path, detector):
+    """A TCP autopilot port on 127.0.0.1 that accepts and closes at once: the monitor sees the
+    close, reopens about once a second, and idles (pymavlink reads a TCP EOF as 'no data')."""
+    server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    server.bind(("127.0.0.1", 0))
+    server.listen(8)
+    server.settimeout(0.2)
+    port = server.getsockname()[1]
+    done = threading.Event()
+    accepted = []
+
+    def serve():
+        while not done.is_set():
+            try:
+                conn, _ = server.accept()
+            except OSError:
+                continue
+            accepted.append(time.monotonic())
+            conn.close()
+
+    t = threading.Thread(target=serve, daemon=True)
+    t.start()
+    try:
+        s = run_monitor(MODEL, f"tcp:127.0.0.1:{port}", log_path=tmp_path / "tcp.csv", duration_s=3.0,
+                        detector=detector)
+    finally:
+        done.set()
+        t.join(WAIT_S)
+        server.close()
+    assert s["events"].get("link_error", 0) >= 1 and 2 <= len(accepted) <= 6
+    assert s["cpu_share"] < 0.3, s["cpu_share"]
+    again = run_monitor(MODEL, "udpin:127.0.0.1:0", log_path=tmp_path / "tcp.csv", duration_s=0.1, detector=detector)
+    assert again["log"] == str(tmp_path / "tcp-1.csv")                 # the first log is kept

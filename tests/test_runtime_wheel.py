@@ -47,8 +47,12 @@ def _venv(root: Path, *packages) -> tuple[Path, dict]:
         pytest.skip(f"numpy=={np.__version__} could not be installed into a fresh venv (no package index?): "
                     f"{numpy.stderr[-500:]}")
     t0 = time.perf_counter()
-    installed = run([*pip, "install", *packages], timeout=600, env=env, cwd=root)   # numpy is there: no download
+    installed = run([*pip, "install", *packages], timeout=600, env=env, cwd=root)
     print(f"{[Path(str(p)).name for p in packages]} installed in {time.perf_counter() - t0:.1f} s")
+    if installed.returncode != 0 and ("No matching distribution" in installed.stderr
+                                      or "Could not find a version" in installed.stderr):
+        pytest.skip(f"{packages} could not be installed into a fresh venv (no package index?): "
+                    f"{installed.stderr[-500:]}")
     assert installed.returncode == 0, installed.stdout + installed.stderr
     return py, env
 
