@@ -266,13 +266,59 @@ def allocation_matrix(af: Airframe) -> np.ndarray:
     one scale (RMS over N/2 actuators), yaw is scaled by its column maximum, and thrust so that a
     collective command of 1 asks every motor for 1.
     """
+    return _pinv_mix(af)[0]
+
+
+def _pinv_mix(af: Airframe, removed: tuple = ()) -> tuple[np.ndarray, np.ndarray]:
+    """(normalised mix (N, 4), the scale [rp, rp, yaw, thrust] (4,)): the pseudo-inverse of the
+    effectiveness (the columns ``removed``, 0-based, zeroed first) divided by the scale of the full matrix."""
     E = af.effectiveness(af.k_moment_alloc)
-    mix = np.linalg.pinv(E)  # (N, 4)
+    scale = _mix_scale(af, np.linalg.pinv(E))
+    if removed:
+        E = E.copy()
+        E[:, list(removed)] = 0.0
+    return np.linalg.pinv(E) / scale[None, :], scale
+
+
+def _mix_scale(af: Airframe, mix: np.ndarray) -> np.ndarray:
+    """PX4's normalisation scale of a pseudo-inverse mix (N, 4) of all N motors."""
     n = af.n_motors
     roll_s = np.sqrt(np.sum(mix[:, 0] ** 2) / (n / 2.0))
     pitch_s = np.sqrt(np.sum(mix[:, 1] ** 2) / (n / 2.0))
     rp = max(roll_s, pitch_s)
     yaw_s = np.max(mix[:, 2])
     thr_s = np.mean(np.abs(mix[:, 3]))
-    scale = np.array([rp, rp, yaw_s, thr_s])
-    return mix / scale[None, :]
+    return np.array([rp, rp, yaw_s, thr_s])
+
+
+def failed_motor_allocation(af: Airframe, motor: int) -> np.ndarray:
+    """The mixing matrix (N, 4) after PX4 removes motor ``motor`` (PX4 number, 1..N) from the
+    allocation, as its ``CA_FAILURE_MODE`` 1 does: the motor's column of the effectiveness matrix is
+    zeroed and the pseudo-inverse recomputed, keeping the normalisation scale of the full matrix
+    (PX4's ControlAllocator recomputes the scale only on a configuration update, not on a motor
+    failure). The removed motor's row is zero (it is commanded 0). With N - 1 motors left the
+    matrix may be rank-deficient (a quad: roll, pitch, yaw and thrust from 3 motors); the
+    pseudo-inverse then gives the least-squares allocation, and PX4's desaturation gives up yaw first."""
+    if not 1 <= int(motor) <= af.n_motors:
+        raise ParamError("motor", f"must be a motor 1..{af.n_motors}, got {motor}")
+    return _clean(_pinv_mix(af, (int(motor) - 1,))[0])
+
+
+def _clean(mix: np.ndarray) -> np.ndarray:
+    mix[np.abs(mix) < 1e-12] = 0.0
+    return mix
+
+
+def failed_motor_redistribution(af: Airframe, motor: int) -> tuple[np.ndarray, np.ndarray]:
+    """For the allocation without motor ``motor`` (1..N): (``E_n`` (4, N) the normalised
+    effectiveness, what a command u (N,) produces in [roll, pitch, yaw, thrust] command units;
+    ``mixes`` (N, N, 4), ``mixes[j]`` the mix without ``motor`` and motor j + 1 as well (the same
+    normalisation)). The allocation re-allocates on the other motors what a motor held at its lower
+    bound cannot give (:meth:`pipeline.sim.control.Px4LikeController.allocate`)."""
+    i = int(motor) - 1
+    E = af.effectiveness(af.k_moment_alloc)
+    scale = _mix_scale(af, np.linalg.pinv(E))
+    E_n = scale[:, None] * E
+    E_n[:, i] = 0.0
+    mixes = np.stack([_clean(_pinv_mix(af, (i, j) if j != i else (i,))[0]) for j in range(af.n_motors)])
+    return E_n, mixes

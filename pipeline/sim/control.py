@@ -133,6 +133,78 @@ class _Allocation:
 
 
 @dataclass(frozen=True)
+class _BatchAllocation:
+    """Per-flight mixing matrices, transposed (4, N, B), as (N, B) directions: the same fields as
+    :class:`_Allocation` (``thrust`` (N, B))."""
+
+    roll: _Direction
+    pitch: _Direction
+    yaw: _Direction
+    thrust: np.ndarray
+    down: _Direction
+    mixes: "BatchMix"
+
+    @classmethod
+    def of(cls, mixes: "BatchMix") -> "_BatchAllocation":
+        mix_t = mixes.t
+        d = lambda col: _Direction(col, _divisor(col))
+        return cls(d(mix_t[0]), d(mix_t[1]), d(mix_t[2]), mix_t[3], d(-mix_t[3]), mixes)
+
+
+class BatchMix:
+    """Each flight's mixing matrix in a batch, for :meth:`Px4LikeController.allocate`: the shared
+    matrix ``mix`` (N, 4) until :meth:`replace` gives a flight its own (a motor removed). ``t``:
+    (4, N, B) transposed (contiguous (N, B) per column). A replaced flight also has its
+    redistribution (:func:`pipeline.sim.airframes.failed_motor_redistribution`): ``E_n`` (B, 4, N),
+    ``red`` (B, N, N, 4); ``removed`` (B,) marks those flights."""
+
+    def __init__(self, mix: np.ndarray, B: int):
+        N = mix.shape[0]
+        self.t = np.ascontiguousarray(np.broadcast_to(np.asarray(mix, float).T[:, :, None], (4, N, B)))
+        self.removed = np.zeros(B, bool)
+        self.E_n = np.zeros((B, 4, N))
+        self.red = np.zeros((B, N, N, 4))
+
+    def replace(self, flight: int, mix: np.ndarray, E_n: np.ndarray, red: np.ndarray) -> None:
+        """Flight ``flight`` (its index in the batch) allocates with ``mix`` (N, 4) from now on, and
+        re-allocates with ``E_n`` (4, N) and ``red`` (N, N, 4)."""
+        self.t[:, :, flight] = np.asarray(mix, float).T
+        self.removed[flight] = True
+        self.E_n[flight], self.red[flight] = E_n, red
+
+    def keep_first(self, n: int) -> "BatchMix":
+        """The matrices of the first n flights (views)."""
+        out = BatchMix.__new__(BatchMix)
+        out.t, out.removed, out.E_n, out.red = self.t[:, :, :n], self.removed[:n], self.E_n[:n], self.red[:n]
+        return out
+
+    def redistribute(self, u_t: np.ndarray) -> np.ndarray:
+        """Commands u_t (N, B) before the desaturation: for each flight with a removed motor whose
+        lowest command is below 0 (the motor opposite the removed one trims at 0, so half of one
+        axis would ask it for negative thrust, and PX4's desaturation along that axis would then give
+        the whole axis up), that motor is held at 0 and what it could not give, in roll, pitch and
+        thrust (yaw is given up later as PX4 does), is re-allocated on the motors left (one step of
+        a redistributed pseudo-inverse). The other flights' commands are returned as they are."""
+        if not self.removed.any():
+            return u_t
+        B = u_t.shape[1]
+        cols = np.arange(B)
+        j = np.argmin(u_t, axis=0)
+        uj = u_t[j, cols]
+        neg = self.removed & (uj < 0.0)
+        if not neg.any():
+            return u_t
+        f = np.flatnonzero(neg)
+        miss = self.E_n[f, :, j[f]] * uj[f, None]                      # (n, 4) command units lost by holding u_j at 0
+        miss[:, 2] = 0.0
+        delta = np.einsum("bnk,bk->nb", self.red[f, j[f]], miss)      # (N, n)
+        out = u_t.copy()
+        out[j[f], f] = 0.0
+        out[:, f] = out[:, f] + delta
+        return out
+
+
+@dataclass(frozen=True)
 class _GainRows:
     """Per-axis gains (ControlGains) tiled to (B, 3), so that they multiply (B, 3) arrays element
     by element (numpy broadcasts a (3,) row over (B, 3) several times slower than it multiplies
@@ -315,14 +387,21 @@ class Px4LikeController:
         st.rate_int = np.where(on_ground[:, None], 0.0, new_int)
         return torque
 
-    def allocate(self, torque, thrust):
+    def allocate(self, torque, thrust, mix_t: "BatchMix | None" = None):
         """PX4 ControlAllocationSequentialDesaturation (airmode off) -> u (B, N) in [0, 1].
 
+        ``mix_t``: None, the controller's one mixing matrix for every flight; or each flight's own
+        (:class:`BatchMix`), e.g. with a failed motor removed (then with :meth:`BatchMix.redistribute`
+        before the desaturation). Flights whose matrix is the shared one get the same numbers either
+        way (the same products, element by element).
+
         Works on the transposed commands (N, B) (cheap reductions over the motors)."""
-        a = self._allocation()
+        a = self._allocation() if mix_t is None else _BatchAllocation.of(mix_t)
         roll, pitch, yaw, down = a.roll, a.pitch, a.yaw, a.down
         t_roll, t_pitch, t_yaw = np.ascontiguousarray(torque.T)
         u = (roll.d * t_roll + pitch.d * t_pitch) + a.thrust * thrust
+        if mix_t is not None:
+            u = a.mixes.redistribute(u)
         u = _desaturate_t(u, down.d, down.div, True, 0.0, 1.0)  # reduce thrust only
         u = _desaturate_t(u, roll.d, roll.div, False, 0.0, 1.0)
         u = _desaturate_t(u, pitch.d, pitch.div, False, 0.0, 1.0)

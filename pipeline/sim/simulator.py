@@ -61,6 +61,7 @@ class FlightResult:
     end_s: float
     liftoff_s: float
     extra: dict = field(default_factory=dict)
+    response: dict | None = None   # the fault-tolerant response (pipeline/sim/response.py), None when off
 
     def frame(self) -> pd.DataFrame:
         """The flight's rows in the flight-table columns (without flight_id)."""
@@ -120,6 +121,36 @@ def simulate_flights(specs: Sequence[FlightSpec], airframe: Airframe, cfg: SimCo
     return [r for batch in map_tasks(task, batches, parallel) for r in batch]
 
 
+def simulate_responses(specs: Sequence[FlightSpec], responses: Sequence, airframe: Airframe, cfg: SimConfig,
+                       closed_loop, parallel: ParallelConfig | None = None, batches: int = 1,
+                       keep_samples: bool = False) -> list[FlightResult]:
+    """:func:`simulate_flights` with the fault-tolerant response on (:mod:`pipeline.sim.response`):
+    flight j flies policy ``responses[j]`` under the batch-wide ``closed_loop`` settings. The flights
+    run in ``batches`` batches of consecutive flights (two flights or more each, so that no flight's
+    numbers depend on the split); results in the order of ``specs``, each with its ``response``."""
+    if len(responses) != len(specs):
+        raise ValueError(f"{len(responses)} responses for {len(specs)} flights")
+    n = len(specs)
+    k = max(1, min(int(batches), n // 2))
+    sizes = [n // k + (1 if i < n % k else 0) for i in range(k)]
+    starts = np.cumsum([0] + sizes)
+    items = [(list(specs[a:b]), list(responses[a:b])) for a, b in zip(starts[:-1], starts[1:])]
+    task = partial(_respond_batch, af=airframe, cfg=cfg, closed_loop=closed_loop, keep_samples=keep_samples)
+    return [r for batch in map_tasks(task, items, parallel) for r in batch]
+
+
+def _respond_batch(item, af: Airframe, cfg: SimConfig, closed_loop, keep_samples: bool) -> list[FlightResult]:
+    """One batch of :func:`simulate_responses`: (specs, responses) integrated together, longest first."""
+    specs, responses = item
+    order = sorted(range(len(specs)), key=lambda b: (-specs[b].end_s, b))
+    res = _integrate_batch([specs[b] for b in order], af, cfg, False, [responses[b] for b in order], closed_loop,
+                           keep_samples)
+    out: list = [None] * len(specs)
+    for b, r in zip(order, res):
+        out[b] = r
+    return out
+
+
 def apply_domain(phys: Physics, ctrl: Px4LikeController, dom: list, af: Airframe, cfg: SimConfig, dt_c: float) -> None:
     """Apply each flight's :class:`DomainDraw` to the batch's physics and controller arrays (the
     vehicle and the rate loop; latencies, wind and log quirks are applied where they act)."""
@@ -164,8 +195,14 @@ def _simulate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
 
 
 def _integrate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
-                     progress: bool | None) -> list[FlightResult]:
-    """:func:`_simulate_batch` on ``specs`` sorted by planned end, longest first."""
+                     progress: bool | None, responses: Sequence | None = None, closed_loop=None,
+                     keep_samples: bool = False) -> list[FlightResult]:
+    """:func:`_simulate_batch` on ``specs`` sorted by planned end, longest first.
+
+    ``responses`` (one :class:`pipeline.sim.response.FlightResponse` per flight) with
+    ``closed_loop`` (:class:`pipeline.sim.response.ClosedLoop`) switch the fault-tolerant response
+    on (:mod:`pipeline.sim.response`); each result's ``response`` then records it (with
+    ``keep_samples`` also the samples the hexfdi policy streamed). Without them nothing of it runs."""
     B, N = len(specs), af.n_motors
     tm = cfg.timing
     dt_c = 1.0 / tm.rate_loop_hz
@@ -230,6 +267,12 @@ def _integrate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
     Lv, L_ground_v, impact_v, liftoff_v = L, L_ground, impact_t, liftoff_t
     any_fault = bool((fm > 0).any())
     first_onset = float(onset[fm > 0].min()) if any_fault else math.inf
+    resp = None
+    if responses is not None:
+        from pipeline.sim.response import BatchResponse
+
+        resp = BatchResponse.of(specs, responses, af, ctrl, closed_loop, drifts, n_log, tm.log_hz,
+                                cfg.mission.log_start_fraction, keep_samples)
     for k in steps:
         t = k * dt_c
         if n_live > n_min and t > live_until[n_live - 1]:            # one flight or more has ended
@@ -249,19 +292,30 @@ def _integrate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
             Lv = {key: v[:, :n] for key, v in L.items()}
             L_ground_v, impact_v, liftoff_v = L_ground[:, :n], impact_t[:n], liftoff_t[:n]
         pos_sp, vel_ff, yaw_sp, yawrate_ff, wind, noise = setpoints.rows(k)      # (n_live, ...) each
+        told = None
+        if resp is not None:
+            resp.tell_due(t, n_live, body)
+            pos_sp, vel_ff, yaw_sp, yawrate_ff = resp.setpoints(t, n_live, pos_sp, vel_ff, yaw_sp, yawrate_ff)
+            told = resp.told_mask(n_live)
         gyro = body.omega + bias + noise
         rate_f = ctrl.filter_gyro(st, gyro, rate_f)
         on_ground = body.on_ground & ~body.airborne_once
         q_sp, thrust = ctrl.position(st, body.pos, body.vel, pos_sp, vel_ff, yaw_sp, on_ground)
         if manual is not None:
+            q_auto, thrust_auto = q_sp, thrust
             q_sp, thrust = manual.attitude(k, t, q_sp, thrust, body.q, yaw_sp, cfg.control)
+            if told is not None:                                     # a told flight lands, the pilot lets go
+                q_sp, thrust = np.where(told[:, None], q_auto, q_sp), np.where(told, thrust_auto, thrust)
         if t < idle_until:
             thrust = np.full(n_live, cfg.control.thr_min)
         rate_sp = ctrl.attitude(body.q, q_sp, yawrate_ff)
         if manual is not None:
+            rate_auto = rate_sp
             rate_sp = manual.rates(k, t, rate_sp, body.q)
+            if told is not None:
+                rate_sp = np.where(told[:, None], rate_auto, rate_sp)
         torque = ctrl.rate(st, rate_f, rate_sp, on_ground)
-        u = ctrl.allocate(torque, thrust)
+        u = ctrl.allocate(torque, thrust) if resp is None else ctrl.allocate(torque, thrust, resp.mix_t(n_live))
         w_ref = phys.rotor_ref(u)
         if t >= first_onset:                                         # no motor has failed before
             faulted = (fm > 0) & (t >= onset)
@@ -278,6 +332,8 @@ def _integrate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
             Lv["pos"][i], Lv["vel"][i], Lv["euler"][i] = body.pos, body.vel, Q.to_euler(body.q)
             Lv["w"][i], Lv["u"][i], Lv["pos_sp"][i] = body.rotor_w, u, pos_sp
             L_ground_v[i] = body.on_ground
+            if resp is not None:
+                resp.stream(i, t, n_live, L, ctrl.hover_u, impact_v, end, body)
         frozen = body.impact | (t > end)
         if drift is not None:
             drift.apply(k, phys)
@@ -285,7 +341,12 @@ def _integrate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
         # (phys.step replaces the flags by new arrays, so these keep the values before it)
         was_impact, was_air = body.impact, body.airborne_once
         for _ in range(n_sub):
-            phys.step(body, w_ref, wind, frozen)
+            if resp is None:
+                phys.step(body, w_ref, wind, frozen)
+            else:                                                    # the touchdown's vertical speed
+                vz, before = body.vel[:, 2], body.impact
+                phys.step(body, w_ref, wind, frozen)
+                resp.record_impacts(body.impact > before, vz, n_live)
         impact_v[body.impact > was_impact] = t                       # True > False: newly set
         liftoff_v[body.airborne_once > was_air] = t
 
@@ -333,6 +394,7 @@ def _integrate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
             end_reason="landed" if landed else
             "impact" if np.isfinite(impact_t[b]) and impact_t[b] <= s.end_s else "post_fault_elapsed",
             end_s=float(tt[-1]), liftoff_s=float(liftoff_t[b]), extra=extra,
+            response=None if resp is None else resp.result(b),
         ))
     return results
 
