@@ -433,6 +433,40 @@ stages:
       - reports/soak_worst.png:
           cache: false
 
+  recovery:
+    cmd: python -m pipeline.stages.recovery
+    deps:
+      - models/detector.npz
+      - hexfdi_runtime
+      - pipeline/sim
+      - pipeline/stages/recovery.py
+      - pipeline/__init__.py
+      - pipeline/errors.py
+      - pipeline/figures.py
+      - pipeline/io.py
+      - pipeline/parallel.py
+      - pipeline/params.py
+      - pipeline/recovery.py
+      - pipeline/recovery_metrics.py
+      - pipeline/soak_flights.py
+    params:
+      - recovery
+      - simulate
+      - airframes
+      - soak.seed
+      - soak.mission_weights
+      - generalize.seed
+      - parallel
+    outs:
+      - reports/recovery.json:
+          cache: false
+      - reports/recovery.md:
+          cache: false
+      - reports/recovery.png:
+          cache: false
+      - reports/recovery_flights.png:
+          cache: false
+
   report:
     cmd: python -m pipeline.stages.report
     deps:
@@ -441,6 +475,7 @@ stages:
       - reports/latency.json
       - reports/export.json
       - reports/soak.json
+      - reports/recovery.json
       - pipeline/headline.py
       - pipeline/report_tables.py
       - pipeline/stages/report.py
@@ -471,6 +506,7 @@ stages:
       - reports/headline.json
       - reports/latency.json
       - reports/generalization.json
+      - reports/recovery.json
       - models/detector.npz
       - models/forecaster
       - models/detector
@@ -478,6 +514,7 @@ stages:
       - data/processed/splits.csv
       - data/interim/valid.parquet
       - pipeline/tracking.py
+      - pipeline/recovery_metrics.py
       - pipeline/models/pyfunc.py
       - pipeline/stages/track.py
       - pipeline/__init__.py

@@ -325,6 +325,49 @@ soak:
   ood_sets: true                  # also each ood set's healthy flights (data/test_sets)
   real_logs: true                 # also the real healthy logs of generalize.real_logs of the detector's motor count
 
+# The closed loop (stage recovery, reports/recovery.md, docs/recovery.md): the same faulty flights once per policy --
+# none (nobody tells the controller), hexfdi (the exported runtime in the loop, its alarm tells it), oracle_<d> (the
+# right motor d ms after the onset) -- and healthy flights (a soak sample) with hexfdi in the loop. A told controller
+# drops the motor from its allocation (PX4 CA_FAILURE_MODE 1) and lands at descent_ms.
+recovery:
+  seed: 8080                      # held out (the healthy flights use seed + 1); never simulate/generalize/soak's seeds
+  full: false                     # true: the full study (full_flights_per_scenario, full_healthy_flights): >= 200 faulty
+                                  # flights per airframe (reports/recovery_full.md has its command and time)
+  flights_per_scenario: 6         # default size, chosen for make run's budget (the stage's time: see reports/recovery.md)
+  full_flights_per_scenario: 36
+  healthy_flights: 2              # soak-sample healthy flights with hexfdi in the loop (each reallocation is false)
+  full_healthy_flights: 24
+  healthy_flight_s: [20.0, 30.0]  # their mission parts (s), soak.mission_weights, a landing at the end
+  onset_s: [1.0, 3.0]             # fault onset after the mission part starts (a scenario may set its own)
+  post_fault_s: 14.0              # a faulty flight ends this long after the onset (braking from 12 m/s at 3 m/s^2, 4 s,
+                                  # then 5 m down at 1 m/s fit)
+  descent_ms: 1.0                 # the controlled landing's descent rate after the controller is told ...
+  brake_ms2: 3.0                  # ... once it has braked to a stop at this deceleration (MPC_ACC_HOR)
+  batches: 2                      # each airframe's flights in this many batches (2: both cores)
+  policies:
+    none: true
+    hexfdi: true
+    oracle_delays_ms: [0, 40, 100, 200, 500, 1000]
+  limits:                         # a crash: any of these
+    touchdown_ms: 2.0             # ground contact faster than this (m/s)
+    tilt_deg: 60.0                # tilt beyond this (PX4's FD_FAIL_R / FD_FAIL_P default)
+    box_m: 10.0                   # more than this from the position setpoint, horizontally or above it (m)
+  scenarios:                      # every motor: the failed motor cycles 1..N over each scenario's flights
+    hexa_hover_stop:      {airframe: typhoon_h480, mission: hover, severity: 0.0}
+    hexa_hover_partial:   {airframe: typhoon_h480, mission: hover, partial: [0.05, 0.4]}
+    hexa_cruise4_stop:    {airframe: typhoon_h480, mission: cruise, speed_ms: 4.0, severity: 0.0, onset_s: [3.0, 5.0]}
+    hexa_cruise8_stop:    {airframe: typhoon_h480, mission: cruise, speed_ms: 8.0, severity: 0.0, onset_s: [4.0, 6.0]}
+    hexa_cruise12_stop:   {airframe: typhoon_h480, mission: cruise, speed_ms: 12.0, severity: 0.0, onset_s: [5.0, 7.0]}
+    hexa_gust_stop:       {airframe: typhoon_h480, mission: hover, severity: 0.0, gusts: true}
+    hexa_payload_stop:    {airframe: typhoon_h480, mission: hover, severity: 0.0, payload_kg: [0.5, 0.8]}
+    hexa_payload_partial: {airframe: typhoon_h480, mission: hover, partial: [0.05, 0.4], payload_kg: [0.5, 0.8]}
+    quad_hover_partial:   {airframe: quad_x, mission: hover, partial: [0.5, 0.8]}
+    quad_cruise4_partial: {airframe: quad_x, mission: cruise, speed_ms: 4.0, partial: [0.5, 0.8], onset_s: [3.0, 5.0]}
+    quad_cruise8_partial: {airframe: quad_x, mission: cruise, speed_ms: 8.0, partial: [0.5, 0.8], onset_s: [4.0, 6.0]}
+    quad_gust_partial:    {airframe: quad_x, mission: hover, partial: [0.5, 0.8], gusts: true}
+    quad_payload_partial: {airframe: quad_x, mission: hover, partial: [0.5, 0.8], payload_kg: [0.3, 0.5]}
+    quad_hover_stop:      {airframe: quad_x, mission: hover, severity: 0.0}   # a quad cannot hold yaw after a stop
+
 # The robustness study (make study; not part of dvc repro): each variant changes params (dotted keys of this
 # file) and runs as the DVC experiment study-<variant> (dvc exp run --temp: the real stages, tracked in MLflow);
 # reports/study.md compares them. Its table at commit f85708c (an earlier study code, on earlier data) decided

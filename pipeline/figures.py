@@ -145,3 +145,76 @@ def soak_figure(case: dict, path) -> None:
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
     plt.close(fig)
+
+
+def recovery_figure(report: dict, path) -> None:
+    """Survival rate (top) and median altitude loss (bottom) against the oracle's detection delay
+    (ms), per airframe and fault kind, with ``none`` and ``hexfdi`` as markers and hexfdi's measured
+    delays (right motor) as a histogram on the same axis. ``report``: reports/recovery.json."""
+    surv = report["survival"]
+    pools = sorted(s for s in surv if s.startswith("all_"))
+    oracles = sorted((float(p[len("oracle_"):]), p) for p in report["policies"] if p.startswith("oracle_"))
+    fig, axes = plt.subplots(2, 1, figsize=(8, 7), dpi=100, sharex=True)
+    delays = (report.get("hexfdi_delay_ms") or {}).get("values") or []
+    xmax = max([d for d, _ in oracles] + list(delays) + [100.0]) * 1.05
+    for i, pool in enumerate(pools):
+        color = f"C{i}"
+        row = surv[pool]
+        xs = [d for d, p in oracles if p in row]
+        for ax, key in ((axes[0], "survival"), (axes[1], "alt_loss_m_median")):
+            ys = [row[p][key] if row[p][key] is not None else np.nan for d, p in oracles if p in row]
+            ax.plot(xs, ys, "o-", color=color, lw=1.2, label=f"{pool[4:]} oracle")
+            for pol, marker in (("none", "x"), ("hexfdi", "s")):
+                if pol in row and row[pol][key] is not None:
+                    x = xmax if pol == "none" else (row[pol]["told_delay_ms_median"] or 0.0)
+                    ax.plot([x], [row[pol][key]], marker, color=color, ms=8, mfc="none",
+                            label=f"{pool[4:]} {pol}" + (" (at its median delay)" if pol == "hexfdi" else " (never told)"))
+    if delays:
+        ax2 = axes[0].twinx()
+        ax2.hist(delays, bins=30, range=(0, xmax), color="0.6", alpha=0.4)
+        ax2.set_ylabel("hexfdi alarms (flights)", fontsize=8)
+    axes[0].set_ylabel("survival rate")
+    axes[0].set_ylim(-0.02, 1.02)
+    axes[1].set_ylabel("altitude loss, median (m)")
+    axes[1].set_xlabel("detection delay after onset (ms); none drawn at the right edge")
+    axes[0].legend(fontsize=6, loc="lower left", ncol=2)
+    axes[0].set_title("Survival against detection delay (oracle), with none, hexfdi and hexfdi's delays", fontsize=9)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def recovery_flights_figure(examples: dict, path) -> None:
+    """One faulty flight drawn once per policy: altitude and horizontal track against time, tilt
+    (deg), and when the controller was told (the alarm, for hexfdi). ``examples``: {policy:
+    FlightResult with its ``response``}."""
+    fig, axes = plt.subplots(3, 1, figsize=(8, 8), dpi=100, sharex=True)
+    onset = None
+    for i, (pol, r) in enumerate(examples.items()):
+        c = f"C{i % 10}"
+        t = r.t_s
+        onset = r.spec.onset_s
+        axes[0].plot(t, -r.pos_m[:, 2], color=c, lw=1, label=pol)
+        axes[1].plot(t, np.hypot(r.pos_m[:, 0] - r.pos_m[0, 0], r.pos_m[:, 1] - r.pos_m[0, 1]), color=c, lw=1)
+        tilt = np.degrees(np.arccos(np.clip(np.cos(r.euler_rad[:, 0]) * np.cos(r.euler_rad[:, 1]), -1, 1)))
+        axes[2].plot(t, tilt, color=c, lw=1)
+        told = (r.response or {}).get("told_s", np.inf)
+        if np.isfinite(told):
+            for ax in axes:
+                ax.axvline(told, color=c, ls=":", lw=0.8)
+    if onset is not None:
+        for ax in axes:
+            ax.axvline(onset, color="k", ls="--", lw=0.8)
+        first = next(iter(examples.values()))
+        axes[0].set_title(f"{first.spec.flight_id}: motor {first.spec.fault_motor} stops at {onset:.2f} s (dashed); "
+                          "dotted: the controller told (hexfdi: its alarm)", fontsize=9)
+    axes[0].set_ylabel("altitude (m)")
+    axes[1].set_ylabel("horizontal distance (m)")
+    axes[2].set_ylabel("tilt (deg)")
+    axes[2].set_xlabel("t (s)")
+    axes[0].legend(fontsize=7, ncol=3)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)

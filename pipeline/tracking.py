@@ -99,7 +99,10 @@ def experiment_note(experiment_id: str) -> str:
   (false alarms per flight hour), `delay_ms` (median alarm delay), `real_fa` (false alarms on
   the real healthy logs), `soak_fa` / `soak_h` (false alarms in the soak's hours of healthy
   flight / those hours, reports/soak.md), `p50_us` (streaming latency),
-  `speedup_x` (over the reference path), `npz_bytes` (detector file). The detail: `eval.<model>.*`
+  `speedup_x` (over the reference path), `npz_bytes` (detector file); the closed loop's
+  `surv_hexfdi`, `surv_none`, `surv_oracle0` (survival of the hexa's complete stops with the
+  runtime's alarm telling the controller, with nobody telling it, with the 0 ms oracle:
+  reports/recovery.md). The detail: `eval.<model>.*`
   (reports/metrics.json, test flights), `pretrain.*`, the loss and noise curves; every report is
   under the run's artifacts `reports/`.
 - **Tags**: `champion_version` (the version holding the champion alias after the run),

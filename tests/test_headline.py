@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from pipeline.headline import EXP_SHOW_ARGS, HEADLINE_KEYS, headline
+from pipeline.headline import CLOSED_LOOP_KEYS, DETECTOR_KEYS, EXP_SHOW_ARGS, HEADLINE_KEYS, headline
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -28,24 +28,27 @@ def _reports() -> tuple[dict, dict, dict, dict, dict]:
                "speedup_p50_reference_over_runtime_streaming": 84.3840458}
     export = {"bytes": 90366, "n_trees": 20}
     soak = {"models": {"lstm_rf": {"all": {"false_alarms": 2, "hours": 10.4567}}, "svm": {"all": {"false_alarms": 9}}}}
-    return metrics, gen, latency, export, soak
+    recovery = {"headline": {"survival_hexfdi": 0.916666, "survival_none": 1 / 3, "survival_oracle_0": 1.0,
+                             "healthy_reallocated": 0}}
+    return metrics, gen, latency, export, soak, recovery
 
 
 def test_headline_numbers_and_their_sources():
-    metrics, gen, latency, export, soak = _reports()
-    h = headline(metrics, gen, latency, export, soak=soak)
-    assert tuple(h) == HEADLINE_KEYS
+    metrics, gen, latency, export, soak, recovery = _reports()
+    h = headline(metrics, gen, latency, export, soak=soak, recovery=recovery)
+    assert tuple(h) == HEADLINE_KEYS == DETECTOR_KEYS + CLOSED_LOOP_KEYS
     assert h == {"bal_acc_test": 0.9743, "bal_acc_fresh": 0.9762, "bal_acc_ood": 0.9678, "right_motor": 0.875,
                  "fa_per_h": 17.68, "delay_ms": 200.0, "real_fa": 1, "soak_fa": 2, "soak_h": 10.46, "p50_us": 42.07,
-                 "speedup_x": 84.38, "npz_bytes": 90366}
+                 "speedup_x": 84.38, "npz_bytes": 90366, "surv_hexfdi": 0.9167, "surv_none": 0.3333, "surv_oracle0": 1.0}
     assert json.loads(json.dumps(h)) == h             # plain JSON numbers
 
 
 def test_missing_numbers_are_none_not_errors():
-    metrics, gen, latency, export, soak = _reports()
+    metrics, gen, latency, export, soak, recovery = _reports()
     h = headline(metrics)                              # only metrics.json
     assert h["bal_acc_test"] == 0.9743 and h["delay_ms"] == 200.0
-    for k in ("bal_acc_fresh", "bal_acc_ood", "real_fa", "soak_fa", "soak_h", "p50_us", "speedup_x", "npz_bytes"):
+    for k in ("bal_acc_fresh", "bal_acc_ood", "real_fa", "soak_fa", "soak_h", "p50_us", "speedup_x", "npz_bytes",
+              *CLOSED_LOOP_KEYS):
         assert h[k] is None, k
     metrics["lstm_rf"]["alarm_rule"].update(faulty_flights=0, detection_delay_ms_median=None,
                                             false_alarms_per_hour=float("nan"))
@@ -60,7 +63,10 @@ def test_keys_are_short_flat_and_kept_by_the_documented_exp_show_command():
     drop = re.compile(EXP_SHOW_ARGS[EXP_SHOW_ARGS.index("--drop") + 1])
     for k in HEADLINE_KEYS:
         assert re.fullmatch(r"[a-z0-9_]+", k) and len(k) <= 13, k
+    for k in DETECTOR_KEYS:
         assert keep.match(k) and not drop.match(k), k
+    for k in CLOSED_LOOP_KEYS:                          # beyond the 200 columns: make exps drops them
+        assert drop.match(k) and not keep.match(k), k
     # what the flags must not keep (DVC's own columns, params) or must drop (dependency hashes)
     for col in ("Experiment", "Created", "rev", "typ", "parent", "State", "Executor", "fit.n_estimators",
                 "simulate.flights_per_motor", "reports/headline.json:bal_acc_test"):
@@ -70,7 +76,7 @@ def test_keys_are_short_flat_and_kept_by_the_documented_exp_show_command():
     for stage in _stages().values():                    # every dependency's column, the top-level folders too
         for dep in stage.get("deps", []):
             assert drop.match(dep) and not keep.match(dep), dep
-    assert sum(map(len, HEADLINE_KEYS)) <= 110          # the budget that fits 200 columns (measured: 193)
+    assert sum(map(len, DETECTOR_KEYS)) <= 110          # the budget that fits 200 columns (measured: 193)
 
 
 def _stages() -> dict:

@@ -11,7 +11,7 @@ import sys
 import pytest
 import yaml
 
-from pipeline.headline import EXP_SHOW_ARGS, HEADLINE_KEYS
+from pipeline.headline import DETECTOR_KEYS, EXP_SHOW_ARGS, HEADLINE_KEYS
 
 
 @pytest.mark.slow
@@ -43,7 +43,7 @@ def test_metrics_and_experiments_fit_a_terminal(pipeline_repo, tmp_path):
     assert max(len(line.rstrip()) for line in lines) <= 200, table
     assert "…" not in table, table
     header = next(line for line in lines if "Experiment" in line).split()
-    assert {k for k in HEADLINE_KEYS if headline[k] is not None} <= set(header), header
+    assert {k for k in DETECTOR_KEYS if headline[k] is not None} <= set(header), header
     assert "fit.n_estimators" in header and not any("/" in h for h in header), header
     assert sum(1 for line in lines if "[" in line and "]" in line) == 1        # the experiment's row
 

@@ -5,8 +5,8 @@ When a flight's controller is told that motor i has failed (right or wrong, at a
 gives), its allocation drops motor i as PX4's ``CA_FAILURE_MODE`` 1 does
 (:func:`pipeline.sim.airframes.failed_motor_allocation`: the motor's effectiveness column removed,
 the sequential desaturation giving up yaw first) and its mission switches to a controlled landing:
-hold the horizontal position and heading where it was told, descend at ``descent_ms`` to the
-ground. Nothing else changes: the physics of the failed motor is the fault's, whatever the
+brake at ``brake_ms2`` (a constant deceleration, as PX4's MPC_ACC_HOR limits it) from the velocity
+it had when told, hold the heading, and once stopped descend at ``descent_ms`` to the ground. Nothing else changes: the physics of the failed motor is the fault's, whatever the
 controller was told (a wrong motor is removed from the allocation and commanded 0, and the failed
 one keeps failing).
 
@@ -56,16 +56,19 @@ class FlightResponse:
 
 @dataclass(frozen=True)
 class ClosedLoop:
-    """The batch-wide settings: ``descent_ms`` the landing's descent rate (m/s, > 0); ``detector``
-    the path of ``detector.npz`` (needed when a flight has the ``hexfdi`` policy; loaded once per
-    batch, each flight streaming its own state)."""
+    """The batch-wide settings: ``descent_ms`` the landing's descent rate (m/s, > 0); ``brake_ms2``
+    its horizontal deceleration to a stop first (m/s^2, > 0); ``detector`` the path of
+    ``detector.npz`` (needed when a flight has the ``hexfdi`` policy; loaded once per batch, each
+    flight streaming its own state)."""
 
     descent_ms: float
+    brake_ms2: float = 3.0
     detector: str | None = None
 
     def __post_init__(self):
-        if not (self.descent_ms > 0 and math.isfinite(self.descent_ms)):
-            raise ParamError("recovery.descent_ms", f"must be > 0 m/s, got {self.descent_ms}")
+        for name, v in (("descent_ms", self.descent_ms), ("brake_ms2", self.brake_ms2)):
+            if not (v > 0 and math.isfinite(v)):
+                raise ParamError(f"recovery.{name}", f"must be > 0, got {v}")
 
 
 def detector_streams(path: str, n: int) -> list:
@@ -152,6 +155,7 @@ class BatchResponse:
     told_s: np.ndarray
     told_motor: np.ndarray
     hold_m: np.ndarray
+    hold_v_ms: np.ndarray
     hold_yaw_rad: np.ndarray
     impact_vz_ms: np.ndarray
     alarm_step: np.ndarray
@@ -189,7 +193,7 @@ class BatchResponse:
             log = LogStream(specs, drifts, n_log, log_hz)
         return cls(af=af, closed=closed, due_s=due, due_motor=due_motor, streams=streams, log=log,
                    mix=BatchMix(ctrl.mix, B), told_s=np.full(B, np.inf), told_motor=np.zeros(B, np.int64),
-                   hold_m=np.zeros((B, 3)), hold_yaw_rad=np.zeros(B), impact_vz_ms=np.full(B, np.nan),
+                   hold_m=np.zeros((B, 3)), hold_v_ms=np.zeros((B, 2)), hold_yaw_rad=np.zeros(B), impact_vz_ms=np.full(B, np.nan),
                    alarm_step=np.full(B, -1, np.int64), streamed=[[] for _ in range(B)] if keep_samples else [],
                    keep_samples=keep_samples)
 
@@ -207,6 +211,7 @@ class BatchResponse:
 
         self.told_s[b], self.told_motor[b] = t, motor
         self.hold_m[b] = body.pos[b]
+        self.hold_v_ms[b] = body.vel[b, :2]
         self.hold_yaw_rad[b] = float(Q.to_euler(body.q[b:b + 1])[0, 2])
         self.mix.replace(b, failed_motor_allocation(self.af, motor), *failed_motor_redistribution(self.af, motor))
         self.any_told = True
@@ -218,11 +223,20 @@ class BatchResponse:
         told = self.told_motor[:n] > 0
         if not told.any():
             return pos_sp, vel_ff, yaw_sp, yawrate_ff
-        since = np.maximum(t - self.told_s[:n], 0.0)
-        z = np.minimum(self.hold_m[:n, 2] + self.closed.descent_ms * since, 0.5)   # to 0.5 m below ground
-        land = np.stack([self.hold_m[:n, 0], self.hold_m[:n, 1], z], axis=1)
+        a = self.closed.brake_ms2
+        since = np.where(told, t - self.told_s[:n], 0.0)
+        v0 = self.hold_v_ms[:n]
+        speed = np.hypot(v0[:, 0], v0[:, 1])
+        t_stop = speed / a                                                       # s to a stop at a
+        sb = np.minimum(since, t_stop)
+        decel = a * v0 / np.maximum(speed, 1e-9)[:, None]                       # (n, 2) m/s^2 against v0
+        land = np.empty((n, 3))
+        land[:, :2] = self.hold_m[:n, :2] + v0 * sb[:, None] - 0.5 * decel * (sb * sb)[:, None]
+        z = np.minimum(self.hold_m[:n, 2] + self.closed.descent_ms * np.maximum(since - t_stop, 0.0), 0.5)
+        land[:, 2] = z                                                           # to 0.5 m below the ground
         land_v = np.zeros((n, 3))
-        land_v[:, 2] = np.where(z < 0.5, self.closed.descent_ms, 0.0)
+        land_v[:, :2] = v0 - decel * sb[:, None]
+        land_v[:, 2] = np.where((z < 0.5) & (since >= t_stop), self.closed.descent_ms, 0.0)
         m = told[:, None]
         return (np.where(m, land, pos_sp), np.where(m, land_v, vel_ff), np.where(told, self.hold_yaw_rad[:n], yaw_sp),
                 np.where(told, 0.0, yawrate_ff))

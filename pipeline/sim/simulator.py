@@ -123,28 +123,33 @@ def simulate_flights(specs: Sequence[FlightSpec], airframe: Airframe, cfg: SimCo
 
 def simulate_responses(specs: Sequence[FlightSpec], responses: Sequence, airframe: Airframe, cfg: SimConfig,
                        closed_loop, parallel: ParallelConfig | None = None, batches: int = 1,
-                       keep_samples: bool = False) -> list[FlightResult]:
+                       keep_samples: bool = False, track_cfgs: Sequence[SimConfig] | None = None) -> list[FlightResult]:
     """:func:`simulate_flights` with the fault-tolerant response on (:mod:`pipeline.sim.response`):
     flight j flies policy ``responses[j]`` under the batch-wide ``closed_loop`` settings. The flights
     run in ``batches`` batches of consecutive flights (two flights or more each, so that no flight's
-    numbers depend on the split); results in the order of ``specs``, each with its ``response``."""
+    numbers depend on the split); results in the order of ``specs``, each with its ``response``.
+    ``track_cfgs[j]`` (default ``cfg``) makes flight j's tracks (its mission, wind, gyro noise and slow
+    changes, as drawn for its scenario); the loop's settings (timing, control, sensors) are ``cfg``'s."""
     if len(responses) != len(specs):
         raise ValueError(f"{len(responses)} responses for {len(specs)} flights")
+    track_cfgs = list(track_cfgs) if track_cfgs is not None else [cfg] * len(specs)
+    if len(track_cfgs) != len(specs):
+        raise ValueError(f"{len(track_cfgs)} track settings for {len(specs)} flights")
     n = len(specs)
     k = max(1, min(int(batches), n // 2))
     sizes = [n // k + (1 if i < n % k else 0) for i in range(k)]
     starts = np.cumsum([0] + sizes)
-    items = [(list(specs[a:b]), list(responses[a:b])) for a, b in zip(starts[:-1], starts[1:])]
+    items = [(list(specs[a:b]), list(responses[a:b]), track_cfgs[a:b]) for a, b in zip(starts[:-1], starts[1:])]
     task = partial(_respond_batch, af=airframe, cfg=cfg, closed_loop=closed_loop, keep_samples=keep_samples)
     return [r for batch in map_tasks(task, items, parallel) for r in batch]
 
 
 def _respond_batch(item, af: Airframe, cfg: SimConfig, closed_loop, keep_samples: bool) -> list[FlightResult]:
     """One batch of :func:`simulate_responses`: (specs, responses) integrated together, longest first."""
-    specs, responses = item
+    specs, responses, track_cfgs = item
     order = sorted(range(len(specs)), key=lambda b: (-specs[b].end_s, b))
     res = _integrate_batch([specs[b] for b in order], af, cfg, False, [responses[b] for b in order], closed_loop,
-                           keep_samples)
+                           keep_samples, [track_cfgs[b] for b in order])
     out: list = [None] * len(specs)
     for b, r in zip(order, res):
         out[b] = r
@@ -196,7 +201,7 @@ def _simulate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
 
 def _integrate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
                      progress: bool | None, responses: Sequence | None = None, closed_loop=None,
-                     keep_samples: bool = False) -> list[FlightResult]:
+                     keep_samples: bool = False, track_cfgs: Sequence[SimConfig] | None = None) -> list[FlightResult]:
     """:func:`_simulate_batch` on ``specs`` sorted by planned end, longest first.
 
     ``responses`` (one :class:`pipeline.sim.response.FlightResponse` per flight) with
@@ -213,7 +218,7 @@ def _integrate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
     # each flight's tracks to its own end (its draws never depend on the other flights of the batch),
     # held at their last values after it (a flight is frozen after its end); the loop reads them
     # stacked a block of steps at a time
-    tracks = [make_tracks(s, cfg, s.end_s) for s in specs]
+    tracks = [make_tracks(s, c, s.end_s) for s, c in zip(specs, track_cfgs or [cfg] * B)]
     setpoints = _Blocks([[getattr(tr, name) for tr in tracks] for name in
                          ("pos_sp_m", "vel_ff_ms", "yaw_sp_rad", "yawrate_ff_rad_s", "wind_ms", "gyro_noise_rad_s")], B)
     bias = np.stack([tr.gyro_bias_rad_s for tr in tracks])  # (B, 3)

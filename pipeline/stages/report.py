@@ -1,6 +1,6 @@
 """DVC stage ``report``: reports/tables.md from reports/metrics.json, and reports/headline.json
-(DVC's one metrics file, :mod:`pipeline.headline`) from metrics, generalization, latency, export
-and soak."""
+(DVC's one metrics file, :mod:`pipeline.headline`) from metrics, generalization, latency, export,
+soak and recovery."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from pipeline.report_tables import build_tables
 
 METRICS, OUT = "reports/metrics.json", "reports/tables.md"
 GENERALIZATION, LATENCY, EXPORT = "reports/generalization.json", "reports/latency.json", "reports/export.json"
-SOAK = "reports/soak.json"
+SOAK, RECOVERY = "reports/soak.json", "reports/recovery.json"
 HEADLINE = "reports/headline.json"
 
 
@@ -25,7 +25,7 @@ def main() -> int:
     with stage_timer("report"):
         metrics = read_json(METRICS)
         Path(OUT).write_text(build_tables(metrics))
-        head = headline(metrics, _read(GENERALIZATION), _read(LATENCY), _read(EXPORT), soak=_read(SOAK))
+        head = headline(metrics, _read(GENERALIZATION), _read(LATENCY), _read(EXPORT), soak=_read(SOAK), recovery=_read(RECOVERY))
         write_json(HEADLINE, head)
         print("report: " + ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in head.items()),
               file=sys.stderr)

@@ -1,7 +1,7 @@
 """DVC stage ``track``: log the pipeline result to MLflow and gate the champion alias.
 
-The run: reports/headline.json as the metrics ``headline.*``, reports/metrics.json as ``eval.*``
-and pretrain.json as ``pretrain.*``, the loss and noise curves, every report as an artifact."""
+The run: reports/headline.json as the metrics ``headline.*``, reports/metrics.json as ``eval.*``,
+pretrain.json as ``pretrain.*`` and recovery.json's survival rates as ``recovery.*``, the loss and noise curves, every report as an artifact."""
 
 from __future__ import annotations
 
@@ -13,11 +13,13 @@ import pandas as pd
 
 from pipeline.io import run_stage, read_json, stage_timer, write_json
 from pipeline.params import alarm_block, block, check_keys, load_params, repo_root, require, require_all
+from pipeline.recovery_metrics import recovery_metrics
 from pipeline.tracking import GATE_KEYS, GateConfig, track_run
 from pipeline.windowing import make_windows
 
 OUT = "reports/mlflow.json"
 HEADLINE = "reports/headline.json"
+RECOVERY = "reports/recovery.json"
 PIP_REQUIREMENTS = ["numpy", "pandas", "scikit-learn", "torch", "joblib", "mlflow", "hexfdi"]
 
 
@@ -72,7 +74,8 @@ def main() -> int:
                   "pretrain.val_loss": [(h["epoch"], h["val_loss"]) for h in history]}
         for model, pts in noise.items():
             curves[f"noise.{model}.balanced_accuracy"] = [(i, pt["balanced_accuracy"]) for i, pt in enumerate(pts)]
-        metrics = {"eval": read_json("reports/metrics.json"), "pretrain": read_json("reports/pretrain.json")}
+        metrics = {"eval": read_json("reports/metrics.json"), "pretrain": read_json("reports/pretrain.json"),
+                   "recovery": recovery_metrics(read_json(RECOVERY))}
         n_classes = int(np.load("data/processed/windows.npz")["n_classes"])
         res = track_run(root=root, params=params, metrics=metrics, curves=curves, reports_dir="reports",
                         log_detector=log_detector, windows_of=_windows_of, soak_windows_of=_soak_windows_of,
