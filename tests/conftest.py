@@ -70,6 +70,8 @@ TINY = {
     "fit": {"n_estimators": 5, "n_jobs": 1},
     "generalize": {"flights": 7, "in_distribution_flights": 7},
     "soak": {"hours": 0.01, "flight_s": [15.0, 25.0]},
+    "recovery": {"flights_per_scenario": 1, "healthy_flights": 1, "healthy_flight_s": [5.0, 8.0], "post_fault_s": 6.0,
+                 "policies": {"oracle_delays_ms": [0, 200]}},
     "profile": {"windows": 100, "baselines": False},
     "baselines": [
         {"name": "logistic_regression", "max_iter": 200},

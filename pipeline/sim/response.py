@@ -150,6 +150,7 @@ class BatchResponse:
     due_s: np.ndarray
     due_motor: np.ndarray
     streams: list
+    hexfdi: np.ndarray
     log: LogStream | None
     mix: BatchMix
     told_s: np.ndarray
@@ -191,7 +192,8 @@ class BatchResponse:
                                                           f"airframe {af.name} has {af.n_motors} motors")
                 streams[b] = d
             log = LogStream(specs, drifts, n_log, log_hz)
-        return cls(af=af, closed=closed, due_s=due, due_motor=due_motor, streams=streams, log=log,
+        return cls(af=af, closed=closed, due_s=due, due_motor=due_motor, streams=streams,
+                   hexfdi=np.array([r.kind == "hexfdi" for r in responses]), log=log,
                    mix=BatchMix(ctrl.mix, B), told_s=np.full(B, np.inf), told_motor=np.zeros(B, np.int64),
                    hold_m=np.zeros((B, 3)), hold_v_ms=np.zeros((B, 2)), hold_yaw_rad=np.zeros(B), impact_vz_ms=np.full(B, np.nan),
                    alarm_step=np.full(B, -1, np.int64), streamed=[[] for _ in range(B)] if keep_samples else [],
@@ -258,8 +260,7 @@ class BatchResponse:
         latched alarm tells its controller the motor it names."""
         if self.log is None:
             return
-        live = [b for b in range(n) if self.streams[b] is not None and not np.isfinite(impact_t[b])
-                and t <= end_s[b] + 1e-9]
+        live = [b for b in range(n) if self.hexfdi[b] and not np.isfinite(impact_t[b]) and t <= end_s[b] + 1e-9]
         if not live:
             return
         flights = np.asarray(live)
@@ -267,6 +268,8 @@ class BatchResponse:
         for b, row in zip(live, rows.tolist()):
             if self.keep_samples:
                 self.streamed[b].append(row)
+            if self.streams[b] is None:
+                continue
             if not math.isfinite(sum(row)):    # a tumbling flight's state overflowed: nothing more to tell
                 self.streams[b] = None
                 continue

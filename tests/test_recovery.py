@@ -1,0 +1,229 @@
+"""The closed loop (pipeline/sim/response.py, pipeline/recovery.py): reallocation around a removed
+motor, the wrong-motor case, the policies on the same flights, the hexfdi policy's streamed samples
+against the written flight, determinism by seed, the params checks. Tiny sizes throughout."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipeline.errors import ParamError
+from pipeline.params import load_params
+from pipeline.recovery import (Limits, build_report, outcome, policy_names, report_md, run_study, scenario,
+                               scenario_specs, tilt_rad)
+from pipeline.sim.airframes import airframe_from_params, allocation_matrix, failed_motor_allocation
+from pipeline.sim.config import sim_config_from_params
+from pipeline.sim.response import ClosedLoop, FlightResponse
+from pipeline.sim.scenario import draw_spec
+from pipeline.sim.simulator import RATE_COLUMNS, SP_COLUMNS, simulate_flights, simulate_responses
+
+ROOT = Path(__file__).resolve().parents[1]
+DETECTOR = ROOT / "models/detector.npz"
+PARAMS = load_params(ROOT / "params.yaml")
+LIMITS = Limits(touchdown_ms=2.0, tilt_deg=60.0, box_m=10.0)
+needs_detector = pytest.mark.skipif(not DETECTOR.exists(), reason="models/detector.npz not built (dvc repro export)")
+
+
+def _hover_block(nominal: bool, post_fault_s: float = 8.0) -> dict:
+    """The training simulate block flying hover only, logs from arming; ``nominal``: the nominal
+    vehicle (no domain draws, drift), no wind."""
+    sim = copy.deepcopy(PARAMS["simulate"])
+    if nominal:
+        sim.pop("domain"), sim.pop("drift")
+        sim["wind"] = {"mean_max_ms": 0.0, "turbulence_std_ms": 0.0, "gust_probability": 0.0}
+    sim["mission"].update(weights={"hover": 1.0}, log_start_fraction=0.0, post_fault_s=post_fault_s, onset_s=[1.0, 2.0],
+                          healthy_extra_s=0.0)
+    return sim
+
+
+def _hexa(nominal: bool, n: int, severity: float = 0.0, seed: int = 31, post_fault_s: float = 8.0):
+    cfg = sim_config_from_params(_hover_block(nominal, post_fault_s))
+    af = airframe_from_params("typhoon_h480", PARAMS["airframes"])
+    return af, cfg, [draw_spec(seed, i, i % 6 + 1, 6, cfg, severity=severity) for i in range(n)]
+
+
+def test_failed_motor_allocation_removes_the_column_and_keeps_the_rest():
+    af = airframe_from_params("typhoon_h480", PARAMS["airframes"])
+    full = allocation_matrix(af)
+    E = af.effectiveness(af.k_moment_alloc)
+    for motor in range(1, 7):
+        mix = failed_motor_allocation(af, motor)
+        assert np.all(mix[motor - 1] == 0.0)
+        # roll, pitch, yaw and thrust still reach the vehicle, each at the full matrix's scale (PX4 keeps it)
+        assert np.allclose(E @ mix, E @ full, atol=1e-9)
+    with pytest.raises(ParamError, match="motor"):
+        failed_motor_allocation(af, 7)
+
+
+def test_reallocation_holds_hover_on_the_nominal_hexa_with_any_motor_removed():
+    """Each motor stops in turn and the controller is told at once; with a landing too slow to
+    matter (1 mm/s) the vehicle holds its hover: level, at its altitude, over its point."""
+    af, cfg, specs = _hexa(True, 6)
+    res = simulate_responses(specs, [FlightResponse("oracle")] * 6, af, cfg, ClosedLoop(descent_ms=0.001))
+    for r in res:
+        after = r.t_s >= r.response["told_s"] + 1.0             # the first second is the transient
+        assert r.response["told_motor"] == r.spec.fault_motor
+        assert r.end_reason == "post_fault_elapsed", r.spec.fault_motor
+        assert np.degrees(tilt_rad(r.euler_rad[after])).max() < 10.0
+        assert np.abs(r.pos_m[after, 2] - r.pos_sp_m[after, 2]).max() < 0.3
+        assert np.hypot(*(r.pos_m[after, :2] - r.pos_m[after][0, :2]).T).max() < 0.5
+        assert np.all(r.u[after, r.spec.fault_motor - 1] == 0.0)  # the removed motor is commanded 0
+
+
+def test_none_is_the_open_loop_simulation_bit_for_bit():
+    af, cfg, specs = _hexa(False, 4, post_fault_s=3.0)
+    base = simulate_flights(specs, af, cfg)
+    none = simulate_responses(specs, [FlightResponse("none")] * 4, af, cfg, ClosedLoop(1.0))
+    for a, b in zip(base, none):
+        pd.testing.assert_frame_equal(a.frame(), b.frame())
+        assert np.array_equal(a.pos_m, b.pos_m) and np.array_equal(a.u, b.u) and a.end_reason == b.end_reason
+
+
+def test_a_wrong_motor_is_removed_as_told_and_the_failed_one_keeps_failing():
+    """Told motor 4 while motor 1 has stopped: nothing special -- the allocation drops 4 (its command
+    0), motor 1 has no thrust (the fault), and up to the tell the flight is the untold one."""
+    af, cfg, specs = _hexa(True, 2)
+    specs = [specs[0], specs[0]]                                  # motor 1 stops
+    res = simulate_responses(specs, [FlightResponse("none"), FlightResponse("oracle", 0.1, motor=4)], af, cfg,
+                             ClosedLoop(1.0))
+    none, wrong = res
+    told = wrong.response["told_s"]
+    assert wrong.response["told_motor"] == 4 and abs(told - (wrong.spec.onset_s + 0.1)) < 0.005
+    k = int(np.sum(wrong.t_s < told - 1e-9))                     # the log rows before the tell
+    assert k > 50 and np.array_equal(wrong.pos_m[:k], none.pos_m[:k]) and np.array_equal(wrong.u[:k], none.u[:k])
+    after = wrong.t_s > told + 1e-9
+    assert np.all(wrong.u[after, 3] == 0.0) and np.all(wrong.u[after, 0] >= 0.0)
+    onset = wrong.t_s >= wrong.spec.onset_s + 0.3                # the rotor's lag: stopped within 0.3 s
+    assert wrong.rotor_w_rad_s[onset, 0].max() < 1.0            # motor 1 stays stopped whatever the controller does
+    right = simulate_responses(specs, [FlightResponse("oracle", 0.1)] * 2, af, cfg, ClosedLoop(1.0))[0]
+    # two motors without thrust on the same side of the hexa: the physics gives it more tilt than the right one
+    assert outcome(wrong, LIMITS)["max_tilt_deg"] > outcome(right, LIMITS)["max_tilt_deg"]
+
+
+def _study_params(**over) -> dict:
+    r = copy.deepcopy(PARAMS["recovery"])
+    r.update(flights_per_scenario=4, healthy_flights=0, post_fault_s=8.0,
+             policies={"none": True, "hexfdi": DETECTOR.exists(), "oracle_delays_ms": [0, 200]},
+             scenarios={"hexa_hover_stop": {"airframe": "typhoon_h480", "mission": "hover", "severity": 0.0},
+                        "hexa_cruise8_stop": {"airframe": "typhoon_h480", "mission": "cruise", "speed_ms": 8.0,
+                                              "severity": 0.0, "onset_s": [4.0, 5.0]}})
+    r.update(over)
+    return r
+
+
+def _study(r: dict) -> dict:
+    return run_study(r, PARAMS["simulate"], PARAMS["airframes"], PARAMS["soak"], str(DETECTOR))
+
+
+def test_oracle_0_is_never_worse_than_none_and_the_study_is_deterministic_by_seed():
+    r = _study_params()
+    a = _study(r)
+    surv = lambda s, p: np.mean([not o["crash"] for o in s["rows"] if o["policy"] == p])
+    assert surv(a, "oracle_0") >= surv(a, "none")
+    for sc in ("hexa_hover_stop", "hexa_cruise8_stop"):        # per scenario too
+        rows = [o for o in a["rows"] if o["scenario"] == sc]
+        assert sum(not o["crash"] for o in rows if o["policy"] == "oracle_0") >= \
+            sum(not o["crash"] for o in rows if o["policy"] == "none")
+    rows = lambda s: pd.DataFrame(s["rows"])
+    assert rows(a).equals(rows(_study(r)))                       # the same seed: the same flights and outcomes
+    other = _study({**r, "seed": r["seed"] + 7})
+    assert not rows(other).equals(rows(a))
+    report = build_report(a, r, "pytest", 1.0)
+    md = report_md(report)
+    assert "| hexa_hover_stop | 4 |" in md and "## The goal" in md
+    assert report["headline"]["survival_oracle_0"] == report["survival"]["all_typhoon_h480_stop"]["oracle_0"]["survival"]
+
+
+@needs_detector
+def test_hexfdi_streams_the_flight_table_rows_and_its_alarm_is_the_written_flights():
+    """The runtime in the loop gets the rows the flight table holds (noise, vibration, topic hold
+    and latency of the training domain), and scoring the written flight afterwards gives the alarm
+    that told the controller, at the same step."""
+    from hexfdi_runtime import Detector
+
+    from pipeline.sim.dataset import write_dataset
+
+    sim = _hover_block(False)
+    sim["domain"]["log_noise_rad_s"] = [0.1, 0.6]                  # every flight noisy, with vibration
+    cfg = sim_config_from_params(sim)
+    af = airframe_from_params("typhoon_h480", PARAMS["airframes"])
+    specs = [draw_spec(41, i, i % 6 + 1, 6, cfg, severity=0.0) for i in range(6)] + \
+        [draw_spec(41, 6, 0, 6, cfg)]                                # and a healthy flight
+    assert sum(bool(s.domain.topic_rate_hz < 50) for s in specs) >= 2
+    res = simulate_responses(specs, [FlightResponse("hexfdi")] * len(specs), af, cfg,
+                             ClosedLoop(1.0, detector=str(DETECTOR)), keep_samples=True)
+    det = Detector.load(DETECTOR)
+    cols = list(RATE_COLUMNS + SP_COLUMNS)
+    for r in res:
+        table = r.frame()[cols].to_numpy(np.float32)
+        assert np.array_equal(r.response["streamed"], table, equal_nan=True)
+        import tempfile
+        with tempfile.TemporaryDirectory() as d:                     # the flight as written to disk
+            write_dataset([r], d)
+            written = pd.read_csv(Path(d) / f"{r.spec.flight_id}.csv")[cols].to_numpy(np.float32)
+        assert np.array_equal(written, table, equal_nan=True)
+        finite = int(np.argmin(np.isfinite(written).all(axis=1))) if not np.isfinite(written).all() else len(written)
+        verdicts = det.scan(written[:finite].astype(np.float64))   # a tumbling flight that overflowed: up to there
+        first = next((v for v in verdicts if v.alarm), None)
+        if r.response["told_motor"]:
+            assert first is not None and first.alarm_step == r.response["alarm_step"]
+            assert first.alarm_motor == r.response["told_motor"]
+            assert abs(r.response["told_s"] - r.t_s[first.alarm_step]) < 1e-9
+        else:
+            assert first is None
+    assert sum(r.response["told_motor"] == r.spec.fault_motor for r in res[:6]) >= 4
+
+
+def test_outcome_crash_rules():
+    from types import SimpleNamespace
+
+    from pipeline.sim.scenario import FlightSpec
+
+    spec = FlightSpec("f", 1, 0, "hover", 1, 1.0, 0.0, 3.0, 0.0, 5.0, 0.5)
+    t = np.arange(0, 3.0, 0.02)
+    n = len(t)
+    base = dict(spec=spec, t_s=t, pos_m=np.zeros((n, 3)) + [0, 0, -3.0], pos_sp_m=np.zeros((n, 3)) + [0, 0, -3.0],
+                euler_rad=np.zeros((n, 3)), rates_rad_s=np.zeros((n, 3), np.float32), end_reason="post_fault_elapsed",
+                end_s=t[-1], response={"told_motor": 1, "told_s": 1.0, "impact_vz_ms": np.nan})
+    ok = outcome(SimpleNamespace(**base), LIMITS)
+    assert not ok["crash"] and ok["right_motor"] and ok["told_delay_ms"] == 0.0
+    hard = outcome(SimpleNamespace(**{**base, "end_reason": "impact",
+                                      "response": {**base["response"], "impact_vz_ms": 3.5}}), LIMITS)
+    assert hard["crash"] and hard["crash_reason"] == "impact" and hard["touchdown_ms"] == 3.5
+    e = np.zeros((n, 3))
+    e[100, 0] = np.radians(70.0)
+    assert outcome(SimpleNamespace(**{**base, "euler_rad": e}), LIMITS)["crash_reason"] == "tilt"
+    e[100, 0] = np.radians(70.0)
+    e[:40, 0] = 0.0
+    p = base["pos_m"].copy()
+    p[120, 0] = 12.0
+    assert outcome(SimpleNamespace(**{**base, "pos_m": p}), LIMITS)["crash_reason"] == "box"
+
+
+def test_params_are_checked_with_their_names():
+    assert policy_names({"none": True, "hexfdi": False, "oracle_delays_ms": [100, 0]}) == ["none", "oracle_0",
+                                                                                           "oracle_100"]
+    with pytest.raises(ParamError, match="recovery.policies.oracle_delays_ms"):
+        policy_names({"none": True, "hexfdi": True, "oracle_delays_ms": [-1]})
+    with pytest.raises(ParamError, match="recovery.policies"):
+        policy_names({"none": True, "hexfdi": True})
+    r = PARAMS["recovery"]
+    with pytest.raises(ParamError, match="recovery.scenarios.x"):
+        scenario("x", {"airframe": "typhoon_h480", "mission": "hover", "severity": 0.0, "speed": 3}, PARAMS["simulate"], r)
+    with pytest.raises(ParamError, match="recovery.scenarios.x.mission"):
+        scenario("x", {"airframe": "typhoon_h480", "mission": "loiter", "severity": 0.0}, PARAMS["simulate"], r)
+    with pytest.raises(ParamError, match="severity"):
+        scenario("x", {"airframe": "typhoon_h480", "mission": "hover"}, PARAMS["simulate"], r)
+    with pytest.raises(ParamError, match="recovery.limits.tilt_deg"):
+        Limits.from_params({"touchdown_ms": 2.0, "tilt_deg": 0, "box_m": 10.0})
+    with pytest.raises(ParamError, match="recovery.descent_ms"):
+        ClosedLoop(0.0)
+    sc = scenario("p", {"airframe": "quad_x", "mission": "cruise", "speed_ms": 6.0, "partial": [0.5, 0.8]},
+                  PARAMS["simulate"], r)
+    af, cfg, specs = scenario_specs(sc, PARAMS["airframes"], 5, 0, 4)
+    assert [s.fault_motor for s in specs] == [1, 2, 3, 4] and all(0.5 <= s.severity <= 0.8 for s in specs)
+    assert cfg.mission.survey_speed_ms == (6.0, 6.0) or list(cfg.mission.survey_speed_ms) == [6.0, 6.0]
