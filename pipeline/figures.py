@@ -169,15 +169,18 @@ def recovery_figure(report: dict, path) -> None:
                     x = xmax if pol == "none" else (row[pol]["told_delay_ms_median"] or 0.0)
                     ax.plot([x], [row[pol][key]], marker, color=color, ms=8, mfc="none",
                             label=f"{pool[4:]} {pol}" + (" (at its median delay)" if pol == "hexfdi" else " (never told)"))
-    if delays:
+    if delays:                                 # behind the curves
         ax2 = axes[0].twinx()
-        ax2.hist(delays, bins=30, range=(0, xmax), color="0.6", alpha=0.4)
-        ax2.set_ylabel("hexfdi alarms (flights)", fontsize=8)
+        ax2.hist(delays, bins=30, range=(0, xmax), color="0.6", alpha=0.35)
+        ax2.set_ylabel("hexfdi's delays, right motor (flights)", fontsize=8)
+        ax2.set_zorder(0)
+        axes[0].set_zorder(1)
+        axes[0].patch.set_visible(False)
     axes[0].set_ylabel("survival rate")
     axes[0].set_ylim(-0.02, 1.02)
     axes[1].set_ylabel("altitude loss, median (m)")
     axes[1].set_xlabel("detection delay after onset (ms); none drawn at the right edge")
-    axes[0].legend(fontsize=6, loc="lower left", ncol=2)
+    axes[0].legend(fontsize=6, loc="center left", ncol=2)
     axes[0].set_title("Survival against detection delay (oracle), with none, hexfdi and hexfdi's delays", fontsize=9)
     fig.tight_layout()
     Path(path).parent.mkdir(parents=True, exist_ok=True)
@@ -206,6 +209,7 @@ def recovery_flights_figure(examples: dict, path) -> None:
     if onset is not None:
         for ax in axes:
             ax.axvline(onset, color="k", ls="--", lw=0.8)
+        axes[-1].set_xlim(max(onset - 2.0, 0.0), max(r.t_s[-1] for r in examples.values()))
         first = next(iter(examples.values()))
         axes[0].set_title(f"{first.spec.flight_id}: motor {first.spec.fault_motor} stops at {onset:.2f} s (dashed); "
                           "dotted: the controller told (hexfdi: its alarm)", fontsize=9)

@@ -276,6 +276,13 @@ def summary(rs: Sequence[dict]) -> dict:
                               for k in ("impact", "tilt", "box", "diverged") if any(r["crash_reason"] == k for r in rs)}}
 
 
+def _counts(values) -> dict:
+    out: dict = {}
+    for v in values:
+        out[v] = out.get(v, 0) + 1
+    return out
+
+
 def _nanmedian(v) -> float | None:
     a = np.asarray([x for x in v if x is not None and np.isfinite(x)], float)
     return float(np.median(a)) if len(a) else None
@@ -372,7 +379,9 @@ def report_md(report: Mapping[str, Any], figure: str = "recovery.png", flights_f
               f"{h['reallocated']} reallocated: **{'met' if h['reallocated'] == 0 else 'missed'}**."]
     costs = report["hexfdi_costs"]
     if costs:
-        lines += ["", "Flights lost with hexfdi that oracle_0 saves:", "",
+        count = lambda key: ", ".join(f"{k} {v}" for k, v in sorted(_counts(c[key] for c in costs).items()))
+        lines += ["", f"What costs it: {len(costs)} flights lost with hexfdi that oracle_0 saves, by cause ({count('why')}: "
+                      f"delay = the right motor named, later than the oracle) and by scenario ({count('scenario')}):", "",
                   "| scenario | flight | failed motor | told motor | delay ms | why | the oracle at the delays around it |",
                   "|---|---|---|---|---|---|---|"]
         for c in costs:
