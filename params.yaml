@@ -336,7 +336,7 @@ recovery:
   flights_per_scenario: 6         # default size for make run's budget: 84 faulty flights (48 hexa, 36 quad) x 8 policies and
                                   # 2 healthy flights took 20.5 s in dvc repro at commit 9a9977d (2 cores, make run 5 min 36 s
                                   # before it); 35 s while other work shared the cores
-  full_flights_per_scenario: 36   # full: 288 hexa and 216 quad faulty flights, 24 healthy: 84 s (python -m
+  full_flights_per_scenario: 36   # full: 288 hexa and 216 quad faulty flights, 24 healthy: 53 s (python -m
                                   # pipeline.stages.recovery --full, reports/recovery_full.md)
   healthy_flights: 2              # soak-sample healthy flights with hexfdi in the loop (each reallocation is false)
   full_healthy_flights: 24

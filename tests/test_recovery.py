@@ -222,6 +222,10 @@ def test_params_are_checked_with_their_names():
         Limits.from_params({"touchdown_ms": 2.0, "tilt_deg": 0, "box_m": 10.0})
     with pytest.raises(ParamError, match="recovery.descent_ms"):
         ClosedLoop(0.0)
+    with pytest.raises(ParamError, match="recovery.descent_ms"):   # a missing key: never a default of its own
+        _study({k: v for k, v in _study_params().items() if k != "descent_ms"})
+    with pytest.raises(ParamError, match="recovery.full"):
+        _study(_study_params(full="yes"))
     sc = scenario("p", {"airframe": "quad_x", "mission": "cruise", "speed_ms": 6.0, "partial": [0.5, 0.8]},
                   PARAMS["simulate"], r)
     af, cfg, specs = scenario_specs(sc, PARAMS["airframes"], 5, 0, 4)
