@@ -404,7 +404,7 @@ def run_study(recovery: Mapping[str, Any], simulate: Mapping[str, Any], airframe
               soak: Mapping[str, Any], detector: str, parallel=None) -> dict:
     """Fly every scenario's faulty flights once per policy and the healthy flights with hexfdi in the
     loop. Returns {"rows": one outcome per (scenario, flight, policy), "healthy": one per healthy
-    flight, "examples": {policy: FlightResult} of the first hexa complete stop, "policies",
+    flight, "examples": {policy: FlightResult} of the first airframe's first complete stop, "policies",
     "no_detector": scenarios flown without hexfdi (the detector's motor count differs),
     "detector_motors"}. Deterministic by ``recovery.seed``."""
     from hexfdi_runtime import Detector
@@ -455,9 +455,9 @@ def run_study(recovery: Mapping[str, Any], simulate: Mapping[str, Any], airframe
             o = outcome(fr, limits)
             o.update(scenario=sc_name, policy=pol, airframe=name)
             (healthy if sc_name == "healthy" else rows).append(o)
-            if name == "typhoon_h480" and s.severity == 0 and sc_name != "healthy" and pol not in examples \
-                    and s.flight_id == next(it[1].flight_id for it in items if it[1].severity == 0):
-                examples[pol] = fr
+        drawn = next((it[1].flight_id for it in items if it[0] != "healthy" and it[1].severity == 0), None)
+        if not examples and drawn is not None:      # the first airframe's first complete stop, every policy
+            examples = {it[3]: fr for it, fr in zip(items, res) if it[1].flight_id == drawn and it[0] != "healthy"}
     return {"rows": rows, "healthy": healthy, "examples": examples, "policies": policies,
             "no_detector": sorted({sc.name for sc in scs if "hexfdi" in policies and
                                    not any(o["scenario"] == sc.name and o["policy"] == "hexfdi" for o in rows)}),

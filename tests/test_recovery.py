@@ -231,3 +231,36 @@ def test_params_are_checked_with_their_names():
     af, cfg, specs = scenario_specs(sc, PARAMS["airframes"], 5, 0, 4)
     assert [s.fault_motor for s in specs] == [1, 2, 3, 4] and all(0.5 <= s.severity <= 0.8 for s in specs)
     assert cfg.mission.survey_speed_ms == (6.0, 6.0) or list(cfg.mission.survey_speed_ms) == [6.0, 6.0]
+
+
+@needs_detector
+def test_the_stage_writes_its_reports(tmp_path, monkeypatch):
+    """pipeline.stages.recovery on a tiny recovery block: the four outputs, the headline's numbers."""
+    import json
+    import shutil
+
+    import yaml
+
+    from pipeline.stages import recovery as stage
+
+    params = copy.deepcopy(PARAMS)
+    params["recovery"] = _study_params(flights_per_scenario=2, healthy_flights=1, healthy_flight_s=[4.0, 5.0],
+                                       post_fault_s=5.0, batches=1,
+                                       scenarios={"hexa_hover_stop": {"airframe": "typhoon_h480", "mission": "hover",
+                                                                      "severity": 0.0}})
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
+    (tmp_path / "models").mkdir()
+    (tmp_path / "reports").mkdir()
+    shutil.copy(DETECTOR, tmp_path / "models/detector.npz")
+    monkeypatch.delenv("DVC_ROOT", raising=False)
+    monkeypatch.chdir(tmp_path)
+    assert stage.main([]) == 0
+    for path in stage.OUTS:
+        assert (tmp_path / path).stat().st_size > 0, path
+    report = json.loads((tmp_path / "reports/recovery.json").read_text())
+    assert report["faulty_flights"] == 2 and report["healthy"]["flights"] == 1
+    assert set(report["headline"]) == {"survival_hexfdi", "survival_none", "survival_oracle_0", "healthy_reallocated"}
+    params["recovery"]["seed"] = params["soak"]["seed"]
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
+    with pytest.raises(ParamError, match="recovery.seed"):
+        stage.main([])
