@@ -25,6 +25,7 @@ of ``pipeline`` here (this package runs alone on the vehicle).
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 from pathlib import Path
@@ -328,6 +329,14 @@ class Detector:
         self._ctx_state_len = self.n_context + (4 if self.context_noise_tau_s else 0)
         self._alarm = AlarmLatch(self.alarm_config["k"], self.alarm_config["min_probability"], self.startup_steps)
         self.reset()
+
+    def new_stream(self) -> "Detector":
+        """Another detector on the same file with a stream of its own (LSTM chains, flight context,
+        alarm latch), as a fresh :meth:`load` would give, sharing this one's read-only weights and
+        compiled forest: one load for many flights streamed side by side."""
+        other = copy.copy(self)
+        other._init_stream()
+        return other
 
     def reset(self) -> None:
         """Forget the stream (samples, chains, alarm): call between flights."""

@@ -526,3 +526,16 @@ def test_profile_latency_reports_streaming_and_batch(trained):
     assert s["n"] == 200 and 0 < s["p50"] <= s["p99"] <= s["max"]
     assert r["batch"]["windows_per_s"] > 0
     assert r["flops_per_window"] == trained["rt"].flops_per_window()
+
+
+def test_new_streams_are_independent_and_start_as_a_fresh_load(tmp_path):
+    path = tmp_path / "detector.npz"
+    write_npz(path, toy_arrays(alarm_k=3))
+    base = Detector.load(path)
+    a, b = base.new_stream(), base.new_stream()
+    fresh = Detector.load(path)
+    for row in [HEALTHY] * 5 + [M3] * 10:
+        va, vf = a.update(row), fresh.update(row)
+        assert (va.cls, va.probability, va.alarm, va.alarm_step) == (vf.cls, vf.probability, vf.alarm, vf.alarm_step)
+    assert a.update(M3).alarm and not b.update(HEALTHY).alarm and b.update(HEALTHY).step == 1
+    assert base._step == -1 and a.forest is base.forest

@@ -24,7 +24,6 @@ Units: s, m (NED), m/s, rad, rad/s.
 
 from __future__ import annotations
 
-import copy
 import math
 from dataclasses import dataclass, field
 
@@ -78,12 +77,7 @@ def detector_streams(path: str, n: int) -> list:
     from hexfdi_runtime import Detector
 
     det = Detector.load(path)
-    out = []
-    for _ in range(n):
-        d = copy.copy(det)            # shares the read-only weights and the compiled forest
-        d._init_stream()              # its own stream state (the runtime's own initialiser)
-        out.append(d)
-    return out
+    return [det.new_stream() for _ in range(n)]
 
 
 class LogStream:
