@@ -425,6 +425,7 @@ stages:
       - simulate.mission
       - generalize.real_logs
       - ingest
+      - parallel.n_jobs
     outs:
       - reports/soak.json:
           cache: false

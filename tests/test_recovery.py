@@ -22,10 +22,9 @@ from pipeline.sim.scenario import draw_spec
 from pipeline.sim.simulator import RATE_COLUMNS, SP_COLUMNS, simulate_flights, simulate_responses
 
 ROOT = Path(__file__).resolve().parents[1]
-DETECTOR = ROOT / "models/detector.npz"
+DETECTOR = ROOT / "tests/data/monitor/detector.npz"   # the default run's detector, kept for tests (its README)
 PARAMS = load_params(ROOT / "params.yaml")
 LIMITS = Limits(touchdown_ms=2.0, tilt_deg=60.0, box_m=10.0)
-needs_detector = pytest.mark.skipif(not DETECTOR.exists(), reason="models/detector.npz not built (dvc repro export)")
 
 
 def _hover_block(nominal: bool, post_fault_s: float = 8.0) -> dict:
@@ -107,7 +106,7 @@ def test_a_wrong_motor_is_removed_as_told_and_the_failed_one_keeps_failing():
 def _study_params(**over) -> dict:
     r = copy.deepcopy(PARAMS["recovery"])
     r.update(flights_per_scenario=4, healthy_flights=0, post_fault_s=8.0,
-             policies={"none": True, "hexfdi": DETECTOR.exists(), "oracle_delays_ms": [0, 200]},
+             policies={"none": True, "hexfdi": True, "oracle_delays_ms": [0, 200]},
              scenarios={"hexa_hover_stop": {"airframe": "typhoon_h480", "mission": "hover", "severity": 0.0},
                         "hexa_cruise8_stop": {"airframe": "typhoon_h480", "mission": "cruise", "speed_ms": 8.0,
                                               "severity": 0.0, "onset_s": [4.0, 5.0]}})
@@ -138,7 +137,6 @@ def test_oracle_0_is_never_worse_than_none_and_the_study_is_deterministic_by_see
     assert report["headline"]["survival_oracle_0"] == report["survival"]["all_typhoon_h480_stop"]["oracle_0"]["survival"]
 
 
-@needs_detector
 def test_hexfdi_streams_the_flight_table_rows_and_its_alarm_is_the_written_flights():
     """The runtime in the loop gets the rows the flight table holds (noise, vibration, topic hold
     and latency of the training domain), and scoring the written flight afterwards gives the alarm
@@ -233,7 +231,6 @@ def test_params_are_checked_with_their_names():
     assert cfg.mission.survey_speed_ms == (6.0, 6.0) or list(cfg.mission.survey_speed_ms) == [6.0, 6.0]
 
 
-@needs_detector
 def test_the_stage_writes_its_reports(tmp_path, monkeypatch):
     """pipeline.stages.recovery on a tiny recovery block: the four outputs, the headline's numbers."""
     import json

@@ -452,16 +452,24 @@ def test_runtime_imports_only_numpy_and_the_standard_library():
     assert {m.stem for m in modules} >= {"detector_file", "lstm", "forest", "context", "alarm", "scan", "profiling",
                                          "detector", "cli", "__init__"}
     for module in modules:
-        names = set()
-        for node in ast.walk(ast.parse(module.read_text())):
+        tree = ast.parse(module.read_text())
+        top = {id(n) for n in tree.body}
+        names, lazy = set(), set()
+        for node in ast.walk(tree):
+            found = set()
             if isinstance(node, ast.Import):
-                names |= {a.name.split(".")[0] for a in node.names}
+                found = {a.name.split(".")[0] for a in node.names}
             elif isinstance(node, ast.ImportFrom):
                 if node.level:
                     assert node.level == 1, f"{module.name}: imports from outside the package"
                 else:
-                    names.add(node.module.split(".")[0])
+                    found = {node.module.split(".")[0]}
+            (names if id(node) in top else lazy).update(found)
+        # the one exception: `hexfdi-runtime monitor` hands over to the monitor package of the same wheel,
+        # imported inside that command only (a runtime without it still imports and scores)
+        allowed = {"hexfdi_monitor"} if module.name == "cli.py" else set()
         assert names - {"numpy"} <= set(sys.stdlib_module_names), (module.name, names)
+        assert lazy - {"numpy"} - allowed <= set(sys.stdlib_module_names), (module.name, lazy)
 
 
 BLOCKER = """

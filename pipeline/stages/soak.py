@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import joblib
@@ -51,6 +52,16 @@ def _conditions(params: dict, s: dict, det, test_sets: dict) -> dict[str, tuple[
         if len(meta):
             out["real_logs"] = (res.table[res.table["flight_id"].isin(meta["flight_id"])], meta)
     return out
+
+
+def _predict(name: str, model, Xn: np.ndarray, n: int):
+    """(name, the model's classes for the windows Xn or None, seconds, the exception or None)."""
+    t0 = time.perf_counter()
+    try:
+        pred = np.asarray(model.predict(Xn)).astype(int) if n else np.zeros(0, int)
+        return name, pred, time.perf_counter() - t0, None
+    except Exception as exc:
+        return name, None, time.perf_counter() - t0, exc
 
 
 def _worst_case(det, report: dict, data: dict) -> dict | None:
@@ -108,6 +119,10 @@ def main() -> int:
             report["models"][name] = {"conditions": {}}
         seconds = {MODEL: 0.0, **{name: 0.0 for name in baselines}}
         shipped_scans: list = []       # the healthy flights' scans at the shipped floor, for the trade-off
+        # the baselines' predictions (numpy, BLAS and tree code that release the GIL) side by side on the
+        # machine's cores; the results are taken in the models' order, so the report does not depend on it
+        threads = max(1, int(require(block(params, "parallel"), "n_jobs", "parallel")))
+        pool = ThreadPoolExecutor(max_workers=threads)
         for cond, (table, meta) in data.items():
             t0 = time.perf_counter()
             r = score_runtime(det, table, meta, cond, mission, confidence, keep=shipped_scans)
@@ -117,14 +132,10 @@ def main() -> int:
             ids = [f for f in meta["flight_id"].astype(str) if f not in set(r["refused"])]
             w = make_windows(table, ids, P, ctx)
             Xn = norm.transform(w.X) if len(w) else w.X
-            for name, model in baselines.items():
-                if "error" in report["models"][name]:
-                    continue
-                try:
-                    t0 = time.perf_counter()
-                    pred = np.asarray(model.predict(Xn)).astype(int) if len(w) else np.zeros(0, int)
-                    seconds[name] += time.perf_counter() - t0
-                except Exception as exc:   # a failing baseline is reported, the others go on
+            live = [(name, model) for name, model in baselines.items() if "error" not in report["models"][name]]
+            for name, pred, took, exc in pool.map(lambda nm: _predict(*nm, Xn, len(w)), live):
+                seconds[name] += took
+                if exc is not None:        # a failing baseline is reported, the others go on
                     report["models"][name] = {"error": f"{type(exc).__name__}: {exc}"}
                     continue
                 report["models"][name]["conditions"][cond] = score_windows(
@@ -135,7 +146,9 @@ def main() -> int:
         for per in report["models"].values():
             if "error" not in per:
                 per["all"] = totals(per["conditions"], confidence)
-        print("soak: scoring time " + ", ".join(f"{k} {v:.1f} s" for k, v in seconds.items()), file=sys.stderr)
+        pool.shutdown()
+        print(f"soak: scoring time ({threads} threads for the baselines) "
+              + ", ".join(f"{k} {v:.1f} s" for k, v in seconds.items()), file=sys.stderr)
         variants = require(s, "rule_variants", "soak") or []
         if variants:
             t0 = time.perf_counter()
