@@ -333,7 +333,8 @@ recovery:
   seed: 8080                      # held out (the healthy flights use seed + 1); never simulate/generalize/soak's seeds
   full: false                     # true: the full study (full_flights_per_scenario, full_healthy_flights): >= 200 faulty
                                   # flights per airframe (reports/recovery_full.md has its command and time)
-  flights_per_scenario: 6         # default size for make run's budget (5 min 36 s before this stage): 84 faulty flights
+  flights_per_scenario: 6         # default size for make run's budget (5 min 36 s before this stage, 6 min 12 s with it:
+                                  # dvc repro --force at commit 2a65248, over the 6 min target): 84 faulty flights
                                   # (48 hexa, 36 quad) x 8 policies and 2 healthy flights took 18.4-20.9 s in dvc repro
                                   # (commits 9a9977d-3daf509, 2 cores); 35 s while other work shared the cores
   full_flights_per_scenario: 36   # full: 288 hexa and 216 quad faulty flights, 24 healthy: 53 s (python -m
