@@ -43,12 +43,11 @@ def offline_alarm_ms(detector, flight: dict, first_ms: int) -> int | None:
     from pipeline.autopilot import SimFlight
     from pipeline.autopilot.sources import sim_telemetry
 
+    from pipeline.sources.ulog import resample_zoh
+
     tel = sim_telemetry(SimFlight(**flight))
     grid_us = np.arange(first_ms * 1000, tel.end_us, 20000, dtype=np.int64)
-    rows = []
-    for topic in (tel.rates, tel.setpoints):
-        i = np.searchsorted(topic.t_us, grid_us, side="right") - 1
-        rows.append(topic.values[np.maximum(i, 0)])
+    rows = [resample_zoh(topic.t_us, topic.values, grid_us)[0] for topic in (tel.rates, tel.setpoints)]
     scan = detector.scan_arrays(np.hstack(rows))
     return int(grid_us[scan.alarm_step] // 1000) if scan.alarm else None
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import copy
 import os
 import shutil
+import socket
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -43,6 +44,36 @@ def merged(*blocks: dict) -> dict:
             else:
                 out[k] = copy.deepcopy(v)
     return out
+
+
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that nothing is bound to now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def train_small_detector(train_dir: Path, path: Path, sim: dict, flights: int, seed: int, max_epochs: int,
+                         n_estimators: int) -> Path:
+    """A small real LSTM (16 units) + forest detector on ``flights`` simulated flights of ``sim``
+    (written to ``train_dir``), windows of 3 steps, exported to ``path`` with the alarm rule k 3."""
+    from pipeline.export import export_detector
+    from pipeline.models.hybrid import LstmForestDetector
+    from pipeline.models.lstm import LstmForecaster
+    from pipeline.sim.dataset import simulate_dataset, write_dataset
+    from pipeline.sources.csv_flights import read_csv_folder
+    from pipeline.windowing import Normalizer, make_windows, normalize_windows
+
+    train = write_dataset(simulate_dataset(sim, flights=flights, seed=seed), train_dir)
+    table = read_csv_folder(train_dir).table
+    w = make_windows(table, train["flight_id"], 3)
+    norm = Normalizer.fit(w.X)
+    wn = normalize_windows(w, norm)
+    f = LstmForecaster(hidden_size=16, max_epochs=max_epochs, batch_size=64).fit(wn.X, wn.X_next, w.flight,
+                                                                                progress=False)
+    det = LstmForestDetector(f, n_estimators=n_estimators, seed=0).fit(wn.X, wn.y)
+    export_detector(det, norm, 3, "typhoon_h480", 6, path, alarm={"k": 3})
+    return path
 
 
 @pytest.fixture

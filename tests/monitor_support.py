@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from conftest import CALM, QUICK_SIM, merged
+from conftest import CALM, QUICK_SIM, merged, train_small_detector
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
@@ -20,23 +20,8 @@ MONITOR_SIM = merged(QUICK_SIM, CALM, {"mission": {"onset_s": [4.0, 4.0], "post_
 def train_detector(root: Path, flights: int = 28, seed: int = 1) -> Path:
     """A small LSTM + forest detector on quick calm hover flights (healthy and each motor), exported
     with the alarm rule k 3, no start-up hold: ``root/detector.npz``."""
-    from pipeline.export import export_detector
-    from pipeline.models.hybrid import LstmForestDetector
-    from pipeline.models.lstm import LstmForecaster
-    from pipeline.sim.dataset import simulate_dataset, write_dataset
-    from pipeline.sources.csv_flights import read_csv_folder
-    from pipeline.windowing import Normalizer, make_windows, normalize_windows
-
-    train = write_dataset(simulate_dataset(MONITOR_SIM, flights=flights, seed=seed), root / "train")
-    table = read_csv_folder(root / "train").table
-    w = make_windows(table, train["flight_id"], 3)
-    norm = Normalizer.fit(w.X)
-    wn = normalize_windows(w, norm)
-    f = LstmForecaster(hidden_size=16, max_epochs=3, batch_size=64).fit(wn.X, wn.X_next, w.flight, progress=False)
-    det = LstmForestDetector(f, n_estimators=20, seed=0).fit(wn.X, wn.y)
-    path = root / "detector.npz"
-    export_detector(det, norm, 3, "typhoon_h480", 6, path, alarm={"k": 3})
-    return path
+    return train_small_detector(root / "train", root / "detector.npz", MONITOR_SIM, flights, seed, max_epochs=3,
+                                n_estimators=20)
 
 
 class Encoder:

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import signal
-import socket
 import struct
 import subprocess
 import sys
@@ -26,7 +25,7 @@ from pymavlink import mavutil  # noqa: E402
 from pipeline.autopilot import Autopilot, AutopilotConfig, SimFlight  # noqa: E402
 from pipeline.autopilot import streams as S  # noqa: E402
 from pipeline.autopilot.sources import sim_telemetry, tlog_telemetry, ulog_telemetry  # noqa: E402
-from tests.conftest import CALM, QUICK_SIM, merged  # noqa: E402
+from tests.conftest import CALM, QUICK_SIM, free_udp_port, merged  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 QUAD_ULOG = ROOT / "tests" / "data" / "ulog" / "px4-ulog-rs_quadrotor_local.ulg"
@@ -34,12 +33,6 @@ SPEED = 4.0                  # sim seconds per wall second
 WALL_S = 10.0                # no wait is longer than this (wall s)
 SIM_PARAMS = merged(QUICK_SIM, CALM)
 FAULT_MOTOR, ONSET_S = 3, 3.0
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture(scope="module")
@@ -52,7 +45,7 @@ class Peer:
     """The monitor's end: ``udpin`` on a free port, as system 1 component 191."""
 
     def __init__(self):
-        self.port = free_port()
+        self.port = free_udp_port()
         self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.port}", source_system=1, source_component=191)
         self.msgs: list = []
 
@@ -394,7 +387,7 @@ def test_tlog_replay_sends_the_recorded_messages(peer, tmp_path):
 def test_cli_process_killed_and_restarted_boots_again(tmp_path):
     params = tmp_path / "params.yaml"
     params.write_text(yaml.safe_dump({"simulate": SIM_PARAMS}))
-    port = free_port()
+    port = free_udp_port()
     conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=1, source_component=191)
 
     def start(n: int):

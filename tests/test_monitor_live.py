@@ -21,6 +21,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
+from conftest import free_udp_port
 from hexfdi_runtime import Detector
 from hexfdi_monitor.log import events_path
 from hexfdi_monitor.run import run_monitor
@@ -30,12 +31,6 @@ MODEL = ROOT / "tests" / "data" / "monitor" / "detector.npz"
 TYPHOON = ROOT / "tests" / "data" / "ulog" / "zlite-PX4_flight_review_3DRFlight_2.ulg"
 DELAY_BUDGET_MS = 500      # the default detector's test-set median is 190 ms (reports/headline.json); + live jitter
 WAIT_S = 60.0              # the longest any wait below may take (a bound, never a synchronisation)
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture(scope="module")
@@ -90,7 +85,7 @@ def autopilot_command(port: int, config: dict, summary: Path) -> list[str]:
 def fly(tmp_path: Path, detector, config: dict, **settings):
     """Serve one flight from an autopilot process to a monitor thread; (autopilot summary, monitor
     summary, monitor events, log rows). The monitor's clock runs at the autopilot's speed."""
-    port = free_port()
+    port = free_udp_port()
     summary = tmp_path / "autopilot.json"
     mon = Monitor(port, detector, tmp_path / "flight.csv", clock_speed=config.get("speed", 1.0), **settings)
     done = subprocess.run(autopilot_command(port, config, summary), cwd=ROOT, capture_output=True, text=True,
@@ -197,7 +192,7 @@ def test_a_killed_and_restarted_autopilot_gives_a_fresh_stream(tmp_path):
     processes: the autopilot is killed (SIGKILL) while monitored and started again on the same
     port. The monitor warns of the lost link, takes the new one (its clock back near 0), asks for
     the streams again and scores a fresh stream; SIGTERM stops it with its summary written."""
-    port = free_port()
+    port = free_udp_port()
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     params = tmp_path / "params.yaml"
     params.write_text("monitor:\n  action: none\n  heartbeat_timeout_s: 1.5\n  clock_speed: 2.0\n")

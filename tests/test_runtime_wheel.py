@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from conftest import CALM, QUICK_SIM, ROOT, merged
+from conftest import CALM, QUICK_SIM, ROOT, free_udp_port, merged
 from hexfdi_runtime import Detector, __version__
 from pipeline.export import write_npz
 from pipeline.sim.dataset import simulate_dataset, write_dataset
@@ -185,14 +185,10 @@ def test_with_the_monitor_extra_the_vehicle_monitors_a_simulated_autopilot(vehic
     """The wheel's [monitor] extra (pymavlink, at the lock's versions) in the numpy-only venv: its
     ``hexfdi-monitor`` names a stopped motor of the simulated autopilot (this interpreter, UDP on
     127.0.0.1) with the default detector, and pandas, torch and the pipeline are still absent."""
-    import socket
-
     from pipeline.autopilot import Autopilot, AutopilotConfig, SimFlight
 
     vehicle = vehicle_with_monitor
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_udp_port()
     ap = Autopilot(AutopilotConfig(connect=f"udpout:127.0.0.1:{port}", speed=2.0,
                                    flight=SimFlight(mission="hover", seed=3, fault_motor=4, onset_s=6.0, duration_s=8.0)))
     ap.prepare()

@@ -11,14 +11,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from conftest import CALM, QUICK_SIM, merged
+from conftest import CALM, QUICK_SIM, merged, train_small_detector
 from pipeline.cli import main
-from pipeline.export import export_detector
-from pipeline.models.hybrid import LstmForestDetector
-from pipeline.models.lstm import LstmForecaster
 from pipeline.sim.dataset import simulate_dataset, write_dataset
-from pipeline.sources.csv_flights import read_csv_folder
-from pipeline.windowing import Normalizer, make_windows, normalize_windows
 
 
 @pytest.fixture(scope="module")
@@ -26,15 +21,9 @@ def setup(tmp_path_factory):
     """Simulated flights (healthy + each motor, twice), a detector trained on the first set, exported."""
     root = tmp_path_factory.mktemp("score")
     params = merged(QUICK_SIM, CALM)
-    train = write_dataset(simulate_dataset(params, flights=14, seed=1), root / "train")
+    train_small_detector(root / "train", root / "detector.npz", params, flights=14, seed=1, max_epochs=2,
+                         n_estimators=10)
     write_dataset(simulate_dataset(params, flights=7, seed=2), root / "test")
-    table = read_csv_folder(root / "train").table
-    w = make_windows(table, train["flight_id"], 3)
-    norm = Normalizer.fit(w.X)
-    wn = normalize_windows(w, norm)
-    f = LstmForecaster(hidden_size=16, max_epochs=2, batch_size=64).fit(wn.X, wn.X_next, w.flight, progress=False)
-    det = LstmForestDetector(f, n_estimators=10, seed=0).fit(wn.X, wn.y)
-    export_detector(det, norm, 3, "typhoon_h480", 6, root / "detector.npz", alarm={"k": 3})
     return root
 
 
