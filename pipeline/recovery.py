@@ -41,7 +41,8 @@ GUSTS = {"gust_probability": 1.0, "gust_max_ms": 8.0, "turbulence_std_ms": 1.0}
 class Limits:
     """What counts as a crash: a ground impact faster than ``touchdown_ms`` (m/s, down), a tilt beyond
     ``tilt_deg`` (deg), or leaving the box: more than ``box_m`` (m) horizontally from the position
-    setpoint (the mission's, or the landing point once told), or that much above it."""
+    setpoints' path (the mission's, or the landing's once told: :func:`path_distance_m`), or that
+    much above the altitude setpoint."""
 
     touchdown_ms: float
     tilt_deg: float
@@ -198,6 +199,28 @@ def tilt_rad(euler_rad: np.ndarray) -> np.ndarray:
     return np.arccos(np.clip(np.cos(euler_rad[:, 0]) * np.cos(euler_rad[:, 1]), -1.0, 1.0))
 
 
+def path_distance_m(pos_m: np.ndarray, sp_m: np.ndarray, landing: np.ndarray) -> np.ndarray:
+    """(T,) each sample's horizontal distance (m) from the path of the position setpoints of its
+    phase: the nearest of the mission's setpoints (every sample before ``landing``, (T,) bool) or of
+    the landing's (the samples from it on). A box around the mission, not around its moving
+    setpoint: a vehicle on the survey line behind a setpoint that runs ahead of what it can fly
+    (a slow vehicle at its tilt limit) is on the mission, one that leaves the line sideways is not.
+    The setpoints are the 50 Hz log's (0.24 m apart at 12 m/s), the distance to the nearest one is
+    within half that of the distance to the line through them. NaN positions give NaN."""
+    from scipy.spatial import cKDTree
+
+    pos_m, sp_m = np.asarray(pos_m, float), np.asarray(sp_m, float)
+    out = np.full(len(pos_m), np.nan)
+    landing = np.asarray(landing, bool)
+    for phase in (~landing, landing):
+        pts = sp_m[phase, :2]
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        q = phase & np.all(np.isfinite(pos_m[:, :2]), axis=1)
+        if len(pts) and q.any():
+            out[q] = cKDTree(pts).query(pos_m[q, :2])[0]
+    return out
+
+
 def outcome(r, limits: Limits) -> dict:
     """One flight's outcome from its :class:`pipeline.sim.simulator.FlightResult` (with ``response``).
 
@@ -218,7 +241,8 @@ def outcome(r, limits: Limits) -> dict:
     tilt = float(np.degrees(np.nanmax(tilt_rad(r.euler_rad[after]))))
     alt_loss = float(max(np.nanmax(pos[:, 2] - sp[:, 2]), 0.0))
     above = float(max(np.nanmax(sp[:, 2] - pos[:, 2]), 0.0))
-    drift = float(np.nanmax(np.hypot(pos[:, 0] - sp[:, 0], pos[:, 1] - sp[:, 1])))
+    told_s = float(resp.get("told_s", np.inf)) if int(resp.get("told_motor", 0)) else np.inf
+    drift = float(np.nanmax(path_distance_m(r.pos_m, r.pos_sp_m, t >= told_s)[after]))
     yaw_rate = float(np.nanmax(np.abs(r.rates_rad_s[after, 2].astype(np.float64))))
     impact = r.end_reason == "impact"
     vz = float(resp.get("impact_vz_ms", np.nan)) if impact else float("nan")
@@ -233,7 +257,6 @@ def outcome(r, limits: Limits) -> dict:
         reasons.append("box")
     crash = bool(reasons)
     told_motor = int(resp.get("told_motor", 0))
-    told_s = float(resp.get("told_s", np.inf))
     return {
         "flight_id": s.flight_id, "fault_motor": int(s.fault_motor), "severity": float(s.severity),
         "onset_s": float(s.onset_s), "crash": crash, "crash_reason": reasons[0] if reasons else "",

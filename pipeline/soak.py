@@ -130,15 +130,54 @@ def summarize(events: list[dict], hours: float, longest: int, flights: int, k: i
             "events_listed": min(n, MAX_EVENTS)}
 
 
+_SCAN_JOB: tuple | None = None          # (detector, sequences) for the forked children of scan_flights
+MIN_FORKED_SAMPLES = 100_000            # fewer samples (33 min of flight) are scanned in this process: a fork
+                                        # and its pool cost more than they save
+
+
+def _scan_one(i: int):
+    from threadpoolctl import threadpool_limits
+
+    det, sequences = _SCAN_JOB
+    with threadpool_limits(1):          # one BLAS thread per process: the processes fill the cores
+        return det.scan_arrays(sequences[i], exact_probability=False)
+
+
+def scan_flights(det, sequences: list[np.ndarray], workers: int = 1) -> list:
+    """``[det.scan_arrays(s, exact_probability=False) for s in sequences]`` (each (n, 6) raw
+    samples, one flight), in ``workers`` forked processes when there are more flights than one and
+    :data:`MIN_FORKED_SAMPLES` samples or more
+    (POSIX; the children inherit the loaded detector and the samples, nothing is pickled but the
+    scans coming back). Each scan is a pure function of its flight: the list is the same for any
+    ``workers``. Not to be called while other threads of this process are busy (a fork copies
+    only the calling thread)."""
+    import multiprocessing
+    import os
+
+    global _SCAN_JOB
+    if workers <= 1 or sum(len(s) for s in sequences) < MIN_FORKED_SAMPLES or len(sequences) < 2 \
+            or not hasattr(os, "fork") or "fork" not in multiprocessing.get_all_start_methods():
+        return [det.scan_arrays(s, exact_probability=False) for s in sequences]
+    _SCAN_JOB = (det, sequences)
+    try:
+        with multiprocessing.get_context("fork").Pool(min(int(workers), len(sequences))) as pool:
+            return pool.map(_scan_one, range(len(sequences)), chunksize=1)
+    finally:
+        _SCAN_JOB = None
+
+
 def score_runtime(det, table: pd.DataFrame, meta: pd.DataFrame, condition: str,
-                  mission: Mapping[str, Any], confidence: float, keep: list | None = None) -> dict:
+                  mission: Mapping[str, Any], confidence: float, keep: list | None = None,
+                  workers: int = 1) -> dict:
     """The exported runtime, flight by flight (each flight's context from its first row), on
     healthy flights. Flights of another motor count are left out (``refused``). ``keep``: a list
     that receives each scored flight's :class:`~hexfdi_runtime.Scan` (for :func:`rule_tradeoff`
-    at the shipped probability floor, which then need not scan these hours again)."""
+    at the shipped probability floor, which then need not scan these hours again). ``workers``:
+    the flights are scanned in that many processes (:func:`scan_flights`)."""
     k = int(det.alarm_config["k"])
     groups = {str(f): g.sort_values("t") for f, g in table.groupby("flight_id", sort=False)}
     events, windows, longest, flights, refused, longest_at = [], 0, 0, 0, [], None
+    scored = []
     for m in meta.to_dict("records"):
         fid = str(m["flight_id"])
         n_motors = m.get("n_motors")
@@ -148,7 +187,9 @@ def score_runtime(det, table: pd.DataFrame, meta: pd.DataFrame, condition: str,
         g = groups.get(fid)
         if g is None or len(g) <= det.P:
             continue
-        scan = det.scan_arrays(g[SIGNALS].to_numpy(np.float64), exact_probability=False)
+        scored.append((fid, m, g))
+    scans = scan_flights(det, [g[SIGNALS].to_numpy(np.float64) for _, _, g in scored], workers)
+    for (fid, m, g), scan in zip(scored, scans):
         if keep is not None:
             keep.append(scan)
         ev, run = run_events(scan.run, k)         # the runs of the detector's own alarm rule
@@ -190,18 +231,16 @@ def totals(conditions: Mapping[str, Mapping[str, Any]], confidence: float) -> di
             "false_alarms_per_hour_upper": ub / hours if hours > 0 else None, "longest_run": longest}
 
 
-def _scans(det, table: pd.DataFrame) -> list[tuple]:
+def _scans(det, table: pd.DataFrame, workers: int = 1) -> list[tuple]:
     """(scan, the flight's rows in time order) of every flight of ``table`` longer than a window."""
-    out = []
-    for _, g in table.groupby("flight_id", sort=False):
-        g = g.sort_values("t")
-        if len(g) > det.P:
-            out.append((det.scan_arrays(g[SIGNALS].to_numpy(np.float64), exact_probability=False), g))
-    return out
+    flights = [g for _, g in ((f, g.sort_values("t")) for f, g in table.groupby("flight_id", sort=False)) if len(g) > det.P]
+    scans = scan_flights(det, [g[SIGNALS].to_numpy(np.float64) for g in flights], workers)
+    return list(zip(scans, flights))
 
 
 def rule_tradeoff(load, variants, healthy: Mapping[str, tuple], faulty: Mapping[str, pd.DataFrame],
-                  rate_hz: float = SAMPLE_RATE_HZ, healthy_scans: Mapping[float, list] | None = None) -> list[dict]:
+                  rate_hz: float = SAMPLE_RATE_HZ, healthy_scans: Mapping[float, list] | None = None,
+                  workers: int = 1) -> list[dict]:
     """The alarm rule's trade-off: for each (k, min_probability) of ``variants``, the detector
     ``load(alarm)`` (the exported runtime with that rule, the file's start-up hold) on the healthy
     flights ``healthy`` ({condition: (table, meta)}: alarm events, hours) and on the flights of
@@ -210,7 +249,8 @@ def rule_tradeoff(load, variants, healthy: Mapping[str, tuple], faulty: Mapping[
     onset or on its healthy flights, the median delay after onset, ms). One scan per flight and
     probability floor; the k of a floor share it. ``healthy_scans`` ({floor: scans}): the healthy
     flights already scanned at that floor (:func:`score_runtime`'s ``keep``), used instead of
-    scanning ``healthy`` again (the scans of a floor are the same whoever made them)."""
+    scanning ``healthy`` again (the scans of a floor are the same whoever made them); ``workers``
+    processes scan (:func:`scan_flights`)."""
     from pipeline.metrics import alarm_rule_metrics
 
     out = []
@@ -218,8 +258,8 @@ def rule_tradeoff(load, variants, healthy: Mapping[str, tuple], faulty: Mapping[
         det = load({"min_probability": p})
         scans_h = (healthy_scans or {}).get(p)
         if scans_h is None:
-            scans_h = [sc for table, _ in healthy.values() for sc, _ in _scans(det, table)]
-        scans_f = [(sc, g, name) for name, table in faulty.items() for sc, g in _scans(det, table)]
+            scans_h = [sc for table, _ in healthy.values() for sc, _ in _scans(det, table, workers)]
+        scans_f = [(sc, g, name) for name, table in faulty.items() for sc, g in _scans(det, table, workers)]
         # the faulty sets' windows as the evaluation sees them: window j of a flight ends at step P + j;
         # the sets share flight ids (one seed), so a window's flight is "<set>/<flight_id>"
         cat = lambda f: np.concatenate([f(sc, g, name) for sc, g, name in scans_f]) if scans_f else np.zeros(0)

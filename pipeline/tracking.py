@@ -242,6 +242,25 @@ def file_sha256(path: str | os.PathLike) -> str:
     return hashlib.sha256(p.read_bytes()).hexdigest() if p.exists() else "none"
 
 
+def artifacts_sha256(artifacts: Mapping[str, str | os.PathLike]) -> str:
+    """One sha256 over a model's artifacts ({name: file or folder}, as ``mlflow.pyfunc.log_model``
+    takes them): each file's name, path within its artifact and bytes, in sorted order. Two models
+    with the same digest load the same bytes (the pyfunc class is pickled by reference), so they
+    give the same predictions."""
+    h = hashlib.sha256()
+    for name in sorted(artifacts):
+        root = Path(artifacts[name])
+        files = sorted(p for p in root.rglob("*") if p.is_file()) if root.is_dir() else [root]
+        for f in files:
+            h.update(f"{name}/{f.relative_to(root) if root.is_dir() else f.name}\0".encode())
+            h.update(f.read_bytes())
+            h.update(b"\0")
+    return h.hexdigest()
+
+
+MODEL_SHA_TAG = "model_sha256"
+"""The model version tag holding :func:`artifacts_sha256` of its artifacts."""
+
 GATE_KEYS = ["balanced_accuracy_margin", "no_more_false_alarms", "latency_budget_ms", "no_more_soak_false_alarms"]
 
 
@@ -383,7 +402,7 @@ def track_run(*, root: str | os.PathLike, params: Mapping[str, Any], metrics: Ma
               alias: str = "champion", gate: GateConfig = GateConfig(), alarm: Mapping[str, Any] | None = None,
               latency_p50_ms: float | None = None, extra_tags: Mapping[str, str] | None = None,
               headline: Mapping[str, Any] | None = None, name: str | None = None,
-              soak_windows_of: Callable[[int, Any], Any] | None = None) -> dict:
+              soak_windows_of: Callable[[int, Any], Any] | None = None, model_sha256: str | None = None) -> dict:
     """Log one run and gate the champion.
 
     ``headline`` (reports/headline.json) goes to the metrics ``headline.<key>`` (None values are
@@ -398,7 +417,11 @@ def track_run(*, root: str | os.PathLike, params: Mapping[str, Any], metrics: Ma
     ``test_flights``, as far as they are in the table. ``soak_windows_of(L, context)`` (optional)
     gives the soak's healthy raw windows: both models' alarm events per hour on them enter the
     gate too (:func:`soak_scores`). The comparison goes to the new model version's tags
-    (``gate.*``)."""
+    (``gate.*``).
+
+    ``model_sha256`` (:func:`artifacts_sha256` of the logged artifacts) tags the new version; a
+    champion tagged with the same digest is the same model, so its scores on the same windows are
+    the challenger's: they are not computed twice (the gate's reason says so)."""
     import mlflow
     from mlflow.tracking import MlflowClient
 
@@ -414,12 +437,17 @@ def track_run(*, root: str | os.PathLike, params: Mapping[str, Any], metrics: Ma
         _log_contents(params, metrics, headline, curves, reports_dir, test_flights)
         info = log_detector()
         version = str(info.registered_model_version)
+        if model_sha256:
+            client.set_model_version_tag(model_name, version, MODEL_SHA_TAG, model_sha256)
         new_model = mlflow.pyfunc.load_model(info.model_uri)
-        champ, champ_model, L, flights, note = _gate_flights(client, new_model, version, model_name, alias, test_flights)
+        champ, champ_model, L, flights, note = _gate_flights(client, new_model, version, model_name, alias, test_flights,
+                                                             model_sha256)
         # the same windows for both (each model uses its last L steps and its own flight context)
         W = windows_of(L, flights, new_model.unwrap_python_model().context)
         new_scores, champ_scores, promote, reason = _gate(new_model, champ, champ_model, W, L, flights, windows_of,
                                                           soak_windows_of, n_classes, alarm, gate, latency_p50_ms)
+        if champ is not None and champ_model is None:
+            reason += f" (the champion v{champ.version} is this model: artifacts sha256 {model_sha256[:12]})"
         if promote:
             client.set_registered_model_alias(model_name, alias, version)
         gate_tags = _gate_tags(new_scores, champ_scores, champ, gate, latency_p50_ms, promote, reason, flights, W, note)
@@ -465,8 +493,10 @@ def _log_contents(params, metrics, headline, curves, reports_dir, test_flights) 
     mlflow.log_dict(sorted(map(str, test_flights)), TEST_FLIGHTS_ARTIFACT)
 
 
-def _gate_flights(client, new_model, version: str, model_name: str, alias: str, test_flights):
-    """The champion (None when there is none or it is this version), its model, the window length
+def _gate_flights(client, new_model, version: str, model_name: str, alias: str, test_flights,
+                  model_sha256: str | None = None):
+    """The champion (None when there is none or it is this version), its model (None, not loaded,
+    when its :data:`MODEL_SHA_TAG` is ``model_sha256``: the challenger's own), the window length
     both can be scored at, and the gate's flights: the challenger's test flights and the
     champion's (a note when the champion's run has no list)."""
     import mlflow
@@ -480,8 +510,10 @@ def _gate_flights(client, new_model, version: str, model_name: str, alias: str, 
     flights, note = sorted(set(map(str, test_flights))), ""
     if champ is None or str(champ.version) == version:
         return None, None, L, flights, note
-    champ_model = mlflow.pyfunc.load_model(f"models:/{model_name}@{alias}")
-    L = max(L, champ_model.unwrap_python_model().window_length)
+    same = bool(model_sha256) and champ.tags.get(MODEL_SHA_TAG) == model_sha256
+    champ_model = None if same else mlflow.pyfunc.load_model(f"models:/{model_name}@{alias}")
+    if champ_model is not None:
+        L = max(L, champ_model.unwrap_python_model().window_length)
     old = champion_test_flights(client, champ.run_id)
     if old is None:
         note = "champion run has no test flight list: challenger's test flights only"
@@ -492,11 +524,17 @@ def _gate_flights(client, new_model, version: str, model_name: str, alias: str, 
 
 def _gate(new_model, champ, champ_model, W, L, flights, windows_of, soak_windows_of, n_classes, alarm, gate,
           latency_p50_ms):
-    """Both models' scores on the same windows (and soak windows), and the gate's decision."""
+    """Both models' scores on the same windows (and soak windows), and the gate's decision. A
+    champion without its model (``champ_model`` None) is the challenger's own model: its scores
+    are the challenger's."""
     new_scores = gate_scores(new_model, W, n_classes, alarm)
     new_scores["latency_p50_ms"] = latency_p50_ms
     if soak_windows_of is not None:
         new_scores.update(soak_scores(new_model, soak_windows_of(L, new_model.unwrap_python_model().context), alarm))
+    if champ is not None and champ_model is None:
+        same = {k: v for k, v in new_scores.items() if k != "latency_p50_ms"}
+        promote, reason = champion_gate(new_scores, same, gate)
+        return new_scores, same, promote, reason
     new_classes = list(new_model.unwrap_python_model().detector.classes_)
     champ_classes = None if champ_model is None else list(champ_model.unwrap_python_model().detector.classes_)
     if champ_model is not None and champ_classes != new_classes:

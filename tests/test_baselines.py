@@ -161,6 +161,20 @@ def test_rotation_forest_combines_the_stages(toy):
     assert sub.predict_proba(Xt).shape == (len(Xt), N_CLASSES)
 
 
+def test_rotation_forest_predicts_what_aeon_predicts_bit_for_bit(toy):
+    """The chunked predict (_rotation_proba) against aeon's own predict_proba, both stages, over
+    chunk boundaries; a stage whose trees miss a class (small bootstrap) takes the remap path."""
+    from pipeline.models.baselines import _rotation_proba
+
+    (X, y, w), (Xt, _, _) = toy
+    m = _build("rotation_forest", None).fit(X, y, w)
+    F = np.concatenate([Xt, X]).reshape(len(Xt) + len(X), -1)
+    for stage in (m.detector_, m.isolator_):
+        want = stage.predict_proba(F)
+        for chunk in (len(F), 64, 7):
+            np.testing.assert_array_equal(_rotation_proba(stage, F, chunk=chunk), want)
+
+
 def test_signatures_follow_table_1_2():
     sig = motor_signatures(HEXA.rotor_xy_m, HEXA.spin, HEXA.k_moment, HEXA.inertia_kgm2)
     for motor, signs in TABLE_1_2.items():

@@ -202,6 +202,42 @@ def test_outcome_crash_rules():
     assert outcome(SimpleNamespace(**{**base, "pos_m": p}), LIMITS)["crash_reason"] == "box"
 
 
+def test_the_box_is_around_the_missions_path_not_its_moving_setpoint():
+    """A vehicle at its tilt limit falls behind a cruise setpoint that runs ahead: on the line it is
+    on the mission; 12 m to the side of the line it has left the box. Once told, the landing's
+    path is the reference."""
+    from types import SimpleNamespace
+
+    from pipeline.recovery import path_distance_m
+    from pipeline.sim.scenario import FlightSpec
+
+    spec = FlightSpec("f", 1, 0, "survey", 1, 1.0, 0.0, 3.0, 0.0, 5.0, 0.5)
+    t = np.arange(0, 6.0, 0.02)
+    n = len(t)
+    sp = np.zeros((n, 3)) + [0, 0, -10.0]
+    sp[:, 0] = 12.0 * t                        # the setpoint at 12 m/s along x
+    pos = sp.copy()
+    pos[:, 0] = 7.0 * t                        # the vehicle makes 7 m/s: 15 m behind after 3 s
+    base = dict(spec=spec, t_s=t, pos_m=pos, pos_sp_m=sp, euler_rad=np.zeros((n, 3)),
+                rates_rad_s=np.zeros((n, 3), np.float32), end_reason="post_fault_elapsed", end_s=t[-1],
+                response={"told_motor": 0, "told_s": np.inf, "impact_vz_ms": np.nan})
+    lagging = outcome(SimpleNamespace(**base), LIMITS)
+    assert not lagging["crash"] and lagging["drift_m"] < 0.2
+    assert np.hypot(*(pos - sp)[-1, :2]) > 2 * LIMITS.box_m          # the moving setpoint's distance would say box
+    off = pos.copy()
+    off[t > 4.0, 1] = 12.0                     # 12 m to the side of the line
+    side = outcome(SimpleNamespace(**{**base, "pos_m": off}), LIMITS)
+    assert side["crash"] and side["crash_reason"] == "box" and abs(side["drift_m"] - 12.0) < 0.01
+    # told at 2 s: from then on the landing path is the reference (here a hover where it was told)
+    landing = t >= 2.0
+    sp2 = sp.copy()
+    sp2[landing, :2] = pos[np.argmax(landing), :2]
+    d = path_distance_m(pos, sp2, landing)
+    assert np.allclose(d[landing], np.abs(pos[landing, 0] - pos[np.argmax(landing), 0]))
+    told = {**base, "pos_sp_m": sp2, "response": {"told_motor": 1, "told_s": 2.0, "impact_vz_ms": np.nan}}
+    assert outcome(SimpleNamespace(**told), LIMITS)["crash_reason"] == "box"   # it flew on 28 m past the point
+
+
 def test_params_are_checked_with_their_names():
     assert policy_names({"none": True, "hexfdi": False, "oracle_delays_ms": [100, 0]}) == ["none", "oracle_0",
                                                                                            "oracle_100"]

@@ -170,3 +170,23 @@ def test_rule_tradeoff_reuses_the_healthy_scans_it_is_given_for_a_floor():
     none = rule_tradeoff(_FakeDetector, [(6, 0.7)], {"sim": (healthy, None)}, {"set": faulty},
                          healthy_scans={0.7: []})
     assert none[0]["healthy_false_alarms"] == 0 and none[0]["healthy_hours"] == 0
+
+
+def test_scan_flights_in_forked_processes_is_the_scan_in_this_one(monkeypatch):
+    """The soak scans its hours of flight in worker processes: the same scans, in the same order."""
+    from hexfdi_runtime import Detector
+
+    import pipeline.soak as soak
+
+    det = Detector.load("tests/data/monitor/detector.npz")
+    rng = np.random.default_rng(7)
+    flights = [np.cumsum(rng.normal(0, 0.02, (n, 6)), axis=0) for n in (300, 40, 520)]
+    monkeypatch.setattr(soak, "MIN_FORKED_SAMPLES", 0)
+    here = soak.scan_flights(det, flights, workers=1)
+    forked = soak.scan_flights(det, flights, workers=2)
+    assert len(forked) == 3
+    for a, b in zip(here, forked):
+        assert a.n_samples == b.n_samples and a.alarm_step == b.alarm_step and a.alarm_motor == b.alarm_motor
+        for field in ("cls", "probability", "run"):
+            np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
+    assert soak._SCAN_JOB is None

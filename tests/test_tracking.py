@@ -179,7 +179,7 @@ def _windows(L, flights, context=None):
     return SimpleNamespace(**{k: v[keep] for k, v in vars(w).items()})
 
 
-def _track(repo: Path, headline: dict, model_name: str = "det"):
+def _track(repo: Path, headline: dict, model_name: str = "det", model_sha256: str | None = None):
     import mlflow
 
     return track_run(root=repo, params={"fit": {"n_estimators": 5}, "window": {"P": 3}},
@@ -190,7 +190,7 @@ def _track(repo: Path, headline: dict, model_name: str = "det"):
                                                                   pip_requirements=["numpy"]),
                      windows_of=_windows, test_flights=["h", "f"], n_classes=3, experiment="hexfdi",
                      model_name=model_name, gate=GateConfig(latency_budget_ms=1.0), alarm={"k": 3},
-                     latency_p50_ms=0.04, headline=headline)
+                     latency_p50_ms=0.04, headline=headline, model_sha256=model_sha256)
 
 
 def test_track_run_names_tags_and_headline_in_mlflow(tmp_path, monkeypatch):
@@ -243,3 +243,38 @@ def test_track_run_names_tags_and_headline_in_mlflow(tmp_path, monkeypatch):
     assert client.get_experiment(exp_id).tags == exp.tags
     runs = client.search_runs([exp_id], order_by=["metrics.`headline.bal_acc_test` DESC"])
     assert [r.info.run_name for r in runs] == [run.info.run_name, run2.info.run_name]
+
+
+def test_artifacts_sha256_is_the_content_of_the_artifacts(tmp_path):
+    from pipeline.tracking import artifacts_sha256
+
+    for d in ("a", "b"):
+        (tmp_path / d / "det").mkdir(parents=True)
+        (tmp_path / d / "det" / "forest.npz").write_bytes(b"trees")
+        (tmp_path / d / "norm.json").write_text("{}")
+    arts = lambda d: {"detector": tmp_path / d / "det", "norm": tmp_path / d / "norm.json"}
+    assert artifacts_sha256(arts("a")) == artifacts_sha256(arts("b"))        # where they are does not count
+    (tmp_path / "b" / "det" / "forest.npz").write_bytes(b"trees!")
+    assert artifacts_sha256(arts("a")) != artifacts_sha256(arts("b"))
+    (tmp_path / "b" / "det" / "forest.npz").write_bytes(b"trees")
+    (tmp_path / "b" / "det" / "extra.json").write_text("1")                 # one more file is another model
+    assert artifacts_sha256(arts("a")) != artifacts_sha256(arts("b"))
+
+
+def test_a_champion_with_the_same_artifacts_is_not_scored_again(tmp_path, monkeypatch):
+    from mlflow.tracking import MlflowClient
+
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    monkeypatch.chdir(tmp_path)
+    repo = _git_repo(tmp_path / "repo")
+    uri = f"sqlite:///{repo / 'mlflow.db'}"
+    client = MlflowClient(tracking_uri=uri, registry_uri=uri)
+    head = {"bal_acc_test": 0.97}
+    first = _track(repo, head, model_sha256="a" * 64)
+    assert client.get_model_version("det", "1").tags["model_sha256"] == "a" * 64
+    same = _track(repo, head, model_sha256="a" * 64)
+    assert same["promoted"] and "the champion v1 is this model" in same["reason"]
+    assert same["champion"] == {k: v for k, v in same["challenger"].items() if k != "latency_p50_ms"}
+    other = _track(repo, head, model_sha256="b" * 64)          # another model: the champion (v2) is scored
+    assert "is this model" not in other["reason"] and other["previous_champion_version"] == "2"
+    assert other["champion"]["balanced_accuracy"] == first["challenger"]["balanced_accuracy"]

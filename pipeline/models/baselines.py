@@ -408,6 +408,42 @@ def _mean_weight_per_label(labels: np.ndarray, sample_weight: np.ndarray | None)
     return {lab.item(): float(sample_weight[labels == lab].mean()) for lab in np.unique(labels)}
 
 
+def _rotation_proba(stage, F: np.ndarray, chunk: int = 32768) -> np.ndarray:
+    """``stage.predict_proba(F)`` of a fitted aeon ``RotationForestClassifier``, the same numbers
+    computed cache-sized: aeon rotates all windows for one tree at a time, group by group
+    (``(F[:, g] - mean_) @ components_.T``, each step over the whole array, most of its predict
+    time on long inputs); here the windows go through every tree in chunks of ``chunk``, with the
+    same operations on the same operands, cast to float32 as aeon does
+    (tests/test_baselines.py compares both). F (n, n_features) -> (n, n_classes)."""
+    if stage.n_classes_ == 1:
+        return np.repeat([[1.0]], len(F), axis=0)
+    X = stage._prepare_predict_X(F)
+    rotations = [[(np.asarray(g), p.mean_, p.components_.T) for p, g in zip(pcas, groups)]
+                 for pcas, groups in zip(stage._pcas, stage._groups)]
+    widths = [sum(ct.shape[1] for *_, ct in rot) for rot in rotations]
+    probas = []
+    for a in range(0, len(X), chunk):
+        Xc = X[a:a + chunk]
+        per_tree = []
+        for rot, width, tree in zip(rotations, widths, stage.estimators_):
+            Xt = np.empty((len(Xc), width), np.float32)
+            pos = 0
+            for g, mean, ct in rot:
+                Xt[:, pos:pos + ct.shape[1]] = (Xc[:, g] - mean) @ ct
+                pos += ct.shape[1]
+            if not np.isfinite(Xt).all():
+                np.nan_to_num(Xt, False, 0, np.finfo(np.float32).max, np.finfo(np.float32).min)
+            p = tree.predict_proba(Xt, check_input=False)
+            if p.shape[1] != stage.n_classes_:
+                full = np.zeros((len(Xc), stage.n_classes_))
+                full[:, [stage._class_dictionary[k] for k in tree.classes_]] = p
+                p = full
+            per_tree.append(p)
+        probas.append(np.sum(per_tree, axis=0))          # aeon's sum over the trees
+    out = np.concatenate(probas)
+    return out / (np.ones(stage.n_classes_) * stage._n_estimators)
+
+
 class RotationForestBaseline(_Baseline):
     """Two-stage rotation forest (the thesis's): stage 1 fault vs no fault on all windows, stage 2
     which motor on the faulty windows only, both aeon ``RotationForestClassifier``
@@ -503,13 +539,13 @@ class RotationForestBaseline(_Baseline):
     def predict_proba(self, X):
         check_is_fitted(self)
         F = flatten_windows(X)
-        p1 = self.detector_.predict_proba(F)  # columns [no fault, fault]
+        p1 = _rotation_proba(self.detector_, F)  # columns [no fault, fault]
         out = np.empty((len(F), len(self.classes_)))
         out[:, 0] = p1[:, 0]
         if self.isolator_ is None:
             out[:, 1] = p1[:, 1]
         else:
-            p2 = self.isolator_.predict_proba(F)
+            p2 = _rotation_proba(self.isolator_, F)
             assert np.array_equal(self.isolator_.classes_, self.motor_classes_)
             out[:, 1:] = p1[:, 1:2] * p2
         return out

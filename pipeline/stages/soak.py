@@ -125,7 +125,7 @@ def main() -> int:
         pool = ThreadPoolExecutor(max_workers=threads)
         for cond, (table, meta) in data.items():
             t0 = time.perf_counter()
-            r = score_runtime(det, table, meta, cond, mission, confidence, keep=shipped_scans)
+            r = score_runtime(det, table, meta, cond, mission, confidence, keep=shipped_scans, workers=threads)
             seconds[MODEL] += time.perf_counter() - t0
             report["models"][MODEL]["conditions"][cond] = r
             report["conditions"][cond] = {"flights": r["flights"], "hours": r["hours"]}
@@ -155,7 +155,7 @@ def main() -> int:
             faulty = {name: t["table"] for name, t in test_sets.items()}
             report["rule_tradeoff"] = rule_tradeoff(
                 lambda alarm: Detector.load(DETECTOR, alarm=alarm, streaming=False), _variants(variants), data, faulty,
-                healthy_scans={float(det.alarm_config["min_probability"]): shipped_scans})
+                healthy_scans={float(det.alarm_config["min_probability"]): shipped_scans}, workers=threads)
             print(f"soak: alarm-rule trade-off over {len(variants)} variants in {time.perf_counter() - t0:.1f} s",
                   file=sys.stderr)
         worst = _worst_case(det, report, data)

@@ -14,7 +14,7 @@ import pandas as pd
 from pipeline.io import run_stage, read_json, stage_timer, write_json
 from pipeline.params import alarm_block, block, check_keys, load_params, repo_root, require, require_all
 from pipeline.recovery_metrics import recovery_metrics
-from pipeline.tracking import GATE_KEYS, GateConfig, track_run
+from pipeline.tracking import GATE_KEYS, GateConfig, artifacts_sha256, track_run
 from pipeline.windowing import make_windows
 
 OUT = "reports/mlflow.json"
@@ -61,12 +61,11 @@ def main() -> int:
 
         name = require(p, "model_name", "track")
 
+        artifacts = {"forecaster": "models/forecaster", "detector": "models/detector", "norm": "data/processed/norm.json"}
+
         def log_detector():
-            return mlflow.pyfunc.log_model(
-                name="detector", python_model=DetectorPyfunc(), registered_model_name=name,
-                artifacts={"forecaster": "models/forecaster", "detector": "models/detector",
-                           "norm": "data/processed/norm.json"},
-                pip_requirements=PIP_REQUIREMENTS)
+            return mlflow.pyfunc.log_model(name="detector", python_model=DetectorPyfunc(), registered_model_name=name,
+                                           artifacts=artifacts, pip_requirements=PIP_REQUIREMENTS)
 
         history = read_json("models/forecaster/forecaster.json")["history"]
         noise = read_json("reports/noise.json")
@@ -82,7 +81,8 @@ def main() -> int:
                         test_flights=_test_flights(),
                         n_classes=n_classes, experiment=require(p, "experiment", "track"), model_name=name,
                         alias=require(p, "champion_alias", "track"), gate=gate, alarm=alarm,
-                        latency_p50_ms=_latency_p50_ms(), headline=read_json(HEADLINE))
+                        latency_p50_ms=_latency_p50_ms(), headline=read_json(HEADLINE),
+                        model_sha256=artifacts_sha256(artifacts))
         write_json(OUT, res)
         print(f"track: run {res['run_name']} ({res['run_id']}), {name} v{res['model_version']}, "
               f"champion v{res['champion_version']} ({res['reason']})", file=sys.stderr)
