@@ -351,7 +351,8 @@ recovery:
   policies:
     none: true
     hexfdi: true
-    oracle_delays_ms: [0, 40, 100, 200, 500, 1000]
+    oracle_delays_ms: [0, 100, 200, 500]   # the default size; survival falls between 100 and 200 ms (reports/recovery_full.md) ...
+    full_oracle_delays_ms: [0, 40, 100, 150, 200, 300, 500, 1000]   # ... which the full study resolves
   limits:                         # a crash: any of these
     touchdown_ms: 2.0             # ground contact faster than this (m/s)
     tilt_deg: 60.0                # tilt beyond this (PX4's FD_FAIL_R / FD_FAIL_P default)

@@ -31,7 +31,7 @@ RECOVERY_KEYS = ["seed", "full", "flights_per_scenario", "full_flights_per_scena
                  "limits", "batches", "scenarios"]
 """The keys of params ``recovery``."""
 LIMIT_KEYS = ["touchdown_ms", "tilt_deg", "box_m"]
-POLICY_KEYS = ["none", "hexfdi", "oracle_delays_ms"]
+POLICY_KEYS = ["none", "hexfdi", "oracle_delays_ms", "full_oracle_delays_ms"]
 SCENARIO_KEYS = {"airframe", "mission", "speed_ms", "severity", "partial", "gusts", "payload_kg", "onset_s"}
 GUSTS = {"gust_probability": 1.0, "gust_max_ms": 8.0, "turbulence_std_ms": 1.0}
 """The wind of a ``gusts: true`` scenario: a (1 - cos) gust in every flight, up to 8 m/s, stronger turbulence."""
@@ -68,8 +68,10 @@ def _range(v: Any, where: str, lo: float = 0.0, hi: float = math.inf) -> list[fl
     return [float(v[0]), float(v[1])]
 
 
-def policy_names(policies: Mapping[str, Any]) -> list[str]:
-    """The policies of params ``recovery.policies`` in report order: none, hexfdi, oracle_<d> (d ms)."""
+def policy_names(policies: Mapping[str, Any], full: bool = False) -> list[str]:
+    """The policies of params ``recovery.policies`` in report order: none, hexfdi, oracle_<d> (d ms),
+    the delays of ``full_oracle_delays_ms`` for the full study (``full``; ``oracle_delays_ms`` when
+    it is not given)."""
     p = check_keys(dict(policies or {}), POLICY_KEYS, "recovery.policies")
     names = []
     for k in ("none", "hexfdi"):
@@ -78,10 +80,11 @@ def policy_names(policies: Mapping[str, Any]) -> list[str]:
             raise ParamError(f"recovery.policies.{k}", f"must be true or false, got {v!r}")
         if v:
             names.append(k)
-    delays = require(p, "oracle_delays_ms", "recovery.policies") or []
+    key = "full_oracle_delays_ms" if full and "full_oracle_delays_ms" in p else "oracle_delays_ms"
+    delays = require(p, key, "recovery.policies") or []
     if not isinstance(delays, (list, tuple)) or not all(isinstance(d, (int, float)) and not isinstance(d, bool)
                                                          and d >= 0 for d in delays):
-        raise ParamError("recovery.policies.oracle_delays_ms", f"must be a list of delays >= 0 (ms), got {delays!r}")
+        raise ParamError(f"recovery.policies.{key}", f"must be a list of delays >= 0 (ms), got {delays!r}")
     names += [oracle_name(d) for d in sorted(set(float(d) for d in delays))]
     if not names:
         raise ParamError("recovery.policies", "no policy is on")
@@ -224,7 +227,9 @@ def path_distance_m(pos_m: np.ndarray, sp_m: np.ndarray, landing: np.ndarray) ->
 def outcome(r, limits: Limits) -> dict:
     """One flight's outcome from its :class:`pipeline.sim.simulator.FlightResult` (with ``response``).
 
-    After the onset (the whole flight for a healthy one): ``max_tilt_deg``; ``alt_loss_m`` the most the
+    After the onset (the whole flight for a healthy one): ``max_tilt_deg``; ``onset_tilt_deg`` the
+    tilt at the onset (a vehicle at its tilt limit has the least margin); ``tilt_limit_ms`` when
+    the tilt first passed ``limits.tilt_deg``, ms after the onset (NaN: never); ``alt_loss_m`` the most the
     vehicle fell below its altitude setpoint (the mission's, or the landing's descent once told);
     ``drift_m`` the largest horizontal distance from its position setpoint; ``yaw_rate_rad_s`` the
     largest logged |yaw rate|; ``touchdown_ms`` the vertical speed at ground contact (NaN: still
@@ -238,7 +243,9 @@ def outcome(r, limits: Limits) -> dict:
         after = np.ones(len(t), bool)
     pos, sp = r.pos_m[after], r.pos_sp_m[after]
     finite = bool(np.all(np.isfinite(pos)) and np.all(np.isfinite(r.euler_rad)))
-    tilt = float(np.degrees(np.nanmax(tilt_rad(r.euler_rad[after]))))
+    tilts = np.degrees(tilt_rad(r.euler_rad[after]))
+    tilt = float(np.nanmax(tilts))
+    over = np.flatnonzero(tilts > limits.tilt_deg)
     alt_loss = float(max(np.nanmax(pos[:, 2] - sp[:, 2]), 0.0))
     above = float(max(np.nanmax(sp[:, 2] - pos[:, 2]), 0.0))
     told_s = float(resp.get("told_s", np.inf)) if int(resp.get("told_motor", 0)) else np.inf
@@ -260,7 +267,9 @@ def outcome(r, limits: Limits) -> dict:
     return {
         "flight_id": s.flight_id, "fault_motor": int(s.fault_motor), "severity": float(s.severity),
         "onset_s": float(s.onset_s), "crash": crash, "crash_reason": reasons[0] if reasons else "",
-        "max_tilt_deg": tilt, "alt_loss_m": alt_loss, "drift_m": drift, "yaw_rate_rad_s": yaw_rate,
+        "max_tilt_deg": tilt, "onset_tilt_deg": float(tilts[0]) if len(tilts) else float("nan"),
+        "tilt_limit_ms": 1000.0 * float(t[after][over[0]] - s.onset_s) if len(over) and s.fault_motor else float("nan"),
+        "alt_loss_m": alt_loss, "drift_m": drift, "yaw_rate_rad_s": yaw_rate,
         "touchdown_ms": vz, "time_to_land_s": float(r.end_s - s.onset_s) if impact and not crash else float("nan"),
         "told_motor": told_motor,
         "told_delay_ms": 1000.0 * (told_s - s.onset_s) if told_motor and s.fault_motor else float("nan"),
@@ -332,7 +341,8 @@ def hexfdi_costs(rows: Sequence[dict]) -> list[dict]:
             continue
         why = "no_alarm" if not r["told_motor"] else "wrong_motor" if not r["right_motor"] else "delay"
         item = {"scenario": sc, "flight_id": fid, "fault_motor": r["fault_motor"], "told_motor": r["told_motor"],
-                "told_delay_ms": r["told_delay_ms"], "why": why, "crash_reason": r["crash_reason"]}
+                "told_delay_ms": r["told_delay_ms"], "why": why, "crash_reason": r["crash_reason"],
+                "onset_tilt_deg": r.get("onset_tilt_deg"), "tilt_limit_ms": r.get("tilt_limit_ms")}
         if why == "delay":       # the oracles at the study's delays just below and above hexfdi's
             below = [d for d in oracles if d <= r["told_delay_ms"] + 1e-6][-1:]
             above = [d for d in oracles if d > r["told_delay_ms"] + 1e-6][:1]
@@ -405,13 +415,15 @@ def report_md(report: Mapping[str, Any], figure: str = "recovery.png", flights_f
         count = lambda key: ", ".join(f"{k} {v}" for k, v in sorted(_counts(c[key] for c in costs).items()))
         lines += ["", f"What costs it: {len(costs)} flights lost with hexfdi that oracle_0 saves, by cause ({count('why')}: "
                       f"delay = the right motor named, later than the oracle) and by scenario ({count('scenario')}):", "",
-                  "| scenario | flight | failed motor | told motor | delay ms | why | the oracle at the delays around it |",
-                  "|---|---|---|---|---|---|---|"]
+                  "| scenario | flight | failed motor | told motor | delay ms | why | crash | tilt at onset deg | "
+                  f"past {report['limits']['tilt_deg']:g} deg at ms | the oracle at the delays around it |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
         for c in costs:
             around = ", ".join(f"oracle_{o['delay_ms']:g} {'survives' if o['survived'] else 'crashes'}"
                                for o in c.get("oracles_around", []))
             lines.append(f"| {c['scenario']} | {c['flight_id']} | {c['fault_motor']} | {c['told_motor'] or '-'} | "
-                         f"{_num(c['told_delay_ms'], '.0f')} | {c['why']} | {around or '-'} |")
+                         f"{_num(c['told_delay_ms'], '.0f')} | {c['why']} | {c['crash_reason']} | "
+                         f"{_num(c.get('onset_tilt_deg'), '.0f')} | {_num(c.get('tilt_limit_ms'), '.0f')} | {around or '-'} |")
     d = report.get("hexfdi_delay_ms") or {}
     if d.get("n"):
         lines += ["", f"hexfdi's delay (right motor, {d['n']} flights): median {d['median']:.0f} ms, "
@@ -445,7 +457,7 @@ def run_study(recovery: Mapping[str, Any], simulate: Mapping[str, Any], airframe
     n_healthy = int(require(r, "full_healthy_flights" if full else "healthy_flights", "recovery"))
     if per < 1 or n_healthy < 0:
         raise ParamError("recovery.flights_per_scenario", "flights per scenario must be >= 1, healthy flights >= 0")
-    policies = policy_names(require(r, "policies", "recovery"))
+    policies = policy_names(require(r, "policies", "recovery"), full)
     limits = Limits.from_params(require(r, "limits", "recovery"))
     closed = ClosedLoop(_positive(require(r, "descent_ms", "recovery"), "recovery.descent_ms"),
                         _positive(require(r, "brake_ms2", "recovery"), "recovery.brake_ms2"), detector)

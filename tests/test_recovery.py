@@ -194,7 +194,10 @@ def test_outcome_crash_rules():
     assert hard["crash"] and hard["crash_reason"] == "impact" and hard["touchdown_ms"] == 3.5
     e = np.zeros((n, 3))
     e[100, 0] = np.radians(70.0)
-    assert outcome(SimpleNamespace(**{**base, "euler_rad": e}), LIMITS)["crash_reason"] == "tilt"
+    tilted = outcome(SimpleNamespace(**{**base, "euler_rad": e}), LIMITS)
+    assert tilted["crash_reason"] == "tilt" and tilted["onset_tilt_deg"] == 0.0
+    assert tilted["tilt_limit_ms"] == pytest.approx(1000 * (t[100] - spec.onset_s))   # when it passed the limit
+    assert np.isnan(ok["tilt_limit_ms"])
     e[100, 0] = np.radians(70.0)
     e[:40, 0] = 0.0
     p = base["pos_m"].copy()
@@ -241,6 +244,11 @@ def test_the_box_is_around_the_missions_path_not_its_moving_setpoint():
 def test_params_are_checked_with_their_names():
     assert policy_names({"none": True, "hexfdi": False, "oracle_delays_ms": [100, 0]}) == ["none", "oracle_0",
                                                                                            "oracle_100"]
+    both = {"none": True, "hexfdi": False, "oracle_delays_ms": [0, 200], "full_oracle_delays_ms": [0, 150, 200]}
+    assert policy_names(both) == ["none", "oracle_0", "oracle_200"]
+    assert policy_names(both, full=True) == ["none", "oracle_0", "oracle_150", "oracle_200"]
+    with pytest.raises(ParamError, match="recovery.policies.full_oracle_delays_ms"):
+        policy_names({**both, "full_oracle_delays_ms": "soon"}, full=True)
     with pytest.raises(ParamError, match="recovery.policies.oracle_delays_ms"):
         policy_names({"none": True, "hexfdi": True, "oracle_delays_ms": [-1]})
     with pytest.raises(ParamError, match="recovery.policies"):
