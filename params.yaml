@@ -333,11 +333,10 @@ recovery:
   seed: 8080                      # held out (the healthy flights use seed + 1); never simulate/generalize/soak's seeds
   full: false                     # true: the full study (full_flights_per_scenario, full_healthy_flights): >= 200 faulty
                                   # flights per airframe (reports/recovery_full.md has its command and time)
-  flights_per_scenario: 6         # default size for make run's budget (5 min 36 s before this stage, 6 min 12 s with it:
-                                  # dvc repro --force at commit 2a65248, over the 6 min target): 84 faulty flights
-                                  # (48 hexa, 36 quad) x 8 policies and 2 healthy flights took 18.4-20.9 s in dvc repro
-                                  # (commits 9a9977d-3daf509, 2 cores); 35 s while other work shared the cores
-  full_flights_per_scenario: 36   # full: 288 hexa and 216 quad faulty flights, 24 healthy: 53 s (python -m
+  flights_per_scenario: 6         # default size for make run's budget: 84 faulty flights (48 hexa, 36 quad) x 7 policies
+                                  # and 2 healthy flights, 24 s of a 5 min 47 s dvc repro --force (2 cores; docs/recovery.md,
+                                  # "Running it"); a batch's time is mostly its steps, so fewer policies save little
+  full_flights_per_scenario: 36   # full: 288 hexa and 216 quad faulty flights x 10 policies, 24 healthy: 67 s (python -m
                                   # pipeline.stages.recovery --full, reports/recovery_full.md)
   healthy_flights: 2              # soak-sample healthy flights with hexfdi in the loop (each reallocation is false)
   full_healthy_flights: 24
@@ -351,8 +350,9 @@ recovery:
   policies:
     none: true
     hexfdi: true
-    oracle_delays_ms: [0, 100, 200, 500]   # the default size; survival falls between 100 and 200 ms (reports/recovery_full.md) ...
-    full_oracle_delays_ms: [0, 40, 100, 150, 200, 300, 500, 1000]   # ... which the full study resolves
+    oracle_delays_ms: [0, 100, 150, 200, 500]   # the default size: hexa stops survive every oracle up to 100 ms and
+                                                # fewer from 150 ms on (reports/recovery_full.md)
+    full_oracle_delays_ms: [0, 40, 100, 150, 200, 300, 500, 1000]
   limits:                         # a crash: any of these
     touchdown_ms: 2.0             # ground contact faster than this (m/s)
     tilt_deg: 60.0                # tilt beyond this (PX4's FD_FAIL_R / FD_FAIL_P default)

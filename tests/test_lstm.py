@@ -40,7 +40,10 @@ def test_training_is_deterministic_and_save_load_round_trips(tmp_path):
     a.save(tmp_path / "f")
     c = LstmForecaster.load(tmp_path / "f")
     np.testing.assert_array_equal(a.encode(X), c.encode(X))
-    assert c.history_ == a.history_
+    assert c.history_ == [{k: v for k, v in r.items() if k != "seconds"} for r in a.history_]
+    b.save(tmp_path / "g")                     # the same training writes the same bytes (no wall-clock time)
+    for name in ("forecaster.json", "forecaster.pt"):
+        assert (tmp_path / "f" / name).read_bytes() == (tmp_path / "g" / name).read_bytes()
 
 
 def test_hybrid_detector_learns_separable_classes(tmp_path):

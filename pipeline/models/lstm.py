@@ -216,13 +216,16 @@ class LstmForecaster(BaseEstimator):
     # ------------------------------------------------------------------ persistence
     def save(self, path: str | os.PathLike) -> None:
         """Write ``<path>/forecaster.pt`` (state dict) and ``<path>/forecaster.json`` (the
-        parameters as ``fit`` used them, the number of inputs, the history)."""
+        parameters as ``fit`` used them, the number of inputs, the history without its wall-clock
+        ``seconds``: a retrain with the same params and seeds writes the same bytes, so DVC and the
+        tracking gate see the same model)."""
         net = self._net()
         p = Path(path)
         p.mkdir(parents=True, exist_ok=True)
         torch.save(net.state_dict(), p / "forecaster.pt")
         (p / "forecaster.json").write_text(json.dumps({"params": self._settings(), "n_inputs": net.head.out_features,
-                                                       "history": self.history_}, indent=2))
+                                                       "history": [{k: v for k, v in r.items() if k != "seconds"}
+                                                                   for r in self.history_]}, indent=2))
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "LstmForecaster":
