@@ -147,7 +147,9 @@ def test_forecaster_load_restores_the_fitted_attributes(forecaster, tmp_path):
     forecaster.save(tmp_path / "f")
     again = LstmForecaster.load(tmp_path / "f")
     assert again.get_params() == forecaster.get_params()
-    assert again.history_ == forecaster.history_ and again.best_val_loss_ == forecaster.best_val_loss_
+    # the history without its wall-clock seconds (not part of the model: the same training, the same bytes)
+    assert again.history_ == [{k: v for k, v in r.items() if k != "seconds"} for r in forecaster.history_]
+    assert again.best_val_loss_ == forecaster.best_val_loss_
     assert again.n_inputs_ == forecaster.n_inputs_ == 6
 
 
