@@ -334,8 +334,9 @@ recovery:
   full: false                     # true: the full study (full_flights_per_scenario, full_healthy_flights): >= 200 faulty
                                   # flights per airframe (reports/recovery_full.md has its command and time)
   flights_per_scenario: 6         # default size for make run's budget: 84 faulty flights (48 hexa, 36 quad) x 7 policies
-                                  # and 2 healthy flights: 22-24 s of dvc repro --force's 5 min 47 s and 6 min 0 s (2 cores,
-                                  # commits 8fe36d7 and the next); a batch's time is mostly its steps, fewer policies save little
+                                  # and 2 healthy flights: 18-24 s of dvc repro --force's 5 min 19 s to 6 min 0 s (2 cores,
+                                  # commits 8fe36d7-41fe3b5 and the next); a batch's time is mostly its steps, fewer policies
+                                  # save little
   full_flights_per_scenario: 36   # full: 288 hexa and 216 quad faulty flights x 10 policies, 24 healthy: 67 s (python -m
                                   # pipeline.stages.recovery --full, reports/recovery_full.md)
   healthy_flights: 2              # soak-sample healthy flights with hexfdi in the loop (each reallocation is false)
