@@ -357,7 +357,7 @@ recovery:
   limits:                         # a crash: any of these
     touchdown_ms: 2.0             # ground contact faster than this (m/s)
     tilt_deg: 60.0                # tilt beyond this (PX4's FD_FAIL_R / FD_FAIL_P default)
-    box_m: 10.0                   # more than this from the position setpoint, horizontally or above it (m)
+    box_m: 10.0                   # more than this horizontally from the setpoints' path, or above the altitude setpoint (m)
   scenarios:                      # every motor: the failed motor cycles 1..N over each scenario's flights
     hexa_hover_stop:      {airframe: typhoon_h480, mission: hover, severity: 0.0}
     hexa_hover_partial:   {airframe: typhoon_h480, mission: hover, partial: [0.05, 0.4]}
