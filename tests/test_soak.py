@@ -190,3 +190,25 @@ def test_scan_flights_in_forked_processes_is_the_scan_in_this_one(monkeypatch):
         for field in ("cls", "probability", "run"):
             np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
     assert soak._SCAN_JOB is None
+
+
+def test_the_summed_probability_rule_of_the_soak_tool():
+    """tools/soak_summed_rule.py: a run naming one motor latches once its summed probability reaches
+    the total (once per run); a window below p_min or naming another motor ends the run."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "tools" / "soak_summed_rule.py"
+    spec = importlib.util.spec_from_file_location("soak_summed_rule", path)
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    cls = np.array([0, 3, 3, 3, 3, 3, 0, 2, 2, 5, 5, 5])
+    prob = np.array([.9, .6, .7, .9, .9, .9, .9, .95, .95, .6, .4, .99])
+    # run of motor 3 from window 1: 0.6, 1.3, 2.2 -> latches at window 3, not again in that run
+    np.testing.assert_array_equal(tool.summed_rule_events(cls, prob, 0.5, 2.0), [3])
+    # motor 2's run (1.9) falls short; motor 5's is cut by the 0.4 window
+    np.testing.assert_array_equal(tool.summed_rule_events(cls, prob, 0.5, 1.9), [3, 8])
+    # the start-up hold: motor 3's run starts at window 3 (0.9, 1.8, 2.7) or 4 (0.9, 1.8: short)
+    np.testing.assert_array_equal(tool.summed_rule_events(cls, prob, 0.5, 2.0, first_window=3), [5])
+    assert len(tool.summed_rule_events(cls, prob, 0.5, 2.0, first_window=4)) == 0
+    assert len(tool.summed_rule_events(cls, prob, 0.95, 1.0)) == 1 and len(tool.summed_rule_events([], [], 0.5, 1.0)) == 0
