@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import copy
 import math
+from collections import Counter
 from dataclasses import dataclass
 from typing import Any, Mapping, Sequence
 
@@ -308,13 +309,6 @@ def summary(rs: Sequence[dict]) -> dict:
                               for k in ("impact", "tilt", "box", "diverged") if any(r["crash_reason"] == k for r in rs)}}
 
 
-def _counts(values) -> dict:
-    out: dict = {}
-    for v in values:
-        out[v] = out.get(v, 0) + 1
-    return out
-
-
 def _nanmedian(v) -> float | None:
     a = np.asarray([x for x in v if x is not None and np.isfinite(x)], float)
     return float(np.median(a)) if len(a) else None
@@ -412,7 +406,7 @@ def report_md(report: Mapping[str, Any], figure: str = "recovery.png", flights_f
               f"{h['reallocated']} reallocated: **{'met' if h['reallocated'] == 0 else 'missed'}**."]
     costs = report["hexfdi_costs"]
     if costs:
-        count = lambda key: ", ".join(f"{k} {v}" for k, v in sorted(_counts(c[key] for c in costs).items()))
+        count = lambda key: ", ".join(f"{k} {v}" for k, v in sorted(Counter(c[key] for c in costs).items()))
         lines += ["", f"What costs it: {len(costs)} flights lost with hexfdi that oracle_0 saves, by cause ({count('why')}: "
                       f"delay = the right motor named, later than the oracle) and by scenario ({count('scenario')}):", "",
                   "| scenario | flight | failed motor | told motor | delay ms | why | crash | tilt at onset deg | "

@@ -130,7 +130,7 @@ def summarize(events: list[dict], hours: float, longest: int, flights: int, k: i
             "events_listed": min(n, MAX_EVENTS)}
 
 
-_SCAN_JOB: tuple | None = None          # (detector, sequences) for the forked children of scan_flights
+_SCAN_JOB: tuple | None = None          # (detector, sequences, exact) for the forked children of scan_flights
 MIN_FORKED_SAMPLES = 100_000            # fewer samples (33 min of flight) are scanned in this process: a fork
                                         # and its pool cost more than they save
 
@@ -138,13 +138,13 @@ MIN_FORKED_SAMPLES = 100_000            # fewer samples (33 min of flight) are s
 def _scan_one(i: int):
     from threadpoolctl import threadpool_limits
 
-    det, sequences = _SCAN_JOB
+    det, sequences, exact = _SCAN_JOB
     with threadpool_limits(1):          # one BLAS thread per process: the processes fill the cores
-        return det.scan_arrays(sequences[i], exact_probability=False)
+        return det.scan_arrays(sequences[i], exact_probability=exact)
 
 
-def scan_flights(det, sequences: list[np.ndarray], workers: int = 1) -> list:
-    """``[det.scan_arrays(s, exact_probability=False) for s in sequences]`` (each (n, 6) raw
+def scan_flights(det, sequences: list[np.ndarray], workers: int = 1, exact_probability: bool = False) -> list:
+    """``[det.scan_arrays(s, exact_probability) for s in sequences]`` (each (n, 6) raw
     samples, one flight), in ``workers`` forked processes when there are more flights than one and
     :data:`MIN_FORKED_SAMPLES` samples or more
     (POSIX; the children inherit the loaded detector and the samples, nothing is pickled but the
@@ -157,8 +157,8 @@ def scan_flights(det, sequences: list[np.ndarray], workers: int = 1) -> list:
     global _SCAN_JOB
     if workers <= 1 or sum(len(s) for s in sequences) < MIN_FORKED_SAMPLES or len(sequences) < 2 \
             or not hasattr(os, "fork") or "fork" not in multiprocessing.get_all_start_methods():
-        return [det.scan_arrays(s, exact_probability=False) for s in sequences]
-    _SCAN_JOB = (det, sequences)
+        return [det.scan_arrays(s, exact_probability=exact_probability) for s in sequences]
+    _SCAN_JOB = (det, sequences, exact_probability)
     try:
         with multiprocessing.get_context("fork").Pool(min(int(workers), len(sequences))) as pool:
             return pool.map(_scan_one, range(len(sequences)), chunksize=1)

@@ -14,7 +14,6 @@ shipped rule's.
 from __future__ import annotations
 
 import argparse
-import multiprocessing
 import sys
 from pathlib import Path
 
@@ -31,56 +30,41 @@ def summed_rule_events(cls: np.ndarray, prob: np.ndarray, p_min: float, total: f
     """The windows (indices) where the summed-probability rule raises an alarm event: a run of
     consecutive windows naming one motor (cls > 0) at probability >= ``p_min`` whose summed
     probability first reaches ``total``; one event per run (a new run can raise another).
-    Windows before ``first_window`` name no motor (the start-up hold). cls, prob: (n,)."""
-    cls = np.asarray(cls, np.int64)
+    Windows before ``first_window`` name no motor (the start-up hold). The runs are the shipped
+    rule's (:func:`hexfdi_runtime.alarm_runs`). cls, prob: (n,)."""
+    from hexfdi_runtime import alarm_runs
+
     prob = np.asarray(prob, float)
-    motor = np.where((cls > 0) & (prob >= p_min), cls, 0)
-    motor[:max(int(first_window), 0)] = 0
-    if not len(motor):
+    run, _ = alarm_runs(cls, prob, 1, p_min, first_window)
+    start = run == 1
+    if not start.any():
         return np.zeros(0, np.int64)
-    start = np.ones(len(motor), bool)
-    start[1:] = motor[1:] != motor[:-1]
-    run = np.cumsum(start) - 1
-    p = np.where(motor > 0, prob, 0.0)
+    p = np.where(run > 0, prob, 0.0)
     cum = np.cumsum(p)
-    before = (cum - p)[start]                      # the sum before each run's first window
-    within = cum - before[run]
-    hit = np.flatnonzero((motor > 0) & (within >= total - 1e-12))
-    if not len(hit):
-        return hit
+    run_id = np.maximum(np.cumsum(start) - 1, 0)
+    within = cum - (cum - p)[start][run_id]            # the run's sum up to each window
+    hit = np.flatnonzero((run > 0) & (within >= total - 1e-12))
     first_of_run = np.ones(len(hit), bool)
-    first_of_run[1:] = run[hit[1:]] != run[hit[:-1]]
+    first_of_run[1:] = run_id[hit[1:]] != run_id[hit[:-1]]
     return hit[first_of_run]
-
-
-_JOB = None
-
-
-def _scan(i: int):
-    det, sequences = _JOB
-    s = det.scan_arrays(sequences[i], exact_probability=True)
-    return s.cls, s.probability
 
 
 def main(argv: list[str] | None = None) -> int:
     import pandas as pd
 
     from hexfdi_runtime import Detector, alarm_runs
-    from pipeline.soak import run_events
+    from pipeline.soak import run_events, scan_flights
     from pipeline.sources.table import SIGNALS
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--detector", default="models/detector.npz")
     ap.add_argument("--flights", default="data/soak/flights.parquet")
     a = ap.parse_args(argv)
-    global _JOB
     det = Detector.load(a.detector, streaming=False)
     table = pd.read_parquet(a.flights)
     sequences = [g.sort_values("t")[SIGNALS].to_numpy(np.float64) for _, g in table.groupby("flight_id", sort=False)]
-    sequences = [x for x in sequences if len(x) > det.P]
-    _JOB = (det, sequences)
-    with multiprocessing.get_context("fork").Pool(2) as pool:
-        scans = pool.map(_scan, range(len(sequences)))
+    scans = [(s.cls, s.probability) for s in
+             scan_flights(det, [x for x in sequences if len(x) > det.P], workers=2, exact_probability=True)]
     first = det.startup_steps - det.P
     k, floor = int(det.alarm_config["k"]), float(det.alarm_config["min_probability"])
     hours = sum(len(c) for c, _ in scans) / 50.0 / 3600.0
