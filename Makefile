@@ -36,9 +36,9 @@ ui: setup
 	$(VENV)/bin/mlflow ui --host 127.0.0.1 --port 5000 --backend-store-uri "sqlite:///$(CURDIR)/mlflow.db"
 
 # The DVC experiments side by side: the headline metrics and the params that differ (fits 200 columns;
-# the arguments and why: pipeline/headline.py).
+# the arguments and why: pipeline/reports/headline.py).
 exps: setup
-	$(VENV)/bin/python -c 'import subprocess, sys; from pipeline.headline import EXP_SHOW_ARGS; sys.exit(subprocess.call(["dvc", "exp", "show", *EXP_SHOW_ARGS]))'
+	$(VENV)/bin/python -c 'import subprocess, sys; from pipeline.reports.headline import EXP_SHOW_ARGS; sys.exit(subprocess.call(["dvc", "exp", "show", *EXP_SHOW_ARGS]))'
 
 # The robustness study: each params `study.variants` entry as the DVC experiment study-<variant> (after `make run`
 # and a commit: an experiment's baseline is the commit) -> reports/study.md.

@@ -2,16 +2,28 @@ stages:
   simulate:
     cmd: python -m pipeline.stages.simulate
     deps:
-      - hexfdi_runtime
-      - pipeline/sim
-      - pipeline/parallel.py
-      - pipeline/stages/simulate.py
       - pipeline/__init__.py
-      - pipeline/errors.py
-      - pipeline/io.py
-      - pipeline/params.py
+      - pipeline/common/errors.py
+      - pipeline/common/grid.py
+      - pipeline/common/io.py
+      - pipeline/common/parallel.py
+      - pipeline/common/params.py
+      - pipeline/sim/airframes.py
+      - pipeline/sim/config.py
+      - pipeline/sim/control.py
+      - pipeline/sim/dataset.py
+      - pipeline/sim/dynamics.py
+      - pipeline/sim/flyability.py
+      - pipeline/sim/manual.py
+      - pipeline/sim/pilot.py
+      - pipeline/sim/quaternion.py
+      - pipeline/sim/response_hooks.py
+      - pipeline/sim/scenario.py
+      - pipeline/sim/simulator.py
+      - pipeline/sim/ulog_writer.py
       - pipeline/sources/csv_flights.py
       - pipeline/sources/table.py
+      - pipeline/stages/simulate.py
     params:
       - simulate
       - airframes
@@ -22,18 +34,20 @@ stages:
   ingest:
     cmd: python -m pipeline.stages.ingest
     deps:
-      - hexfdi_runtime
       - data/raw/sim
       - data/raw/real
-      - pipeline/sources
-      - pipeline/ingest.py
-      - pipeline/parallel.py
-      - pipeline/stages/ingest.py
       - pipeline/__init__.py
-      - pipeline/errors.py
-      - pipeline/io.py
-      - pipeline/params.py
-      - pipeline/validation.py
+      - pipeline/common/errors.py
+      - pipeline/common/grid.py
+      - pipeline/common/io.py
+      - pipeline/common/parallel.py
+      - pipeline/common/params.py
+      - pipeline/prep/ingest.py
+      - pipeline/prep/validation.py
+      - pipeline/sources/csv_flights.py
+      - pipeline/sources/table.py
+      - pipeline/sources/ulog.py
+      - pipeline/stages/ingest.py
     params:
       - ingest
       - parallel
@@ -46,16 +60,16 @@ stages:
   validate:
     cmd: python -m pipeline.stages.validate
     deps:
-      - hexfdi_runtime
       - data/interim/flights.parquet
       - data/interim/flights_meta.parquet
-      - pipeline/validation.py
-      - pipeline/stages/validate.py
       - pipeline/__init__.py
-      - pipeline/errors.py
-      - pipeline/io.py
-      - pipeline/params.py
+      - pipeline/common/errors.py
+      - pipeline/common/grid.py
+      - pipeline/common/io.py
+      - pipeline/common/params.py
+      - pipeline/prep/validation.py
       - pipeline/sources/table.py
+      - pipeline/stages/validate.py
     params:
       - validate
     outs:
@@ -69,14 +83,24 @@ stages:
     deps:
       - data/interim/valid.parquet
       - data/interim/valid_meta.parquet
-      - pipeline/windowing.py
-      - hexfdi_runtime
-      - pipeline/stages/window.py
+      - hexfdi_runtime/__init__.py
+      - hexfdi_runtime/alarm.py
+      - hexfdi_runtime/context.py
+      - hexfdi_runtime/detector.py
+      - hexfdi_runtime/detector_file.py
+      - hexfdi_runtime/forest.py
+      - hexfdi_runtime/lstm.py
+      - hexfdi_runtime/parameters.py
+      - hexfdi_runtime/profiling.py
+      - hexfdi_runtime/scan.py
       - pipeline/__init__.py
-      - pipeline/errors.py
-      - pipeline/io.py
-      - pipeline/params.py
+      - pipeline/common/errors.py
+      - pipeline/common/grid.py
+      - pipeline/common/io.py
+      - pipeline/common/params.py
+      - pipeline/prep/windowing.py
       - pipeline/sources/table.py
+      - pipeline/stages/window.py
     params:
       - window
     outs:
@@ -88,14 +112,23 @@ stages:
     cmd: python -m pipeline.stages.weights
     deps:
       - data/processed/windows.npz
-      - pipeline/augment.py
-      - pipeline/stages/weights.py
+      - hexfdi_runtime/__init__.py
+      - hexfdi_runtime/alarm.py
+      - hexfdi_runtime/context.py
+      - hexfdi_runtime/detector.py
+      - hexfdi_runtime/detector_file.py
+      - hexfdi_runtime/forest.py
+      - hexfdi_runtime/lstm.py
+      - hexfdi_runtime/parameters.py
+      - hexfdi_runtime/profiling.py
+      - hexfdi_runtime/scan.py
       - pipeline/__init__.py
-      - pipeline/errors.py
-      - pipeline/io.py
-      - hexfdi_runtime
+      - pipeline/common/errors.py
+      - pipeline/common/io.py
+      - pipeline/prep/augment.py
+      - pipeline/prep/windowing.py
       - pipeline/sources/table.py
-      - pipeline/windowing.py
+      - pipeline/stages/weights.py
     outs:
       - reports/class_weights.json:
           cache: false
@@ -105,15 +138,25 @@ stages:
     deps:
       - data/processed/windows.npz
       - data/processed/norm.json
-      - pipeline/augment.py
-      - pipeline/stages/augment.py
+      - hexfdi_runtime/__init__.py
+      - hexfdi_runtime/alarm.py
+      - hexfdi_runtime/context.py
+      - hexfdi_runtime/detector.py
+      - hexfdi_runtime/detector_file.py
+      - hexfdi_runtime/forest.py
+      - hexfdi_runtime/lstm.py
+      - hexfdi_runtime/parameters.py
+      - hexfdi_runtime/profiling.py
+      - hexfdi_runtime/scan.py
       - pipeline/__init__.py
-      - pipeline/errors.py
-      - pipeline/io.py
-      - pipeline/params.py
-      - hexfdi_runtime
+      - pipeline/common/errors.py
+      - pipeline/common/grid.py
+      - pipeline/common/io.py
+      - pipeline/common/params.py
+      - pipeline/prep/augment.py
+      - pipeline/prep/windowing.py
       - pipeline/sources/table.py
-      - pipeline/windowing.py
+      - pipeline/stages/augment.py
     params:
       - augment
     outs:
@@ -124,15 +167,15 @@ stages:
   pretrain:
     cmd: python -m pipeline.stages.pretrain
     deps:
-      - hexfdi_runtime
       - data/processed/train_aug.npz
+      - pipeline/__init__.py
+      - pipeline/common/cost.py
+      - pipeline/common/errors.py
+      - pipeline/common/grid.py
+      - pipeline/common/io.py
+      - pipeline/common/params.py
       - pipeline/models/lstm.py
       - pipeline/stages/pretrain.py
-      - pipeline/__init__.py
-      - pipeline/cost.py
-      - pipeline/errors.py
-      - pipeline/io.py
-      - pipeline/params.py
     params:
       - pretrain
     outs:
@@ -151,18 +194,28 @@ stages:
       - data/processed/train_aug.npz
       - reports/class_weights.json
       - models/forecaster
-      - pipeline/models/hybrid.py
-      - pipeline/stages/fit.py
+      - hexfdi_runtime/__init__.py
+      - hexfdi_runtime/alarm.py
+      - hexfdi_runtime/context.py
+      - hexfdi_runtime/detector.py
+      - hexfdi_runtime/detector_file.py
+      - hexfdi_runtime/forest.py
+      - hexfdi_runtime/lstm.py
+      - hexfdi_runtime/parameters.py
+      - hexfdi_runtime/profiling.py
+      - hexfdi_runtime/scan.py
       - pipeline/__init__.py
-      - pipeline/augment.py
-      - pipeline/cost.py
-      - pipeline/errors.py
-      - pipeline/io.py
+      - pipeline/common/cost.py
+      - pipeline/common/errors.py
+      - pipeline/common/grid.py
+      - pipeline/common/io.py
+      - pipeline/common/params.py
+      - pipeline/models/hybrid.py
       - pipeline/models/lstm.py
-      - pipeline/params.py
-      - hexfdi_runtime
+      - pipeline/prep/augment.py
+      - pipeline/prep/windowing.py
       - pipeline/sources/table.py
-      - pipeline/windowing.py
+      - pipeline/stages/fit.py
     params:
       - fit
     outs:
@@ -179,20 +232,30 @@ stages:
       - data/processed/norm.json
       - reports/class_weights.json
       - models/forecaster
-      - pipeline/models/baselines.py
-      - pipeline/cost.py
-      - pipeline/stages/baselines.py
+      - hexfdi_runtime/__init__.py
+      - hexfdi_runtime/alarm.py
+      - hexfdi_runtime/context.py
+      - hexfdi_runtime/detector.py
+      - hexfdi_runtime/detector_file.py
+      - hexfdi_runtime/forest.py
+      - hexfdi_runtime/lstm.py
+      - hexfdi_runtime/parameters.py
+      - hexfdi_runtime/profiling.py
+      - hexfdi_runtime/scan.py
       - pipeline/__init__.py
-      - pipeline/augment.py
-      - pipeline/errors.py
-      - pipeline/io.py
+      - pipeline/common/cost.py
+      - pipeline/common/errors.py
+      - pipeline/common/grid.py
+      - pipeline/common/io.py
+      - pipeline/common/params.py
+      - pipeline/models/baselines.py
       - pipeline/models/hybrid.py
       - pipeline/models/lstm.py
-      - pipeline/params.py
-      - hexfdi_runtime
+      - pipeline/prep/augment.py
+      - pipeline/prep/windowing.py
       - pipeline/sim/airframes.py
       - pipeline/sources/table.py
-      - pipeline/windowing.py
+      - pipeline/stages/baselines.py
     params:
       - baselines
       - fit.seed
@@ -216,19 +279,30 @@ stages:
       - reports/baselines.json
       - models/forecaster
       - models/detector
-      - pipeline/metrics.py
-      - pipeline/evaluation.py
-      - pipeline/figures.py
-      - pipeline/stages/evaluate.py
+      - hexfdi_runtime/__init__.py
+      - hexfdi_runtime/alarm.py
+      - hexfdi_runtime/context.py
+      - hexfdi_runtime/detector.py
+      - hexfdi_runtime/detector_file.py
+      - hexfdi_runtime/forest.py
+      - hexfdi_runtime/lstm.py
+      - hexfdi_runtime/parameters.py
+      - hexfdi_runtime/profiling.py
+      - hexfdi_runtime/scan.py
       - pipeline/__init__.py
-      - pipeline/errors.py
-      - pipeline/io.py
+      - pipeline/common/errors.py
+      - pipeline/common/grid.py
+      - pipeline/common/io.py
+      - pipeline/common/params.py
+      - pipeline/evaluation/alarm.py
+      - pipeline/evaluation/evaluate.py
+      - pipeline/evaluation/metrics.py
       - pipeline/models/hybrid.py
       - pipeline/models/lstm.py
-      - pipeline/params.py
-      - hexfdi_runtime
+      - pipeline/prep/windowing.py
+      - pipeline/reports/figures.py
       - pipeline/sources/table.py
-      - pipeline/windowing.py
+      - pipeline/stages/evaluate.py
     params:
       - alarm
     plots:
@@ -256,17 +330,28 @@ stages:
       - models/detector
       - data/processed/windows.npz
       - data/processed/norm.json
-      - pipeline/export.py
-      - hexfdi_runtime
-      - pipeline/stages/export.py
+      - hexfdi_runtime/__init__.py
+      - hexfdi_runtime/alarm.py
+      - hexfdi_runtime/context.py
+      - hexfdi_runtime/detector.py
+      - hexfdi_runtime/detector_file.py
+      - hexfdi_runtime/forest.py
+      - hexfdi_runtime/lstm.py
+      - hexfdi_runtime/parameters.py
+      - hexfdi_runtime/profiling.py
+      - hexfdi_runtime/scan.py
       - pipeline/__init__.py
-      - pipeline/errors.py
-      - pipeline/io.py
+      - pipeline/common/errors.py
+      - pipeline/common/grid.py
+      - pipeline/common/io.py
+      - pipeline/common/params.py
+      - pipeline/evaluation/alarm.py
+      - pipeline/models/export.py
       - pipeline/models/hybrid.py
       - pipeline/models/lstm.py
-      - pipeline/params.py
+      - pipeline/prep/windowing.py
       - pipeline/sources/table.py
-      - pipeline/windowing.py
+      - pipeline/stages/export.py
     params:
       - alarm
       - export
@@ -286,18 +371,28 @@ stages:
       - models/detector
       - models/baselines
       - data/processed/norm.json
-      - hexfdi_runtime
-      - pipeline/profiling.py
-      - pipeline/stages/profile.py
+      - hexfdi_runtime/__init__.py
+      - hexfdi_runtime/alarm.py
+      - hexfdi_runtime/context.py
+      - hexfdi_runtime/detector.py
+      - hexfdi_runtime/detector_file.py
+      - hexfdi_runtime/forest.py
+      - hexfdi_runtime/lstm.py
+      - hexfdi_runtime/parameters.py
+      - hexfdi_runtime/profiling.py
+      - hexfdi_runtime/scan.py
       - pipeline/__init__.py
-      - pipeline/errors.py
-      - pipeline/figures.py
-      - pipeline/io.py
+      - pipeline/common/errors.py
+      - pipeline/common/grid.py
+      - pipeline/common/io.py
+      - pipeline/common/params.py
+      - pipeline/evaluation/profiling.py
       - pipeline/models/hybrid.py
       - pipeline/models/lstm.py
-      - pipeline/params.py
+      - pipeline/prep/windowing.py
+      - pipeline/reports/figures.py
       - pipeline/sources/table.py
-      - pipeline/windowing.py
+      - pipeline/stages/profile.py
     params:
       - profile
     outs:
@@ -311,16 +406,27 @@ stages:
   simulate_tests:
     cmd: python -m pipeline.stages.simulate_tests
     deps:
-      - hexfdi_runtime
-      - pipeline/sim
-      - pipeline/generalization.py
-      - pipeline/stages/simulate_tests.py
       - pipeline/__init__.py
-      - pipeline/errors.py
-      - pipeline/io.py
-      - pipeline/parallel.py
-      - pipeline/params.py
+      - pipeline/common/errors.py
+      - pipeline/common/grid.py
+      - pipeline/common/io.py
+      - pipeline/common/parallel.py
+      - pipeline/common/params.py
+      - pipeline/evaluation/generalization.py
+      - pipeline/sim/airframes.py
+      - pipeline/sim/config.py
+      - pipeline/sim/control.py
+      - pipeline/sim/dataset.py
+      - pipeline/sim/dynamics.py
+      - pipeline/sim/flyability.py
+      - pipeline/sim/manual.py
+      - pipeline/sim/pilot.py
+      - pipeline/sim/quaternion.py
+      - pipeline/sim/response_hooks.py
+      - pipeline/sim/scenario.py
+      - pipeline/sim/simulator.py
       - pipeline/sources/table.py
+      - pipeline/stages/simulate_tests.py
     params:
       - generalize.seed
       - generalize.flights
@@ -340,21 +446,45 @@ stages:
       - data/processed/norm.json
       - data/test_sets
       - tests/data/ulog
-      - pipeline/sources
-      - pipeline/ingest.py
-      - pipeline/generalization.py
-      - pipeline/generalization_scores.py
-      - hexfdi_runtime
-      - pipeline/stages/generalize.py
+      - hexfdi_runtime/__init__.py
+      - hexfdi_runtime/alarm.py
+      - hexfdi_runtime/context.py
+      - hexfdi_runtime/detector.py
+      - hexfdi_runtime/detector_file.py
+      - hexfdi_runtime/forest.py
+      - hexfdi_runtime/lstm.py
+      - hexfdi_runtime/parameters.py
+      - hexfdi_runtime/profiling.py
+      - hexfdi_runtime/scan.py
       - pipeline/__init__.py
-      - pipeline/errors.py
-      - pipeline/io.py
-      - pipeline/metrics.py
-      - pipeline/parallel.py
-      - pipeline/params.py
-      - pipeline/sim
-      - pipeline/validation.py
-      - pipeline/windowing.py
+      - pipeline/common/errors.py
+      - pipeline/common/grid.py
+      - pipeline/common/io.py
+      - pipeline/common/parallel.py
+      - pipeline/common/params.py
+      - pipeline/evaluation/alarm.py
+      - pipeline/evaluation/generalization.py
+      - pipeline/evaluation/generalization_scores.py
+      - pipeline/evaluation/metrics.py
+      - pipeline/prep/ingest.py
+      - pipeline/prep/validation.py
+      - pipeline/prep/windowing.py
+      - pipeline/sim/airframes.py
+      - pipeline/sim/config.py
+      - pipeline/sim/control.py
+      - pipeline/sim/dataset.py
+      - pipeline/sim/dynamics.py
+      - pipeline/sim/flyability.py
+      - pipeline/sim/manual.py
+      - pipeline/sim/pilot.py
+      - pipeline/sim/quaternion.py
+      - pipeline/sim/response_hooks.py
+      - pipeline/sim/scenario.py
+      - pipeline/sim/simulator.py
+      - pipeline/sources/csv_flights.py
+      - pipeline/sources/table.py
+      - pipeline/sources/ulog.py
+      - pipeline/stages/generalize.py
     params:
       - generalize
       - alarm
@@ -368,17 +498,38 @@ stages:
   simulate_soak:
     cmd: python -m pipeline.stages.simulate_soak
     deps:
-      - hexfdi_runtime
-      - pipeline/sim
-      - pipeline/stages/simulate_soak.py
+      - hexfdi_runtime/__init__.py
+      - hexfdi_runtime/alarm.py
+      - hexfdi_runtime/context.py
+      - hexfdi_runtime/detector.py
+      - hexfdi_runtime/detector_file.py
+      - hexfdi_runtime/forest.py
+      - hexfdi_runtime/lstm.py
+      - hexfdi_runtime/parameters.py
+      - hexfdi_runtime/profiling.py
+      - hexfdi_runtime/scan.py
       - pipeline/__init__.py
-      - pipeline/errors.py
-      - pipeline/generalization.py
-      - pipeline/io.py
-      - pipeline/parallel.py
-      - pipeline/params.py
-      - pipeline/soak_flights.py
+      - pipeline/common/errors.py
+      - pipeline/common/grid.py
+      - pipeline/common/io.py
+      - pipeline/common/parallel.py
+      - pipeline/common/params.py
+      - pipeline/evaluation/generalization.py
+      - pipeline/sim/airframes.py
+      - pipeline/sim/config.py
+      - pipeline/sim/control.py
+      - pipeline/sim/dataset.py
+      - pipeline/sim/dynamics.py
+      - pipeline/sim/flyability.py
+      - pipeline/sim/manual.py
+      - pipeline/sim/pilot.py
+      - pipeline/sim/quaternion.py
+      - pipeline/sim/response_hooks.py
+      - pipeline/sim/scenario.py
+      - pipeline/sim/simulator.py
+      - pipeline/soak/flights.py
       - pipeline/sources/table.py
+      - pipeline/stages/simulate_soak.py
     params:                       # the keys that make the flights (the soak's scoring settings do not)
       - soak.seed
       - soak.hours
@@ -395,30 +546,53 @@ stages:
   soak:
     cmd: python -m pipeline.stages.soak
     deps:
-      - pipeline/models/baselines.py
       - models/detector.npz
       - models/baselines
       - data/processed/norm.json
       - data/soak
       - data/test_sets
       - tests/data/ulog
-      - pipeline/stages/soak.py
+      - hexfdi_runtime/__init__.py
+      - hexfdi_runtime/alarm.py
+      - hexfdi_runtime/context.py
+      - hexfdi_runtime/detector.py
+      - hexfdi_runtime/detector_file.py
+      - hexfdi_runtime/forest.py
+      - hexfdi_runtime/lstm.py
+      - hexfdi_runtime/parameters.py
+      - hexfdi_runtime/profiling.py
+      - hexfdi_runtime/scan.py
       - pipeline/__init__.py
-      - pipeline/errors.py
-      - pipeline/figures.py
-      - pipeline/generalization.py
-      - pipeline/ingest.py
-      - pipeline/io.py
-      - pipeline/metrics.py
-      - pipeline/parallel.py
-      - pipeline/params.py
-      - hexfdi_runtime
-      - pipeline/sim
-      - pipeline/soak.py
-      - pipeline/soak_flights.py
-      - pipeline/sources
-      - pipeline/validation.py
-      - pipeline/windowing.py
+      - pipeline/common/errors.py
+      - pipeline/common/grid.py
+      - pipeline/common/io.py
+      - pipeline/common/parallel.py
+      - pipeline/common/params.py
+      - pipeline/evaluation/alarm.py
+      - pipeline/evaluation/generalization.py
+      - pipeline/evaluation/metrics.py
+      - pipeline/prep/ingest.py
+      - pipeline/prep/validation.py
+      - pipeline/prep/windowing.py
+      - pipeline/reports/figures.py
+      - pipeline/sim/airframes.py
+      - pipeline/sim/config.py
+      - pipeline/sim/control.py
+      - pipeline/sim/dataset.py
+      - pipeline/sim/dynamics.py
+      - pipeline/sim/flyability.py
+      - pipeline/sim/manual.py
+      - pipeline/sim/pilot.py
+      - pipeline/sim/quaternion.py
+      - pipeline/sim/response_hooks.py
+      - pipeline/sim/scenario.py
+      - pipeline/sim/simulator.py
+      - pipeline/soak/flights.py
+      - pipeline/soak/scoring.py
+      - pipeline/sources/csv_flights.py
+      - pipeline/sources/table.py
+      - pipeline/sources/ulog.py
+      - pipeline/stages/soak.py
     params:
       - soak
       - alarm
@@ -438,18 +612,39 @@ stages:
     cmd: python -m pipeline.stages.recovery
     deps:
       - models/detector.npz
-      - hexfdi_runtime
-      - pipeline/sim
-      - pipeline/stages/recovery.py
+      - hexfdi_runtime/__init__.py
+      - hexfdi_runtime/alarm.py
+      - hexfdi_runtime/context.py
+      - hexfdi_runtime/detector.py
+      - hexfdi_runtime/detector_file.py
+      - hexfdi_runtime/forest.py
+      - hexfdi_runtime/lstm.py
+      - hexfdi_runtime/parameters.py
+      - hexfdi_runtime/profiling.py
+      - hexfdi_runtime/scan.py
       - pipeline/__init__.py
-      - pipeline/errors.py
-      - pipeline/figures.py
-      - pipeline/io.py
-      - pipeline/parallel.py
-      - pipeline/params.py
-      - pipeline/recovery.py
-      - pipeline/recovery_metrics.py
-      - pipeline/soak_flights.py
+      - pipeline/closedloop/metrics.py
+      - pipeline/closedloop/recovery.py
+      - pipeline/closedloop/response.py
+      - pipeline/common/errors.py
+      - pipeline/common/grid.py
+      - pipeline/common/io.py
+      - pipeline/common/parallel.py
+      - pipeline/common/params.py
+      - pipeline/reports/figures.py
+      - pipeline/sim/airframes.py
+      - pipeline/sim/config.py
+      - pipeline/sim/control.py
+      - pipeline/sim/dynamics.py
+      - pipeline/sim/flyability.py
+      - pipeline/sim/manual.py
+      - pipeline/sim/pilot.py
+      - pipeline/sim/quaternion.py
+      - pipeline/sim/response_hooks.py
+      - pipeline/sim/scenario.py
+      - pipeline/sim/simulator.py
+      - pipeline/soak/flights.py
+      - pipeline/stages/recovery.py
     params:
       - recovery
       - simulate
@@ -477,12 +672,12 @@ stages:
       - reports/export.json
       - reports/soak.json
       - reports/recovery.json
-      - pipeline/headline.py
-      - pipeline/report_tables.py
-      - pipeline/stages/report.py
       - pipeline/__init__.py
-      - pipeline/errors.py
-      - pipeline/io.py
+      - pipeline/common/errors.py
+      - pipeline/common/io.py
+      - pipeline/reports/headline.py
+      - pipeline/reports/tables.py
+      - pipeline/stages/report.py
     outs:
       - reports/tables.md:
           cache: false
@@ -493,10 +688,6 @@ stages:
   track:
     cmd: python -m pipeline.stages.track
     deps:
-      - pipeline/sim/config.py
-      - pipeline/sim/manual.py
-      - pipeline/sim/pilot.py
-      - pipeline/sim/quaternion.py
       - data/soak
       - data/processed/windows.npz
       - reports/metrics.json
@@ -514,21 +705,36 @@ stages:
       - data/processed/norm.json
       - data/processed/splits.csv
       - data/interim/valid.parquet
-      - pipeline/tracking.py
-      - pipeline/recovery_metrics.py
-      - pipeline/models/pyfunc.py
-      - pipeline/stages/track.py
+      - hexfdi_runtime/__init__.py
+      - hexfdi_runtime/alarm.py
+      - hexfdi_runtime/context.py
+      - hexfdi_runtime/detector.py
+      - hexfdi_runtime/detector_file.py
+      - hexfdi_runtime/forest.py
+      - hexfdi_runtime/lstm.py
+      - hexfdi_runtime/parameters.py
+      - hexfdi_runtime/profiling.py
+      - hexfdi_runtime/scan.py
       - pipeline/__init__.py
-      - pipeline/errors.py
-      - pipeline/io.py
-      - pipeline/metrics.py
+      - pipeline/closedloop/metrics.py
+      - pipeline/common/errors.py
+      - pipeline/common/grid.py
+      - pipeline/common/io.py
+      - pipeline/common/params.py
+      - pipeline/evaluation/alarm.py
+      - pipeline/evaluation/metrics.py
       - pipeline/models/hybrid.py
       - pipeline/models/lstm.py
-      - pipeline/params.py
-      - hexfdi_runtime
+      - pipeline/models/pyfunc.py
+      - pipeline/ops/tracking.py
+      - pipeline/prep/windowing.py
+      - pipeline/sim/config.py
+      - pipeline/sim/manual.py
+      - pipeline/sim/pilot.py
+      - pipeline/sim/quaternion.py
+      - pipeline/soak/scoring.py
       - pipeline/sources/table.py
-      - pipeline/windowing.py
-      - pipeline/soak.py
+      - pipeline/stages/track.py
     params:
       - params.yaml:
     outs:

@@ -1,6 +1,6 @@
 # hexfdi parameters: one block per DVC stage. Units are in the names (s, Hz, m, m/s, rad/s, deg).
 
-# Where the per-flight work runs (pipeline/parallel.py): simulate's batches of flights, ingest's
+# Where the per-flight work runs (pipeline/common/parallel.py): simulate's batches of flights, ingest's
 # files; the results are the same whatever is set here. local: n_jobs worker processes, one numpy
 # thread each (1 = in the stage's own process, no pool). dask: every worker of the Dask cluster
 # whose scheduler is at scheduler_address (its workers need this package and the data at the same
@@ -85,7 +85,7 @@ simulate:
     position_mode_tau_s: [0.2, 1.7]   # stick-to-velocity lag: 1.7 s is PX4's acceleration mode (MPC_VEL_MANUAL / 2
                                       # MPC_ACC_HOR), a few tenths the older direct velocity mode
     pilot_level_per_s: 3.0        # Acro: the pilot levels at this body rate (rad/s) per rad of tilt
-    land_at_end: false            # the soak's flights land (pipeline/soak_flights.py)
+    land_at_end: false            # the soak's flights land (pipeline/soak/flights.py)
     land_speed_ms: 0.7            # MPC_LAND_SPEED
     log_start_fraction: 0.2       # a fifth of the logs start in flight, 1-10 s after lift-off (before the fault)
     log_start_s: [1.0, 10.0]
@@ -376,7 +376,7 @@ recovery:
 
 # The live monitor on a vehicle's MAVLink telemetry (hexfdi monitor; not a stage): its settings, in seconds of the
 # monitor clock and Hz. hexfdi_monitor/settings.py holds the same defaults (a test keeps them equal); the
-# vehicle's wheel reads this block as JSON (hexfdi-runtime monitor --settings). docs/monitor.md.
+# vehicle's wheel reads this block as JSON (hexfdi-monitor --settings). docs/monitor.md.
 monitor:
   autopilot: auto               # px4 | ardupilot | auto (from the autopilot's HEARTBEAT)
   action: statustext            # on alarm: none | statustext | land | rtl | terminate (terminate needs --allow-terminate)

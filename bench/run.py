@@ -31,8 +31,9 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from pipeline.params import alarm_block, block, load_params  # noqa: E402
-from pipeline.profiling import latency_stats, machine, stream_latency, time_per_window  # noqa: E402
+from pipeline.evaluation.alarm import alarm_block  # noqa: E402
+from pipeline.common.params import block, load_params  # noqa: E402
+from pipeline.evaluation.profiling import latency_stats, machine, stream_latency, time_per_window  # noqa: E402
 from pipeline.sim.dataset import simulate_dataset  # noqa: E402
 
 
@@ -57,8 +58,8 @@ def bench_soak(hours: float | None = None) -> dict:
     stage's ``soak.batches`` (target: 10 h in 60 s). The rate grows with the number of flights
     integrated together (the cost per step is mostly fixed), so a shorter soak here would
     understate it."""
-    from pipeline.parallel import ParallelConfig
-    from pipeline.soak_flights import soak_simulate_params
+    from pipeline.common.parallel import ParallelConfig
+    from pipeline.soak.flights import soak_simulate_params
 
     params = load_params()
     soak = block(params, "soak")
@@ -108,7 +109,7 @@ def bench_detector(npz: Path, windows: np.ndarray, reference=None, label: str = 
     """Latencies and one-hour scoring times of one detector file; ``reference(w, c)`` the torch +
     sklearn path; ``context``: the windows' flight context (for a detector that reads one)."""
     from hexfdi_runtime import Detector
-    from pipeline.scoring import score_paths
+    from pipeline.ops.scoring import score_paths
 
     det = Detector.load(npz)
     context = context if det.n_context else None
@@ -145,11 +146,11 @@ def small_detectors(hidden_sizes=(256, 64), n_train: int = 20000) -> list[tuple[
     """Quickly trained detectors of other LSTM sizes on the pipeline's windows (for timing)."""
     import torch
 
-    from pipeline.export import export_detector
-    from pipeline.io import read_json
+    from pipeline.models.export import export_detector
+    from pipeline.common.io import read_json
     from pipeline.models.hybrid import LstmForestDetector
     from pipeline.models.lstm import LstmForecaster
-    from pipeline.windowing import Normalizer
+    from pipeline.prep.windowing import Normalizer
 
     torch.set_num_threads(1)
     d = np.load("data/processed/train_aug.npz")
@@ -184,10 +185,10 @@ def main() -> None:
         return
     import torch
 
-    from pipeline.io import read_json
+    from pipeline.common.io import read_json
     from pipeline.models.hybrid import LstmForestDetector
     from pipeline.models.lstm import LstmForecaster
-    from pipeline.windowing import Normalizer
+    from pipeline.prep.windowing import Normalizer
 
     torch.set_num_threads(1)
     s = np.load("models/profile_windows.npz")

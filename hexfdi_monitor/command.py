@@ -1,4 +1,4 @@
-"""The ``monitor`` command: ``hexfdi-monitor`` (= ``hexfdi-runtime monitor``, the vehicle's wheel:
+"""The ``monitor`` command: ``hexfdi-monitor`` (the vehicle's wheel:
 settings from ``--settings FILE.json``) and ``hexfdi monitor`` (the project: settings from
 params.yaml's ``monitor`` block): its arguments, and running it until SIGINT / SIGTERM or
 ``--duration``.

@@ -10,9 +10,9 @@
   sample (trim the log to its airborne part first; ``hexfdi score`` does that, validates the
   flights, reads PX4 logs and compares with labels). A file that cannot be scored is reported
   with its reason and the others are scored.
-- ``hexfdi-runtime monitor ...``: the live monitor on the autopilot's MAVLink telemetry, the same
-  as ``hexfdi-monitor ...`` (the :mod:`hexfdi_monitor` package of the same wheel; needs its
-  ``[monitor]`` extra, pymavlink).
+
+The live monitor on the autopilot's MAVLink telemetry is the same wheel's other command,
+``hexfdi-monitor`` (its ``[monitor]`` extra, pymavlink); the runtime never imports it.
 
 Exit codes: 0 done (score: at least one flight scored), 1 nothing scored or an unusable detector
 file, 2 usage. numpy and the standard library only: never import torch, sklearn, pandas, pyarrow
@@ -177,21 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--workers", type=_positive, help="processes for a long flight (default: the CPUs, at most 4)")
     s.add_argument("flights", nargs="+", metavar="FLIGHT.csv", help="flight CSV files")
     s.set_defaults(func=_cmd_score)
-    m = sub.add_parser("monitor", add_help=False,
-                       help="the live monitor on an autopilot's MAVLink telemetry (hexfdi-monitor; needs pymavlink)")
-    m.set_defaults(func=None)
     return p
-
-
-def _cmd_monitor(argv: Sequence[str]) -> int:
-    """``hexfdi-runtime monitor ...`` is ``hexfdi-monitor ...`` (the hexfdi_monitor package of the same
-    wheel: the runtime does not depend on it)."""
-    try:
-        from hexfdi_monitor.command import main as monitor_main
-    except ImportError as e:
-        print(f"error: the monitor is not installed ({e})", file=sys.stderr)
-        return 1
-    return monitor_main(argv, prog="hexfdi-runtime monitor")
 
 
 def _positive(text: str) -> int:
@@ -206,8 +192,6 @@ def _positive(text: str) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv[:1] == ["monitor"]:
-        return _cmd_monitor(argv[1:])
     args = build_parser().parse_args(argv)
     return int(args.func(args))
 

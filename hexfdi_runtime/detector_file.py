@@ -84,7 +84,7 @@ REQUIRED = {
 }
 
 
-INPUT_TRANSFORMS = ("rates_and_setpoints", "rate_errors")   # as pipeline.windowing.INPUTS
+INPUT_TRANSFORMS = ("rates_and_setpoints", "rate_errors")   # as pipeline.prep.windowing.INPUTS
 
 
 def read_npz(path: Path) -> dict[str, np.ndarray]:

@@ -6,7 +6,7 @@ import argparse
 import sys
 from typing import Sequence
 
-from pipeline.errors import HexfdiError
+from pipeline.common.errors import HexfdiError
 
 
 def _labels(path: str | None):
@@ -29,8 +29,8 @@ def _flight_inputs(p: argparse.ArgumentParser) -> None:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from pipeline.parallel import ParallelConfig
-    from pipeline.params import block, load_params, require
+    from pipeline.common.parallel import ParallelConfig
+    from pipeline.common.params import block, load_params, require
     from pipeline.sim.dataset import simulate_dataset, write_dataset
 
     params = load_params(args.params)
@@ -56,9 +56,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 def _cmd_ingest(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from pipeline.ingest import ingest_checked, tidy_meta
-    from pipeline.parallel import ParallelConfig
-    from pipeline.params import block, load_params
+    from pipeline.prep.ingest import ingest_checked, tidy_meta
+    from pipeline.common.parallel import ParallelConfig
+    from pipeline.common.params import block, load_params
 
     all_params = load_params(args.params)
     res = ingest_checked(args.paths, block(all_params, "ingest"), _labels(args.labels),
@@ -85,9 +85,9 @@ def _cmd_ingest(args: argparse.Namespace) -> int:
 def _cmd_score(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from pipeline.params import block, load_params
+    from pipeline.common.params import block, load_params
     from hexfdi_runtime import DetectorFileError
-    from pipeline.scoring import score_paths, to_csv, to_json
+    from pipeline.ops.scoring import score_paths, to_csv, to_json
 
     params = load_params(args.params)
     try:
@@ -118,14 +118,14 @@ def _cmd_profile(args: argparse.Namespace) -> int:
     """numpy only: runs on a Raspberry Pi with the detector file (and optionally its sample windows)."""
     from pathlib import Path
 
-    from pipeline.profiling import single_thread
+    from pipeline.evaluation.profiling import single_thread
 
     single_thread()
     import json
 
     import numpy as np
 
-    from pipeline.profiling import latency_table, profile
+    from pipeline.evaluation.profiling import latency_table, profile
     from hexfdi_runtime import Detector, DetectorFileError, sliding_windows
 
     try:
@@ -156,7 +156,7 @@ def _cmd_profile(args: argparse.Namespace) -> int:
 def _cmd_retrain(args: argparse.Namespace) -> int:
     """Exit codes: 0 promoted, 1 failed, 2 usage, 3 nothing new, 4 not promoted, 5 locked, 6 a live DVC
     process (someone else's) holds this repository's DVC locks."""
-    from pipeline import retrain as rt
+    from pipeline.ops import retrain as rt
 
     try:
         code, summary = rt.retrain(args.incoming, repo=args.repo, dry_run=args.dry_run)
@@ -243,7 +243,7 @@ def build_parser() -> argparse.ArgumentParser:
 def _cmd_monitor(args: argparse.Namespace) -> int:
     """``hexfdi monitor``: the runtime's monitor with params.yaml's ``monitor`` block."""
     from hexfdi_monitor.command import run_command
-    from pipeline.params import block, load_params
+    from pipeline.common.params import block, load_params
 
     return run_command(args, block(load_params(args.params, required=False), "monitor"))
 

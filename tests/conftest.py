@@ -57,12 +57,12 @@ def train_small_detector(train_dir: Path, path: Path, sim: dict, flights: int, s
                          n_estimators: int) -> Path:
     """A small real LSTM (16 units) + forest detector on ``flights`` simulated flights of ``sim``
     (written to ``train_dir``), windows of 3 steps, exported to ``path`` with the alarm rule k 3."""
-    from pipeline.export import export_detector
+    from pipeline.models.export import export_detector
     from pipeline.models.hybrid import LstmForestDetector
     from pipeline.models.lstm import LstmForecaster
     from pipeline.sim.dataset import simulate_dataset, write_dataset
     from pipeline.sources.csv_flights import read_csv_folder
-    from pipeline.windowing import Normalizer, make_windows, normalize_windows
+    from pipeline.prep.windowing import Normalizer, make_windows, normalize_windows
 
     train = write_dataset(simulate_dataset(sim, flights=flights, seed=seed), train_dir)
     table = read_csv_folder(train_dir).table

@@ -10,7 +10,7 @@ import pytest
 from sklearn.base import clone
 from sklearn.metrics import balanced_accuracy_score
 
-from pipeline.errors import ParamError
+from pipeline.common.errors import ParamError
 from pipeline.models.baselines import (BASELINES, LstmClassifierBaseline, RateResidualBaseline, SvmBaseline,
                                        make_baseline, motor_signatures, stratified_subsample)
 from pipeline.models.lstm import LstmForecaster
@@ -260,7 +260,7 @@ def test_rate_residual_names_the_stopped_motor(airframe):
 def test_rate_residual_reads_rate_error_inputs():
     """With window.inputs rate_errors the windows hold rate - setpoint: the physics baseline takes
     its tracking error from them directly, the same numbers as from rates and setpoints."""
-    from pipeline.windowing import Normalizer
+    from pipeline.prep.windowing import Normalizer
 
     rng = np.random.default_rng(3)
     X = rng.normal(0, 0.4, (50, 4, 6))

@@ -1,12 +1,15 @@
-"""dvc.yaml's hand-written deps against the code: each stage must declare every module of
-``pipeline/`` and ``hexfdi_runtime/`` that its script imports (directly or through other modules,
-lazy imports inside functions included) and every repository path its script names, so that
-editing any of them reruns the stage. And the opposite: files Python generates (bytecode) must never count as deps.
+"""dvc.yaml's deps against the code: each stage's code deps are exactly what
+``tools/dvc_deps.py`` makes from the import graph (every module of the project its script runs,
+directly or through other modules, function-level imports included, and nothing else), and every
+repository path its script names is a dep or an out, so that editing any of them reruns the
+stage. And the opposite: files Python generates (bytecode) must never count as deps; an edit to
+the runtime or the closed loop leaves the simulated data up to date.
 """
 
 from __future__ import annotations
 
 import ast
+import importlib.util
 import re
 import shutil
 import subprocess
@@ -17,71 +20,11 @@ import pytest
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("pipeline", "hexfdi_runtime")   # the project's own packages
 # repository paths a stage script may name: inputs and outputs of the pipeline
 PATH_RE = re.compile(r"^(data|reports|models|tests/data)/[\w./-]+$")
-
-
-def module_file(name: str) -> Path | None:
-    """The source file of a module of the project's packages (None: not ours, or no such module)."""
-    if name.split(".")[0] not in PACKAGES:
-        return None
-    base = ROOT.joinpath(*name.split("."))
-    for p in (base.with_suffix(".py"), base / "__init__.py"):
-        if p.is_file():
-            return p
-    return None
-
-
-def imported_modules(path: Path, name: str) -> set[str]:
-    """The project's modules a module imports anywhere in its body (relative imports resolved)."""
-    tree = ast.parse(path.read_text(), str(path))
-    pkg = name if path.name == "__init__.py" else name.rpartition(".")[0]
-    out: set[str] = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            out.update(a.name for a in node.names)
-        elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                base = ".".join(pkg.split(".")[: len(pkg.split(".")) - node.level + 1])
-                mod = f"{base}.{node.module}" if node.module else base
-            else:
-                mod = node.module or ""
-            out.add(mod)
-            out.update(f"{mod}.{a.name}" for a in node.names)   # `from pipeline import sim` names a module
-    return {m for m in out if module_file(m) is not None}
-
-
-def closure(name: str) -> set[str]:
-    """``name`` and every module of the project it imports, transitively, with their parent packages."""
-    seen: set[str] = set()
-    todo = [name]
-    while todo:
-        m = todo.pop()
-        if m in seen:
-            continue
-        seen.add(m)
-        parts = m.split(".")
-        todo += [".".join(parts[:i]) for i in range(1, len(parts))]          # importing a.b.c runs a and a.b
-        todo += sorted(imported_modules(module_file(m), m) - seen)
-    return seen
-
-
-def is_docstring_only(path: Path) -> bool:
-    body = ast.parse(path.read_text()).body
-    return all(isinstance(n, ast.Expr) and isinstance(n.value, ast.Constant) for n in body)
-
-
-def code_files(module: str) -> set[str]:
-    """Repository-relative source files a stage module depends on. Package ``__init__.py`` files
-    that hold only a docstring run no code and are left out."""
-    files = set()
-    for m in closure(module):
-        f = module_file(m)
-        if f.name == "__init__.py" and is_docstring_only(f):
-            continue
-        files.add(f.relative_to(ROOT).as_posix())
-    return files
+_spec = importlib.util.spec_from_file_location("dvc_deps", ROOT / "tools/dvc_deps.py")
+dvc_deps = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(dvc_deps)
 
 
 def named_paths(path: Path) -> set[str]:
@@ -104,35 +47,43 @@ def covered(path: str, decl: set[str]) -> bool:
 
 
 STAGES = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
-CMD_RE = re.compile(r"^python -m (pipeline\.stages\.\w+)$")
+CMD_RE = dvc_deps.CMD_RE
 
 
 def test_every_stage_runs_a_stage_module():
     for name, stage in STAGES.items():
         m = CMD_RE.match(stage["cmd"])
-        assert m and module_file(m.group(1)) is not None, f"{name}: {stage['cmd']!r}"
+        assert m and dvc_deps.module_file(m.group(1)).is_file(), f"{name}: {stage['cmd']!r}"
+
+
+def test_code_deps_are_the_import_graphs():
+    text = (ROOT / "dvc.yaml").read_text()
+    assert dvc_deps.rewrite(text) == text, "dvc.yaml's code deps are not the import graph's: " \
+                                            "run `python tools/dvc_deps.py` (--check names the stages)"
 
 
 @pytest.mark.parametrize("name", sorted(STAGES))
-def test_stage_deps_cover_its_imports_and_paths(name):
+def test_stage_script_paths_are_deps_or_outs(name):
     stage = STAGES[name]
     module = CMD_RE.match(stage["cmd"]).group(1)
-    deps = declared(stage, "deps")
-    missing = sorted(f for f in code_files(module) if not covered(f, deps))
-    assert not missing, f"dvc.yaml stage {name!r} runs code it does not list in deps: {missing}"
-    io = deps | declared(stage, "outs", "metrics", "plots")
-    unnamed = sorted(p for p in named_paths(module_file(module)) if not covered(p, io))
+    io = declared(stage, "deps", "outs", "metrics", "plots")
+    unnamed = sorted(p for p in named_paths(dvc_deps.module_file(module)) if not covered(p, io))
     assert not unnamed, f"dvc.yaml stage {name!r}: its script names paths that are neither deps nor outs: {unnamed}"
 
 
-def test_the_closure_sees_lazy_and_transitive_imports(tmp_path):
-    """The checker itself: a function-level import and a module imported through another count."""
-    fit = code_files("pipeline.stages.fit")
-    assert "pipeline/io.py" in fit and "pipeline/params.py" in fit and "pipeline/models/hybrid.py" in fit
-    assert "pipeline/errors.py" in fit          # run_stage imports it inside the function
+def test_the_closure_sees_lazy_and_transitive_imports():
+    """The generator itself: a function-level import and a module imported through another count;
+    docstring-only package files and modules the stage never imports do not."""
+    fit = dvc_deps.code_deps("pipeline.stages.fit")
+    assert "pipeline/common/io.py" in fit and "pipeline/common/params.py" in fit and "pipeline/models/hybrid.py" in fit
+    assert "pipeline/common/errors.py" in fit          # run_stage imports it inside the function
     assert "pipeline/models/lstm.py" in fit     # through pipeline.models.hybrid
-    assert "hexfdi_runtime/lstm.py" in code_files("pipeline.stages.profile")   # the runtime's relative imports
-    assert not covered("pipeline/io.py", {"pipeline/stages/fit.py"}) and covered("pipeline/sim/x.py", {"pipeline/sim"})
+    assert "pipeline/models/__init__.py" not in fit and "pipeline/__init__.py" in fit   # docstring only / __version__
+    assert "hexfdi_runtime/lstm.py" in dvc_deps.code_deps("pipeline.stages.profile")   # the runtime's relative imports
+    sim = dvc_deps.code_deps("pipeline.stages.simulate")
+    assert not [f for f in sim if f.startswith(("hexfdi_runtime", "pipeline/closedloop", "pipeline/models"))], sim
+    assert "pipeline/sim/flyability_study.py" not in sim     # a module of the folder the stage never imports
+    assert not covered("pipeline/common/io.py", {"pipeline/stages/fit.py"}) and covered("pipeline/sim/x.py", {"pipeline/sim"})
 
 
 @pytest.mark.slow
@@ -157,3 +108,14 @@ def test_bytecode_leaves_dvc_status_clean(pipeline_repo, tmp_path):
                             text=True)
     assert "changed deps" in status.stdout and "pipeline/sim" in status.stdout, status.stdout
     shutil.rmtree(repo.path / "tests/data/ulog/.pytest_cache")
+    subprocess.run(["git", "checkout", "pipeline/sim/airframes.py"], cwd=repo.path, check=True)
+
+    # an edit to the runtime or to the closed loop changes no simulated data: no simulate stage reruns
+    for edited in ("hexfdi_runtime/detector.py", "pipeline/closedloop/recovery.py", "pipeline/closedloop/response.py"):
+        with open(repo.path / edited, "a") as f:
+            f.write("\n# an edit\n")
+    status = subprocess.run([sys.executable, "-m", "dvc", "status"], cwd=repo.path, env=env, capture_output=True,
+                            text=True).stdout
+    stale = set(re.findall(r"^(\w+):", status, re.M))
+    assert {"recovery", "export"} <= stale, status
+    assert not stale & {"simulate", "simulate_tests", "simulate_soak"}, status

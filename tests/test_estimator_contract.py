@@ -18,11 +18,11 @@ from sklearn.base import clone
 from sklearn.exceptions import NotFittedError
 from sklearn.utils import estimator_checks as ec
 
-from pipeline.errors import ParamError
+from pipeline.common.errors import ParamError
 from pipeline.models.baselines import BASELINES, make_baseline
 from pipeline.models.hybrid import LstmForestDetector
 from pipeline.models.lstm import LstmForecaster
-from pipeline.params import build
+from pipeline.common.params import build
 
 # sklearn's checks of the API alone (no data), which apply to every model here.
 API_CHECKS = ["check_estimator_cloneable", "check_estimator_repr", "check_no_attributes_set_in_init",

@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.errors import ParamError
-from pipeline.generalization import flights_table, resolve_set
-from pipeline.generalization_scores import evaluate_windows
-from pipeline.params import load_params
+from pipeline.common.errors import ParamError
+from pipeline.evaluation.generalization import flights_table, resolve_set
+from pipeline.evaluation.generalization_scores import evaluate_windows
+from pipeline.common.params import load_params
 from pipeline.sim.config import sim_config_from_params
 from pipeline.sim.airframes import airframe_from_params
 
@@ -81,7 +81,7 @@ def test_flights_table_keeps_the_airborne_rows(quick_sim):
 def test_test_sets_are_simulated_saved_and_read_back(quick_sim, tmp_path):
     import pandas as pd
 
-    from pipeline.generalization import FRESH, load_test_sets, save_test_sets, simulate_test_sets
+    from pipeline.evaluation.generalization import FRESH, load_test_sets, save_test_sets, simulate_test_sets
 
     afs = load_params()["airframes"]
     g = {"seed": 99, "flights": 7, "in_distribution_flights": 7,

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from pipeline.headline import CLOSED_LOOP_KEYS, DETECTOR_KEYS, EXP_SHOW_ARGS, HEADLINE_KEYS, headline
+from pipeline.reports.headline import CLOSED_LOOP_KEYS, DETECTOR_KEYS, EXP_SHOW_ARGS, HEADLINE_KEYS, headline
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -98,7 +98,7 @@ def test_headline_is_the_only_metrics_file_and_the_other_reports_are_outputs():
                 assert isinstance(e, dict) and e[path].get("cache") is False, (name, path)
     report = stages["report"]
     assert {"reports/metrics.json", "reports/generalization.json", "reports/latency.json", "reports/export.json",
-            "pipeline/headline.py"} <= set(_paths(report["deps"]))
+            "pipeline/reports/headline.py"} <= set(_paths(report["deps"]))
     assert "reports/headline.json" in _paths(stages["track"]["deps"])   # track logs it
 
 

@@ -11,7 +11,7 @@ import sys
 import pytest
 import yaml
 
-from pipeline.headline import DETECTOR_KEYS, EXP_SHOW_ARGS, HEADLINE_KEYS
+from pipeline.reports.headline import DETECTOR_KEYS, EXP_SHOW_ARGS, HEADLINE_KEYS
 
 
 @pytest.mark.slow

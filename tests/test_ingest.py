@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from pipeline.ingest import ingest_folder, tidy_meta
+from pipeline.prep.ingest import ingest_folder, tidy_meta
 from pipeline.sources.table import SIGNALS, TABLE_COLUMNS
 
 DATA = Path(__file__).parent / "data" / "ulog"

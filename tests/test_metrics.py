@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.metrics import (balanced_accuracy, classification_metrics, confusion_matrix, detection_delays,
+from pipeline.evaluation.metrics import (balanced_accuracy, classification_metrics, confusion_matrix, detection_delays,
                               false_alarms, per_class_accuracy)
 
 
@@ -56,7 +56,7 @@ def test_false_alarms_count_events_per_healthy_hour():
 
 
 def test_alarm_rule_latches_after_k_consecutive_same_motor():
-    from pipeline.metrics import alarm_rule_metrics, latch_alarm
+    from pipeline.evaluation.metrics import alarm_rule_metrics, latch_alarm
 
     st = np.arange(10)
     pred = np.array([0, 2, 2, 3, 3, 3, 3, 0, 0, 0])
@@ -78,7 +78,7 @@ def test_alarm_rule_latches_after_k_consecutive_same_motor():
 
 def test_alarm_rule_matches_the_runtime_stream():
     """The evaluation's latch and the numpy runtime's streaming latch agree on random sequences."""
-    from pipeline.metrics import latch_alarm
+    from pipeline.evaluation.metrics import latch_alarm
     from hexfdi_runtime.alarm import AlarmLatch
 
     rng = np.random.default_rng(0)
@@ -99,7 +99,7 @@ def test_alarm_rule_over_gaps_and_the_hold_is_a_stream_restarted_at_each_gap():
     """The evaluation's latch (the runtime's alarm_runs given the steps) equals the runtime's
     streaming latch restarted at every gap in the windows' steps, with the start-up hold by step."""
     from hexfdi_runtime.alarm import AlarmLatch
-    from pipeline.metrics import latch_alarm
+    from pipeline.evaluation.metrics import latch_alarm
 
     rng = np.random.default_rng(1)
     for _ in range(300):

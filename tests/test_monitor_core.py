@@ -17,7 +17,7 @@ from hexfdi_runtime import Detector
 from hexfdi_monitor import DEFAULT_MONITOR, MonitorCore, MonitorSettingsError, check_settings
 from hexfdi_monitor import core as C
 from hexfdi_monitor.log import MonitorLog, events_path
-from pipeline.params import ParamsLoader
+from pipeline.common.params import ParamsLoader
 from pipeline.sim.dataset import simulate_dataset
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]

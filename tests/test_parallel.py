@@ -1,4 +1,4 @@
-"""Per-flight work in parallel (pipeline/parallel.py): the ``parallel`` params block, and simulate
+"""Per-flight work in parallel (pipeline/common/parallel.py): the ``parallel`` params block, and simulate
 and ingest giving the same flights in this process, in local worker processes and on a Dask
 cluster (a ``LocalCluster`` of two worker processes here)."""
 
@@ -15,10 +15,10 @@ import pytest
 import yaml
 
 from conftest import QUICK_SIM, merged
-from pipeline import parallel as par
-from pipeline.errors import ParamError
-from pipeline.ingest import ingest_folder, tidy_meta
-from pipeline.parallel import ParallelConfig, map_tasks
+from pipeline.common import parallel as par
+from pipeline.common.errors import ParamError
+from pipeline.prep.ingest import ingest_folder, tidy_meta
+from pipeline.common.parallel import ParallelConfig, map_tasks
 from pipeline.sim.dataset import simulate_dataset, write_dataset
 from pipeline.sources.ulog import read_ulog_paths
 

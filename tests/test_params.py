@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import pytest
 
-from pipeline.errors import ParamError
+from pipeline.common.errors import ParamError
 from pipeline.models.hybrid import LstmForestDetector
 from pipeline.models.lstm import LstmForecaster
-from pipeline.params import alarm_block, build, check_keys, load_params, require, require_all
+from pipeline.evaluation.alarm import alarm_block
+from pipeline.common.params import build, check_keys, load_params, require, require_all
 
 
 def test_unknown_key_names_the_parameter():
@@ -35,7 +36,7 @@ def test_the_projects_params_build(tmp_path):
 def test_the_params_are_the_current_folders_even_when_dvc_root_names_another(tmp_path, monkeypatch):
     """`dvc exp run --temp` runs the stages in <repo>/.dvc/tmp/exps/<copy> with the experiment's
     params.yaml while $DVC_ROOT names the workspace: the copy's params are the ones that count."""
-    from pipeline.params import load_params, repo_root
+    from pipeline.common.params import load_params, repo_root
 
     work = tmp_path / "repo"
     copy = work / ".dvc" / "tmp" / "exps" / "tmp1"
@@ -121,3 +122,11 @@ def test_a_grid_rate_other_than_the_detectors_is_refused(tmp_path, path):
     with pytest.raises(ParamError, match="50 Hz grid") as exc:
         load_params(f)
     assert exc.value.name == ".".join(path)
+
+
+def test_the_grid_rate_is_the_runtimes():
+    """The pipeline's leaf constant and the vehicle runtime's own copy are one number."""
+    import hexfdi_runtime
+    from pipeline.common.grid import SAMPLE_RATE_HZ
+
+    assert SAMPLE_RATE_HZ == hexfdi_runtime.SAMPLE_RATE_HZ == 50.0

@@ -1,4 +1,4 @@
-"""The closed loop (pipeline/sim/response.py, pipeline/recovery.py): reallocation around a removed
+"""The closed loop (pipeline/closedloop/response.py, pipeline/closedloop/recovery.py): reallocation around a removed
 motor, the wrong-motor case, the policies on the same flights, the hexfdi policy's streamed samples
 against the written flight, determinism by seed, the params checks. Tiny sizes throughout."""
 
@@ -11,13 +11,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline.errors import ParamError
-from pipeline.params import load_params
-from pipeline.recovery import (Limits, build_report, outcome, policy_names, report_md, run_study, scenario,
+from pipeline.common.errors import ParamError
+from pipeline.common.params import load_params
+from pipeline.closedloop.recovery import (Limits, build_report, outcome, policy_names, report_md, run_study, scenario,
                                scenario_specs, tilt_rad)
 from pipeline.sim.airframes import airframe_from_params, allocation_matrix, failed_motor_allocation
 from pipeline.sim.config import sim_config_from_params
-from pipeline.sim.response import ClosedLoop, FlightResponse
+from pipeline.closedloop.response import ClosedLoop, FlightResponse
 from pipeline.sim.scenario import draw_spec
 from pipeline.sim.simulator import RATE_COLUMNS, SP_COLUMNS, simulate_flights, simulate_responses
 
@@ -211,7 +211,7 @@ def test_the_box_is_around_the_missions_path_not_its_moving_setpoint():
     path is the reference."""
     from types import SimpleNamespace
 
-    from pipeline.recovery import path_distance_m
+    from pipeline.closedloop.recovery import path_distance_m
     from pipeline.sim.scenario import FlightSpec
 
     spec = FlightSpec("f", 1, 0, "survey", 1, 1.0, 0.0, 3.0, 0.0, 5.0, 0.5)

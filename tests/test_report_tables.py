@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import copy
 
-from pipeline.metrics import classification_metrics
-from pipeline.report_tables import build_tables
+from pipeline.evaluation.metrics import classification_metrics
+from pipeline.reports.tables import build_tables
 
 import numpy as np
 

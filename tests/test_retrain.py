@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 
-from pipeline import retrain as rt
+from pipeline.ops import retrain as rt
 
 HEXFDI = [sys.executable, "-m", "pipeline.cli"]
 

@@ -23,7 +23,7 @@ import pandas as pd
 import pytest
 import yaml
 
-from pipeline import retrain as rt
+from pipeline.ops import retrain as rt
 from pipeline.sources.table import SIGNALS
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -1,4 +1,4 @@
-"""The numpy-only runtime (the hexfdi_runtime package) and the exporter (pipeline/export.py).
+"""The numpy-only runtime (the hexfdi_runtime package) and the exporter (pipeline/models/export.py).
 
 A small real detector (LSTM hidden 16, 2 epochs; 10 class-weighted trees; 7 classes) is trained
 on synthetic windows, exported, and the runtime must reproduce its predict_proba; a hand-built
@@ -20,10 +20,10 @@ import pytest
 
 import hexfdi_runtime as runtime
 from hexfdi_runtime import Detector, DetectorFileError, alarm, detector_file, forest, sliding_windows
-from pipeline.export import export_detector, write_npz
+from pipeline.models.export import export_detector, write_npz
 from pipeline.models.hybrid import LstmForestDetector
 from pipeline.models.lstm import LstmForecaster
-from pipeline.windowing import Normalizer
+from pipeline.prep.windowing import Normalizer
 
 RUNTIME_DIR = Path(runtime.__file__).resolve().parent
 P = 3
@@ -284,7 +284,7 @@ def test_alarm_override_at_load(tmp_path):
 def test_startup_hold_delays_the_alarm_the_same_in_stream_scan_and_metrics(tmp_path):
     """alarm.startup_s: windows ending in the first startup_s of a sequence name no motor for the
     rule, in the streaming detector, the batch scan and the evaluation's latch_alarm alike."""
-    from pipeline.metrics import alarm_startup_steps, latch_alarm
+    from pipeline.evaluation.metrics import alarm_startup_steps, latch_alarm
 
     path = tmp_path / "toy.npz"
     write_npz(path, toy_arrays(alarm_k=3))
@@ -321,7 +321,7 @@ def test_rate_error_inputs_in_batch_stream_and_scan(tmp_path):
     write_npz(path, arrays)
     rt = Detector.load(path)
     assert rt.input_transform == "rate_errors" and rt.summary()["input_transform"] == "rate_errors"
-    from pipeline.windowing import INPUTS
+    from pipeline.prep.windowing import INPUTS
     assert runtime.INPUT_TRANSFORMS == INPUTS          # the runtime's copy (it imports numpy only)
     tracking, failing = [1.0, 0.0, 0.0, 1.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0, 0.0, 0.0]
     w = np.array([[tracking] * (P + 1), [tracking] * P + [failing]])
@@ -465,11 +465,8 @@ def test_runtime_imports_only_numpy_and_the_standard_library():
                 else:
                     found = {node.module.split(".")[0]}
             (names if id(node) in top else lazy).update(found)
-        # the one exception: `hexfdi-runtime monitor` hands over to the monitor package of the same wheel,
-        # imported inside that command only (a runtime without it still imports and scores)
-        allowed = {"hexfdi_monitor"} if module.name == "cli.py" else set()
         assert names - {"numpy"} <= set(sys.stdlib_module_names), (module.name, names)
-        assert lazy - {"numpy"} - allowed <= set(sys.stdlib_module_names), (module.name, lazy)
+        assert lazy - {"numpy"} <= set(sys.stdlib_module_names), (module.name, lazy)
 
 
 BLOCKER = """

@@ -20,7 +20,7 @@ import pytest
 
 from conftest import CALM, QUICK_SIM, ROOT, free_udp_port, merged
 from hexfdi_runtime import Detector, __version__
-from pipeline.export import write_npz
+from pipeline.models.export import write_npz
 from pipeline.sim.dataset import simulate_dataset, write_dataset
 from pipeline.sources.table import SIGNALS
 from test_runtime import HEALTHY, M3, P, toy_arrays

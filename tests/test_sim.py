@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from pipeline.errors import ParamError
+from pipeline.common.errors import ParamError
 from pipeline.sim.airframes import G, airframe_from_params, allocation_matrix
 from pipeline.sim.config import sim_config_from_params
 from pipeline.sim.dataset import simulate_dataset, write_dataset

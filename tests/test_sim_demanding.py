@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import yaml
 
-from pipeline.errors import ParamError
+from pipeline.common.errors import ParamError
 from pipeline.sim import manual as M
 from pipeline.sim import pilot
 from pipeline.sim.airframes import airframe_from_params

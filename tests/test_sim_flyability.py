@@ -10,9 +10,9 @@ import itertools
 import numpy as np
 import pytest
 
-from pipeline.errors import ParamError
+from pipeline.common.errors import ParamError
 from pipeline.sim.config import MISSIONS
-from pipeline.params import block, load_params
+from pipeline.common.params import block, load_params
 from pipeline.sim.airframes import airframe_from_params
 from pipeline.sim.config import sim_config_from_params
 from pipeline.sim.dataset import simulate_dataset, write_dataset

@@ -14,7 +14,7 @@ import math
 import numpy as np
 import pytest
 
-from pipeline.errors import ParamError
+from pipeline.common.errors import ParamError
 from pipeline.sim import manual as M
 
 DEG = math.pi / 180.0

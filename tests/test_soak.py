@@ -9,9 +9,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline.errors import ParamError
-from pipeline.soak import alarm_events, flight_phase, poisson_upper, score_windows, summarize, table_md, totals
-from pipeline.soak_flights import soak_simulate_params
+from pipeline.common.errors import ParamError
+from pipeline.soak.scoring import alarm_events, flight_phase, poisson_upper, score_windows, summarize, table_md, totals
+from pipeline.soak.flights import soak_simulate_params
 
 
 def test_poisson_upper_bound_known_values():
@@ -132,7 +132,7 @@ def _flight(fid, cls, prob, label=None):
 
 
 def test_rule_tradeoff_counts_alarms_right_motors_and_delays():
-    from pipeline.soak import rule_tradeoff
+    from pipeline.soak.scoring import rule_tradeoff
 
     cls = np.zeros(60, int)
     cls[20:26] = 2                                         # 6 windows naming motor 2 at probability 0.72
@@ -153,7 +153,7 @@ def test_rule_tradeoff_counts_alarms_right_motors_and_delays():
 
 
 def test_rule_tradeoff_reuses_the_healthy_scans_it_is_given_for_a_floor():
-    from pipeline.soak import rule_tradeoff
+    from pipeline.soak.scoring import rule_tradeoff
     from pipeline.sources.table import SIGNALS
 
     cls = np.zeros(60, int)
@@ -176,7 +176,7 @@ def test_scan_flights_in_forked_processes_is_the_scan_in_this_one(monkeypatch):
     """The soak scans its hours of flight in worker processes: the same scans, in the same order."""
     from hexfdi_runtime import Detector
 
-    import pipeline.soak as soak
+    import pipeline.soak.scoring as soak
 
     det = Detector.load("tests/data/monitor/detector.npz")
     rng = np.random.default_rng(7)

@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import pytest
 
-from pipeline.errors import ParamError
-from pipeline.study import check_variants, exp_run_args, study_row, table_md
+from pipeline.common.errors import ParamError
+from pipeline.ops.study import check_variants, exp_run_args, study_row, table_md
 
 PARAMS = {"window": {"P": 3, "inputs": "rate_errors", "context": {"error_tau_s": [0.1, 0.5], "noise_tau_s": [1.0]}},
           "alarm": {"k": 5, "min_probability": 0.85}, "fit": {"max_depth": None}, "study": {"variants": {}}}
@@ -65,7 +65,7 @@ def test_each_value_reaches_the_experiments_params_as_it_was_written(tmp_path):
     import yaml
     from dvc.utils.hydra import apply_overrides
 
-    from pipeline.params import load_params
+    from pipeline.common.params import load_params
 
     values = {"lr": 1e-05, "neg": -3, "big": 1e16, "p": 0.85, "lst": [0.1, 0.5, 2.0], "empty": [], "none": None,
               "flag": False, "word": "rates_and_setpoints", "kw": "null", "yesword": "yes", "spaced": "a b, c=d",

@@ -13,9 +13,9 @@ import mlflow.pyfunc
 import numpy as np
 import pytest
 
-from pipeline.headline import HEADLINE_KEYS
-from pipeline.params import ParamError
-from pipeline.tracking import (HEADLINE_VIEW, GateConfig, champion_gate, flatten, headline_metrics,
+from pipeline.reports.headline import HEADLINE_KEYS
+from pipeline.common.params import ParamError
+from pipeline.ops.tracking import (HEADLINE_VIEW, GateConfig, champion_gate, flatten, headline_metrics,
                                headline_view_state, numeric_metrics, run_name, store_root, track_run,
                                tracking_uri, ui_path, uncommitted_changes)
 
@@ -246,7 +246,7 @@ def test_track_run_names_tags_and_headline_in_mlflow(tmp_path, monkeypatch):
 
 
 def test_artifacts_sha256_is_the_content_of_the_artifacts(tmp_path):
-    from pipeline.tracking import artifacts_sha256
+    from pipeline.ops.tracking import artifacts_sha256
 
     for d in ("a", "b"):
         (tmp_path / d / "det").mkdir(parents=True)

@@ -20,7 +20,7 @@ import pandas as pd
 import pytest
 from pyulog import ULog
 
-from pipeline.errors import InputFileError, ParamError
+from pipeline.common.errors import InputFileError, ParamError
 from pipeline.sources.table import SIGNALS, TABLE_COLUMNS, TABLE_DTYPES, UNKNOWN_LABEL
 from pipeline.sources.ulog import (TOPICS, Injection, UlogConfig, flights_from_ulog, injection_from_commands,
                                    read_ulog, read_ulog_paths, resample_zoh)

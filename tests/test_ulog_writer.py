@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 from pyulog import ULog
 
-from pipeline.errors import ParamError
+from pipeline.common.errors import ParamError
 from pipeline.sim.dataset import simulate_dataset, write_dataset
 from pipeline.sim.ulog_writer import (ARM_OFFSET_S, LOG_START_US, NUM_MOTOR_CONTROLS, TOPICS, labels_frame,
                                       px4_version_number, write_dataset_ulog, write_flight_ulog)

@@ -1,4 +1,4 @@
-"""Tests of the Great Expectations validation suite (pipeline/validation.py).
+"""Tests of the Great Expectations validation suite (pipeline/prep/validation.py).
 
 Small synthetic tables: three hexa flights of 150 rows (3 s) at 50 Hz: two healthy and one where
 motor 3 fails at 2.0 s. Each broken case injects one fault into one flight and checks that just
@@ -16,9 +16,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline.errors import HexfdiError, ParamError
+from pipeline.common.errors import HexfdiError, ParamError
 from pipeline.sources.table import SIGNALS, as_table
-from pipeline.validation import ValidationConfig, ValidationResult, check_failed_fraction, validate_flights
+from pipeline.prep.validation import ValidationConfig, ValidationResult, check_failed_fraction, validate_flights
 
 N = 150
 RATE = 50.0
@@ -182,7 +182,7 @@ def test_clean_table_passes(clean_result):
 
 
 def test_great_expectations_not_imported_at_module_level():
-    code = "import sys, pipeline.validation; print('great_expectations' in sys.modules)"
+    code = "import sys, pipeline.prep.validation; print('great_expectations' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
 
@@ -331,7 +331,7 @@ def test_keep_valid_quarantines_failing_flights_with_the_suites_reason(cfg):
     """What `hexfdi score` and `hexfdi ingest` read through: the same suite, failing flights moved
     to quarantine (earlier entries and warnings kept)."""
     from pipeline.sources.table import IngestResult
-    from pipeline.validation import keep_valid
+    from pipeline.prep.validation import keep_valid
 
     table, meta = inject_25hz(*clean())
     before = IngestResult(table, meta, [{"file": "x.csv", "reason": "empty file"}], [{"file": "y.csv", "warning": "w"}])

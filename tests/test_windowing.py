@@ -6,10 +6,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline.augment import add_noise, channel_sigma, class_weights, noise_levels, sample_weights
-from pipeline.errors import ParamError
+from pipeline.prep.augment import add_noise, channel_sigma, class_weights, noise_levels, sample_weights
+from pipeline.common.errors import ParamError
 from pipeline.sources.table import SIGNALS
-from pipeline.windowing import Normalizer, from_inputs, input_channels, make_windows, normalize_windows, split_flights, \
+from pipeline.prep.windowing import Normalizer, from_inputs, input_channels, make_windows, normalize_windows, split_flights, \
     to_inputs
 
 

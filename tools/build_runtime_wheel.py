@@ -65,7 +65,7 @@ def write_monitor_settings(path: Path) -> Path:
     """params.yaml's ``monitor`` block, checked, as JSON at ``path`` (ValueError naming a bad key)."""
     sys.path.insert(0, str(ROOT))
     from hexfdi_monitor.settings import check_settings
-    from pipeline.params import block, load_params
+    from pipeline.common.params import block, load_params
 
     settings = check_settings(block(load_params(ROOT / "params.yaml"), "monitor"))
     path.write_text(json.dumps({"monitor": settings}, indent=2, sort_keys=True) + "\n")

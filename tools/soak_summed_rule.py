@@ -53,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     import pandas as pd
 
     from hexfdi_runtime import Detector, alarm_runs
-    from pipeline.soak import run_events, scan_flights
+    from pipeline.soak.scoring import run_events, scan_flights
     from pipeline.sources.table import SIGNALS
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -70,7 +70,7 @@ def config_from_args(args: argparse.Namespace):
 
     simulate = airframes = None
     if args.params:
-        from pipeline.params import block, load_params
+        from pipeline.common.params import block, load_params
 
         params = load_params(args.params)
         simulate, airframes = block(params, "simulate"), params.get("airframes")
@@ -86,7 +86,7 @@ def config_from_args(args: argparse.Namespace):
 def run_from_args(args: argparse.Namespace) -> int:
     """Run until the flight is served, or SIGINT / SIGTERM (then the summary is still written)."""
     from pipeline.autopilot.runner import Autopilot
-    from pipeline.errors import HexfdiError
+    from pipeline.common.errors import HexfdiError
 
     try:
         ap = Autopilot(config_from_args(args))
@@ -109,7 +109,7 @@ def run_from_args(args: argparse.Namespace) -> int:
 
 
 def main(argv=None) -> int:
-    from pipeline.errors import HexfdiError
+    from pipeline.common.errors import HexfdiError
 
     p = argparse.ArgumentParser(prog="python -m pipeline.autopilot", description=HELP)
     add_arguments(p)

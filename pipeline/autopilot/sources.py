@@ -38,7 +38,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from pipeline.autopilot.telemetry import MAV_TYPE_BY_MOTORS, MAV_TYPE_HEXAROTOR, Telemetry, Topic, Truth
-from pipeline.errors import HexfdiError, InputFileError
+from pipeline.common.errors import HexfdiError, InputFileError
 
 US = 1_000_000
 
@@ -90,7 +90,7 @@ def _stream_sim_block(block: Mapping[str, Any]) -> dict:
 def sim_telemetry(flight: SimFlight = SimFlight(), start_s: float | None = None,
                   end_s: float | None = None) -> Telemetry:
     """Fly ``flight`` with hexfdi's simulator (batch, before serving) and return its topics."""
-    from pipeline.params import block, load_params
+    from pipeline.common.params import block, load_params
     from pipeline.sim.airframes import airframe_from_params
     from pipeline.sim.config import sim_config_from_params
     from pipeline.sim.flyability import flyable_specs

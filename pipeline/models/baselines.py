@@ -58,7 +58,7 @@ try:  # a dependency of scikit-learn
 except ImportError:  # pragma: no cover
     threadpool_limits = None
 
-from pipeline.errors import ParamError
+from pipeline.common.errors import ParamError
 from pipeline.models.hybrid import make_forest, tree_nodes
 
 N_CHANNELS = 6

@@ -4,7 +4,7 @@ forest (REFERENCE.md section 1: L = 20 trees, Gini, weights w_c = n / n_c, major
 Estimator interface as scikit-learn: ``fit(X, y, sample_weight)``, ``predict(X)``,
 ``predict_proba(X)``; X is (n, P + 1, 6) normalised windows, y (n,) classes 0..N. Beyond the
 thesis, the forest can also read each window's flight context (``context=``, (n, c) rad/s,
-:class:`pipeline.windowing.Context`): [h_{P+1} | X_T | c_T].
+:class:`pipeline.prep.windowing.Context`): [h_{P+1} | X_T | c_T].
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from sklearn.ensemble import RandomForestClassifier
 from sklearn.utils.validation import check_is_fitted
 
 from hexfdi_runtime.parameters import detector_parameter_count
-from pipeline.errors import ParamError
+from pipeline.common.errors import ParamError
 
 from pipeline.models.lstm import LstmForecaster
 

@@ -26,7 +26,7 @@ from sklearn.base import BaseEstimator
 from sklearn.utils.validation import check_is_fitted
 from tqdm import tqdm
 
-from pipeline.errors import ParamError
+from pipeline.common.errors import ParamError
 
 
 class ForecastNet(nn.Module):
@@ -95,7 +95,7 @@ class LstmForecaster(BaseEstimator):
 
     def check_params(self) -> None:
         """Raise :class:`ParamError` naming ``pretrain.<key>`` for an invalid parameter (``fit``
-        calls it first; :func:`pipeline.params.build` calls it on construction)."""
+        calls it first; :func:`pipeline.common.params.build` calls it on construction)."""
         self._settings()
 
     # ------------------------------------------------------------------ training

@@ -5,7 +5,7 @@ the last ``window_length`` steps are used). Output: (n,) predicted class, 0 heal
 
 A detector with a flight context (norm.json ``context``) reads each window's context too: pass
 ``{"windows": X, "context": C}`` with C (n, c) the rows of
-:meth:`pipeline.windowing.Context.features` of each window's flight at its last step; with
+:meth:`pipeline.prep.windowing.Context.features` of each window's flight at its last step; with
 windows alone, each window's own L steps are taken as its flight so far (give windows with a few
 seconds of history, L >> P + 1, for a meaningful context).
 """
@@ -27,7 +27,7 @@ class DetectorPyfunc(mlflow.pyfunc.PythonModel):
     def load_context(self, context):
         from pipeline.models.hybrid import LstmForestDetector
         from pipeline.models.lstm import LstmForecaster
-        from pipeline.windowing import Context, Normalizer
+        from pipeline.prep.windowing import Context, Normalizer
 
         with open(context.artifacts["norm"]) as f:
             info = json.load(f)

@@ -30,7 +30,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from pipeline.errors import ParamError
+from pipeline.common.errors import ParamError
 
 G = 9.8066  # m/s^2, as in PX4's Gazebo worlds (REFERENCE.md section 4)
 

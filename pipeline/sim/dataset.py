@@ -15,9 +15,9 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 import pandas as pd
 
-from pipeline.errors import ParamError
-from pipeline.parallel import ParallelConfig
-from pipeline.params import require
+from pipeline.common.errors import ParamError
+from pipeline.common.parallel import ParallelConfig
+from pipeline.common.params import require
 from pipeline.sim.airframes import airframe_from_params
 from pipeline.sim.config import sim_config_from_params
 from pipeline.sim.flyability import flyable_specs

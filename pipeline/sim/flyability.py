@@ -34,7 +34,7 @@ from typing import Sequence
 
 import numpy as np
 
-from pipeline.errors import ParamError
+from pipeline.common.errors import ParamError
 from pipeline.sim.airframes import G, Airframe
 from pipeline.sim.config import SimConfig
 from pipeline.sim.control import Px4LikeController

@@ -68,7 +68,7 @@ def study(simulate: dict, airframes: dict | None, draws: int, seed: int, hover_s
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from pipeline.params import block, load_params
+    from pipeline.common.params import block, load_params
 
     p = argparse.ArgumentParser(prog="python -m pipeline.sim.flyability_study", description=__doc__.split("\n\n")[0])
     p.add_argument("--draws", type=int, default=1024)

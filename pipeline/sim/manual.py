@@ -72,7 +72,7 @@ from typing import NamedTuple
 import numpy as np
 import numpy.typing as npt
 
-from pipeline.errors import ParamError
+from pipeline.common.errors import ParamError
 
 STICK_AXES = ("roll", "pitch", "yaw", "throttle")
 STICK_KINDS = ("hover", "roll_snap", "pitch_snap", "yaw_spin", "stop", "climb", "descend", "figure_eight")

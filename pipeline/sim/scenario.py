@@ -14,7 +14,7 @@ from typing import Iterator
 import numpy as np
 from scipy.signal import lfilter
 
-from pipeline.errors import ParamError
+from pipeline.common.errors import ParamError
 from pipeline.sim.config import MISSIONS, SimConfig
 
 

@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from pipeline.parallel import ParallelConfig, map_tasks
+from pipeline.common.parallel import ParallelConfig, map_tasks
 from pipeline.sim import pilot
 from pipeline.sim import quaternion as Q
 from pipeline.sim.airframes import Airframe
@@ -25,6 +25,7 @@ from pipeline.sim.config import SimConfig
 from pipeline.sim.control import Px4LikeController
 from pipeline.sim.dynamics import Physics
 from pipeline.sim.manual import DEFAULT_PARAMS
+from pipeline.sim.response_hooks import BatchStart
 from pipeline.sim.scenario import FlightSpec, flight_rng, make_tracks
 
 RATE_COLUMNS = ("roll_rate", "pitch_rate", "yaw_rate")
@@ -61,7 +62,7 @@ class FlightResult:
     end_s: float
     liftoff_s: float
     extra: dict = field(default_factory=dict)
-    response: dict | None = None   # the fault-tolerant response (pipeline/sim/response.py), None when off
+    response: dict | None = None   # the fault-tolerant response's record (LoopResponse.result), None when off
 
     def frame(self) -> pd.DataFrame:
         """The flight's rows in the flight-table columns (without flight_id)."""
@@ -124,8 +125,9 @@ def simulate_flights(specs: Sequence[FlightSpec], airframe: Airframe, cfg: SimCo
 def simulate_responses(specs: Sequence[FlightSpec], responses: Sequence, airframe: Airframe, cfg: SimConfig,
                        closed_loop, parallel: ParallelConfig | None = None, batches: int = 1,
                        keep_samples: bool = False, track_cfgs: Sequence[SimConfig] | None = None) -> list[FlightResult]:
-    """:func:`simulate_flights` with the fault-tolerant response on (:mod:`pipeline.sim.response`):
-    flight j flies policy ``responses[j]`` under the batch-wide ``closed_loop`` settings. The flights
+    """:func:`simulate_flights` with a fault-tolerant response on (``closed_loop``, a
+    :class:`pipeline.sim.response_hooks.ResponseFactory`): flight j flies ``responses[j]`` (what that
+    factory reads; opaque to the simulator) under the batch-wide ``closed_loop`` settings. The flights
     run in ``batches`` batches of consecutive flights (two flights or more each, so that no flight's
     numbers depend on the split); results in the order of ``specs``, each with its ``response``.
     ``track_cfgs[j]`` (default ``cfg``) makes flight j's tracks (its mission, wind, gyro noise and slow
@@ -204,10 +206,11 @@ def _integrate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
                      keep_samples: bool = False, track_cfgs: Sequence[SimConfig] | None = None) -> list[FlightResult]:
     """:func:`_simulate_batch` on ``specs`` sorted by planned end, longest first.
 
-    ``responses`` (one :class:`pipeline.sim.response.FlightResponse` per flight) with
-    ``closed_loop`` (:class:`pipeline.sim.response.ClosedLoop`) switch the fault-tolerant response
-    on (:mod:`pipeline.sim.response`); each result's ``response`` then records it (with
-    ``keep_samples`` also the samples the hexfdi policy streamed). Without them nothing of it runs."""
+    ``responses`` (one per flight, opaque here) with ``closed_loop`` (a
+    :class:`pipeline.sim.response_hooks.ResponseFactory`) switch a fault-tolerant response on: the
+    loop calls the :class:`pipeline.sim.response_hooks.LoopResponse` hooks it begins, and each
+    result's ``response`` records what it returns (with ``keep_samples`` also the samples it was fed).
+    Without them nothing of it runs."""
     B, N = len(specs), af.n_motors
     tm = cfg.timing
     dt_c = 1.0 / tm.rate_loop_hz
@@ -274,10 +277,8 @@ def _integrate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
     first_onset = float(onset[fm > 0].min()) if any_fault else math.inf
     resp = None
     if responses is not None:
-        from pipeline.sim.response import BatchResponse
-
-        resp = BatchResponse.of(specs, responses, af, ctrl, closed_loop, drifts, n_log, tm.log_hz,
-                                cfg.mission.log_start_fraction, keep_samples)
+        resp = closed_loop.begin(BatchStart(specs, list(responses), af, ctrl, drifts, n_log, tm.log_hz,
+                                            cfg.mission.log_start_fraction, keep_samples))
     for k in steps:
         t = k * dt_c
         if n_live > n_min and t > live_until[n_live - 1]:            # one flight or more has ended

@@ -40,7 +40,7 @@ from typing import Iterable
 import numpy as np
 import pandas as pd
 
-from pipeline.parallel import ParallelConfig, in_root, map_tasks
+from pipeline.common.parallel import ParallelConfig, in_root, map_tasks
 from pipeline.sources.table import (META_COLUMNS, SIGNALS, UNKNOWN_LABEL, IngestResult, SegmentRule, as_table,
                                     drop_short_segments, ends_before_onset, finite_or_none, onset_index,
                                     segment_ids, split_segments)

@@ -58,7 +58,7 @@ t_start_s) and log_duration_s (log start to the last sample of the topics this r
 :data:`TOPICS`; within a few ms of ``ulog_info``'s figure). airframe is ``px4_<SYS_AUTOSTART>``;
 n_motors is CA_ROTOR_COUNT, else 4 / 6 / 8 from MAV_TYPE 2 / 13 / 14, else NaN.
 
-Files that cannot be used raise :class:`~pipeline.errors.InputFileError` from :func:`read_ulog`
+Files that cannot be used raise :class:`~pipeline.common.errors.InputFileError` from :func:`read_ulog`
 and become quarantine entries in :func:`read_ulog_paths`. Damage that pyulog recovers from
 (``file_corruption``, a file that ends inside a message) is reported as a warning when data
 remains usable, and is named in the quarantine reason when it does not.
@@ -79,9 +79,9 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from hexfdi_runtime import SAMPLE_RATE_HZ
-from pipeline.errors import InputFileError, ParamError
-from pipeline.parallel import ParallelConfig, in_root, map_tasks
+from pipeline.common.grid import SAMPLE_RATE_HZ
+from pipeline.common.errors import InputFileError, ParamError
+from pipeline.common.parallel import ParallelConfig, in_root, map_tasks
 from pipeline.sources.csv_flights import LABELS, read_labels
 from pipeline.sources.table import (META_COLUMNS, RATES, SETPOINTS, TABLE_COLUMNS, UNKNOWN_LABEL, IngestResult,
                                     as_table, empty_table, onset_index)

@@ -11,11 +11,11 @@ import sys
 
 import numpy as np
 
-from pipeline.augment import channel_sigma, noise_levels, noisy_windows
-from pipeline.io import read_json, run_stage, save_npz, stage_timer, write_json
-from pipeline.params import block, check_keys, load_params, require
+from pipeline.prep.augment import channel_sigma, noise_levels, noisy_windows
+from pipeline.common.io import read_json, run_stage, save_npz, stage_timer, write_json
+from pipeline.common.params import block, check_keys, load_params, require
 
-from pipeline.windowing import Context, Normalizer, Windows
+from pipeline.prep.windowing import Context, Normalizer, Windows
 
 WINDOWS, NORM = "data/processed/windows.npz", "data/processed/norm.json"
 TRAIN, SWEEP, INFO = "data/processed/train_aug.npz", "data/processed/noise_sweep.npz", "data/processed/noise.json"

@@ -9,15 +9,16 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from pipeline.evaluation import evaluate, noise_sweep
-from pipeline.figures import confusion_figure, flights_figure, noise_figure
-from pipeline.io import run_stage, read_json, stage_timer, write_json
-from pipeline.metrics import balanced_accuracy, classification_metrics, confusion_matrix, detection_delays
+from pipeline.evaluation.evaluate import evaluate, noise_sweep
+from pipeline.reports.figures import confusion_figure, flights_figure, noise_figure
+from pipeline.common.io import run_stage, read_json, stage_timer, write_json
+from pipeline.evaluation.metrics import balanced_accuracy, classification_metrics, confusion_matrix, detection_delays
 from pipeline.models.hybrid import LstmForestDetector
 from pipeline.models.lstm import LstmForecaster
-from pipeline.params import alarm_block, load_params
+from pipeline.evaluation.alarm import alarm_block
+from pipeline.common.params import load_params
 from pipeline.sources.table import RATES
-from pipeline.windowing import Windows
+from pipeline.prep.windowing import Windows
 
 WINDOWS, SWEEP = "data/processed/windows.npz", "data/processed/noise_sweep.npz"
 BASELINE_PRED, BASELINE_REPORT = "data/processed/baseline_predictions.npz", "reports/baselines.json"

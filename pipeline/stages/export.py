@@ -6,12 +6,13 @@ import sys
 
 import numpy as np
 
-from pipeline.export import export_detector
-from pipeline.io import run_stage, read_json, save_npz, stage_timer, write_json
+from pipeline.models.export import export_detector
+from pipeline.common.io import run_stage, read_json, save_npz, stage_timer, write_json
 from pipeline.models.hybrid import LstmForestDetector
 from pipeline.models.lstm import LstmForecaster
-from pipeline.params import alarm_block, block, check_keys, load_params, require
-from pipeline.windowing import Context, Normalizer
+from pipeline.evaluation.alarm import alarm_block
+from pipeline.common.params import block, check_keys, load_params, require
+from pipeline.prep.windowing import Context, Normalizer
 
 WINDOWS, NORM = "data/processed/windows.npz", "data/processed/norm.json"
 OUT, SAMPLE, REPORT = "models/detector.npz", "models/profile_windows.npz", "reports/export.json"

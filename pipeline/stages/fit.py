@@ -6,12 +6,12 @@ import sys
 
 import numpy as np
 
-from pipeline.augment import sample_weights
-from pipeline.cost import measure
-from pipeline.io import run_stage, read_json, stage_timer, write_json
+from pipeline.prep.augment import sample_weights
+from pipeline.common.cost import measure
+from pipeline.common.io import run_stage, read_json, stage_timer, write_json
 from pipeline.models.hybrid import LstmForestDetector
 from pipeline.models.lstm import LstmForecaster
-from pipeline.params import block, build, load_params
+from pipeline.common.params import block, build, load_params
 
 TRAIN, WEIGHTS, FORECASTER = "data/processed/train_aug.npz", "reports/class_weights.json", "models/forecaster"
 OUT, REPORT = "models/detector", "reports/fit.json"

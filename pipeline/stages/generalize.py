@@ -19,11 +19,12 @@ from pathlib import Path
 import joblib
 import numpy as np
 
-from pipeline.generalization import FRESH, GENERALIZE_KEYS, load_test_sets
-from pipeline.generalization_scores import evaluate_windows, ood_mean, real_log_false_alarms
-from pipeline.io import read_json, run_stage, stage_timer, write_json
-from pipeline.params import alarm_block, block, check_keys, load_params, require
-from pipeline.windowing import Context, Normalizer, Windows, make_windows
+from pipeline.evaluation.generalization import FRESH, GENERALIZE_KEYS, load_test_sets
+from pipeline.evaluation.generalization_scores import evaluate_windows, ood_mean, real_log_false_alarms
+from pipeline.common.io import read_json, run_stage, stage_timer, write_json
+from pipeline.evaluation.alarm import alarm_block
+from pipeline.common.params import block, check_keys, load_params, require
+from pipeline.prep.windowing import Context, Normalizer, Windows, make_windows
 
 WINDOWS, NORM, BASELINES = "data/processed/windows.npz", "data/processed/norm.json", "models/baselines"
 TEST_SETS = "data/test_sets"      # the simulate_tests stage
@@ -131,7 +132,7 @@ def main() -> int:
             report["lstm_rf_drop_fresh"] = None if ood is None or fresh is None else float(fresh - ood)
         real_dir = require(g, "real_logs", "generalize")
         if real_dir:
-            from pipeline.ingest import ingest_paths
+            from pipeline.prep.ingest import ingest_paths
 
             res = ingest_paths([real_dir], block(params, "ingest"))
             real = real_log_false_alarms(det, res.table, res.meta)

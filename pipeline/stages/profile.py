@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from pipeline.profiling import single_thread
+from pipeline.evaluation.profiling import single_thread
 
 single_thread()  # before numpy/torch spin up their thread pools
 
@@ -13,10 +13,10 @@ import joblib  # noqa: E402
 import numpy as np  # noqa: E402
 
 from hexfdi_runtime import Detector  # noqa: E402
-from pipeline.io import run_stage, read_json, stage_timer, write_json  # noqa: E402
-from pipeline.params import block, check_keys, load_params, require  # noqa: E402
-from pipeline.profiling import latency_table, profile  # noqa: E402
-from pipeline.windowing import Normalizer  # noqa: E402
+from pipeline.common.io import run_stage, read_json, stage_timer, write_json  # noqa: E402
+from pipeline.common.params import block, check_keys, load_params, require  # noqa: E402
+from pipeline.evaluation.profiling import latency_table, profile  # noqa: E402
+from pipeline.prep.windowing import Normalizer  # noqa: E402
 
 MODEL, SAMPLE, NORM = "models/detector.npz", "models/profile_windows.npz", "data/processed/norm.json"
 OUT, TABLE, FIGURE = "reports/latency.json", "reports/latency.md", "reports/latency_by_class.png"
@@ -60,7 +60,7 @@ def main() -> int:
                          others_windows={name: nb for name in others if name != "reference"})
         write_json(OUT, report)
         Path(TABLE).write_text(latency_table(report))
-        from pipeline.figures import latency_figure
+        from pipeline.reports.figures import latency_figure
 
         latency_figure(report["by_class_ms"]["runtime"], FIGURE)
         rt, rf = report["models"]["runtime_streaming"], report["models"]["reference"]

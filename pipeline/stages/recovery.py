@@ -1,5 +1,5 @@
 """DVC stage ``recovery``: the closed loop -- detection, reallocation, landing -- and how many
-vehicles it saves (:mod:`pipeline.recovery`, params ``recovery``).
+vehicles it saves (:mod:`pipeline.closedloop.recovery`, params ``recovery``).
 
 The same faulty flights fly once per policy (none, hexfdi with the exported runtime in the loop,
 the oracle at each delay); healthy flights (a soak sample) fly with hexfdi in the loop. Writes
@@ -16,12 +16,12 @@ import sys
 import time
 from pathlib import Path
 
-from pipeline.errors import ParamError
-from pipeline.figures import recovery_figure, recovery_flights_figure
-from pipeline.io import run_stage, stage_timer, write_json
-from pipeline.params import block, load_params, require
-from pipeline.parallel import ParallelConfig
-from pipeline.recovery import build_report, report_md, run_study
+from pipeline.common.errors import ParamError
+from pipeline.reports.figures import recovery_figure, recovery_flights_figure
+from pipeline.common.io import run_stage, stage_timer, write_json
+from pipeline.common.params import block, load_params, require
+from pipeline.common.parallel import ParallelConfig
+from pipeline.closedloop.recovery import build_report, report_md, run_study
 
 DETECTOR = "models/detector.npz"
 OUTS = ("reports/recovery.json", "reports/recovery.md", "reports/recovery.png", "reports/recovery_flights.png")

@@ -1,5 +1,5 @@
 """DVC stage ``report``: reports/tables.md from reports/metrics.json, and reports/headline.json
-(DVC's one metrics file, :mod:`pipeline.headline`) from metrics, generalization, latency, export,
+(DVC's one metrics file, :mod:`pipeline.reports.headline`) from metrics, generalization, latency, export,
 soak and recovery."""
 
 from __future__ import annotations
@@ -7,9 +7,9 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from pipeline.headline import headline
-from pipeline.io import run_stage, read_json, stage_timer, write_json
-from pipeline.report_tables import build_tables
+from pipeline.reports.headline import headline
+from pipeline.common.io import run_stage, read_json, stage_timer, write_json
+from pipeline.reports.tables import build_tables
 
 METRICS, OUT = "reports/metrics.json", "reports/tables.md"
 GENERALIZATION, LATENCY, EXPORT = "reports/generalization.json", "reports/latency.json", "reports/export.json"

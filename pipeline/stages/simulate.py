@@ -6,9 +6,9 @@ from __future__ import annotations
 import sys
 import time
 
-from pipeline.io import run_stage
-from pipeline.parallel import ParallelConfig
-from pipeline.params import block, load_params, require
+from pipeline.common.io import run_stage
+from pipeline.common.parallel import ParallelConfig
+from pipeline.common.params import block, load_params, require
 from pipeline.sim.dataset import simulate_dataset, write_dataset
 from pipeline.sim.flyability import describe_redraws, redraw_summary
 

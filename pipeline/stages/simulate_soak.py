@@ -8,12 +8,12 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from pipeline.errors import ParamError
-from pipeline.generalization import flights_table
-from pipeline.io import run_stage, stage_timer
-from pipeline.parallel import ParallelConfig
-from pipeline.params import block, check_keys, load_params, require
-from pipeline.soak_flights import SOAK_KEYS, soak_simulate_params
+from pipeline.common.errors import ParamError
+from pipeline.evaluation.generalization import flights_table
+from pipeline.common.io import run_stage, stage_timer
+from pipeline.common.parallel import ParallelConfig
+from pipeline.common.params import block, check_keys, load_params, require
+from pipeline.soak.flights import SOAK_KEYS, soak_simulate_params
 from hexfdi_runtime import SAMPLE_RATE_HZ
 
 OUT = "data/soak"

@@ -5,7 +5,7 @@ Conditions (every alarm on them is false): ``simulated``, the soak's own long he
 ``soak.ood_sets``); the real healthy logs of ``generalize.real_logs`` of the detector's motor
 count (when ``soak.real_logs``). The detector is the exported runtime with its alarm rule as
 shipped; the baselines' per-window verdicts go through the same rule (params ``alarm``).
-Writes reports/soak.json, reports/soak.md and reports/soak_worst.png (:mod:`pipeline.soak`).
+Writes reports/soak.json, reports/soak.md and reports/soak_worst.png (:mod:`pipeline.soak.scoring`).
 """
 
 from __future__ import annotations
@@ -19,15 +19,16 @@ import joblib
 import numpy as np
 import pandas as pd
 
-from pipeline.figures import soak_figure
-from pipeline.generalization import GENERALIZE_KEYS, load_test_sets
-from pipeline.io import read_json, run_stage, stage_timer, write_json
-from pipeline.params import alarm_block, block, check_keys, load_params, require
-from pipeline.errors import ParamError
-from pipeline.soak import SIM, rule_tradeoff, score_runtime, score_windows, table_md, totals
-from pipeline.soak_flights import SOAK_KEYS
+from pipeline.reports.figures import soak_figure
+from pipeline.evaluation.generalization import GENERALIZE_KEYS, load_test_sets
+from pipeline.common.io import read_json, run_stage, stage_timer, write_json
+from pipeline.evaluation.alarm import alarm_block
+from pipeline.common.params import block, check_keys, load_params, require
+from pipeline.common.errors import ParamError
+from pipeline.soak.scoring import SIM, rule_tradeoff, score_runtime, score_windows, table_md, totals
+from pipeline.soak.flights import SOAK_KEYS
 from pipeline.sources.table import RATES, SETPOINTS, SIGNALS
-from pipeline.windowing import Context, Normalizer, make_windows
+from pipeline.prep.windowing import Context, Normalizer, make_windows
 
 DETECTOR, NORM, BASELINES = "models/detector.npz", "data/processed/norm.json", "models/baselines"
 SOAK_FLIGHTS, TEST_SETS = "data/soak", "data/test_sets"
@@ -45,7 +46,7 @@ def _conditions(params: dict, s: dict, det, test_sets: dict) -> dict[str, tuple[
             out[name] = (t["table"][t["table"]["flight_id"].isin(meta["flight_id"])], meta)
     real_dir = require(check_keys(block(params, "generalize"), GENERALIZE_KEYS, "generalize"), "real_logs", "generalize")
     if require(s, "real_logs", "soak") and real_dir:
-        from pipeline.ingest import ingest_paths
+        from pipeline.prep.ingest import ingest_paths
 
         res = ingest_paths([real_dir], block(params, "ingest"))
         meta = res.meta[pd.to_numeric(res.meta["n_motors"], errors="coerce") == det.n_motors]

@@ -1,4 +1,4 @@
-"""``make study`` (``python -m pipeline.stages.study``): the robustness study (see :mod:`pipeline.study`).
+"""``make study`` (``python -m pipeline.stages.study``): the robustness study (see :mod:`pipeline.ops.study`).
 
 Every variant of params ``study.variants`` is a DVC experiment of the real stages,
 ``dvc exp run --temp -n study-<variant> -S ...``, run one after the other on the current
@@ -20,9 +20,9 @@ import sys
 import time
 from pathlib import Path
 
-from pipeline.io import run_stage, write_json
-from pipeline.params import block, load_params
-from pipeline.study import EXP_PREFIX, check_variants, exp_run_args, study_row, table_md
+from pipeline.common.io import run_stage, write_json
+from pipeline.common.params import block, load_params
+from pipeline.ops.study import EXP_PREFIX, check_variants, exp_run_args, study_row, table_md
 
 REPORT, TABLE = "reports/study.json", "reports/study.md"
 READS = {"headline": "reports/headline.json", "generalization": "reports/generalization.json",

@@ -11,11 +11,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from pipeline.io import run_stage, read_json, stage_timer, write_json
-from pipeline.params import alarm_block, block, check_keys, load_params, repo_root, require, require_all
-from pipeline.recovery_metrics import recovery_metrics
-from pipeline.tracking import GATE_KEYS, GateConfig, artifacts_sha256, track_run
-from pipeline.windowing import make_windows
+from pipeline.common.io import run_stage, read_json, stage_timer, write_json
+from pipeline.evaluation.alarm import alarm_block
+from pipeline.common.params import block, check_keys, load_params, repo_root, require, require_all
+from pipeline.closedloop.metrics import recovery_metrics
+from pipeline.ops.tracking import GATE_KEYS, GateConfig, artifacts_sha256, track_run
+from pipeline.prep.windowing import make_windows
 
 OUT = "reports/mlflow.json"
 HEADLINE = "reports/headline.json"
@@ -25,7 +26,7 @@ PIP_REQUIREMENTS = ["numpy", "pandas", "scikit-learn", "torch", "joblib", "mlflo
 
 def _windows_of(L: int, flight_ids: list[str], context=None):
     """Labelled raw windows (length L) of these flights from the validated flight table, with
-    their flight ``context`` (a :class:`pipeline.windowing.Context`, None: none)."""
+    their flight ``context`` (a :class:`pipeline.prep.windowing.Context`, None: none)."""
     w = make_windows(pd.read_parquet("data/interim/valid.parquet"), flight_ids, L - 1, context)
     return w.subset(w.y >= 0)
 

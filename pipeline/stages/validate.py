@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from pipeline.io import run_stage, stage_timer, write_json
-from pipeline.params import block, load_params, require_all
+from pipeline.common.io import run_stage, stage_timer, write_json
+from pipeline.common.params import block, load_params, require_all
 
 TABLE, META = "data/interim/flights.parquet", "data/interim/flights_meta.parquet"
 OUT_TABLE, OUT_META = "data/interim/valid.parquet", "data/interim/valid_meta.parquet"
@@ -21,7 +21,7 @@ REPORT = "reports/validation.json"
 
 
 def main() -> int:
-    from pipeline.validation import ValidationConfig, check_failed_fraction, validate_flights
+    from pipeline.prep.validation import ValidationConfig, check_failed_fraction, validate_flights
 
     v = block(load_params(), "validate")
     cfg = ValidationConfig.from_params(require_all(v, [f.name for f in dataclasses.fields(ValidationConfig)], "validate"))

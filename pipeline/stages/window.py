@@ -8,10 +8,10 @@ import sys
 import numpy as np
 import pandas as pd
 
-from pipeline.errors import HexfdiError
-from pipeline.io import run_stage, save_npz, stage_timer, write_json
-from pipeline.params import block, check_keys, load_params, require
-from pipeline.windowing import Context, Normalizer, check_inputs, make_windows, normalize_windows, split_flights
+from pipeline.common.errors import HexfdiError
+from pipeline.common.io import run_stage, save_npz, stage_timer, write_json
+from pipeline.common.params import block, check_keys, load_params, require
+from pipeline.prep.windowing import Context, Normalizer, check_inputs, make_windows, normalize_windows, split_flights
 
 TABLE, META = "data/interim/valid.parquet", "data/interim/valid_meta.parquet"
 WINDOWS, NORM, SPLITS = "data/processed/windows.npz", "data/processed/norm.json", "data/processed/splits.csv"

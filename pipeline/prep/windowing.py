@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 
 from hexfdi_runtime import context_features, context_names
-from pipeline.errors import ParamError
+from pipeline.common.errors import ParamError
 from pipeline.sources.table import SIGNALS, UNKNOWN_LABEL
 
 

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Mapping, TypeVar
 
-from pipeline.errors import HexfdiError, ParamError
+from pipeline.common.errors import HexfdiError, ParamError
 
 BACKENDS = ("local", "dask")
 CONNECT_TIMEOUT_S = 10.0  # how long to wait for the Dask scheduler to answer

@@ -59,7 +59,7 @@ def stage_timer(name: str):
 def run_stage(main) -> None:
     """Run a stage's ``main()`` and exit: bad input (HexfdiError) ends with its clear message and
     exit code 1 instead of a traceback."""
-    from pipeline.errors import HexfdiError
+    from pipeline.common.errors import HexfdiError
 
     try:
         code = main()

@@ -9,7 +9,8 @@ from typing import Any, Mapping
 
 import yaml
 
-from pipeline.errors import ParamError
+from pipeline.common.errors import ParamError
+from pipeline.common.grid import SAMPLE_RATE_HZ
 
 PARAMS_FILE = "params.yaml"
 # The knobs that set a flight table's grid: each must be the detector's sample rate.
@@ -72,10 +73,8 @@ def load_params(path: str | os.PathLike | None = None, required: bool = True) ->
 
 def check_grid_rates(params: Mapping[str, Any]) -> None:
     """Each grid-rate knob of ``params`` that is set (:data:`GRID_RATE_KEYS`) must equal
-    :data:`hexfdi_runtime.SAMPLE_RATE_HZ`: the detector works on that grid, and a flight table on
+    :data:`pipeline.common.grid.SAMPLE_RATE_HZ`: the detector works on that grid, and a flight table on
     another one would be read as if it were on it. Else a :class:`ParamError` naming the knob."""
-    from hexfdi_runtime import SAMPLE_RATE_HZ
-
     for path in GRID_RATE_KEYS:
         node: Any = params
         for key in path:
@@ -84,7 +83,7 @@ def check_grid_rates(params: Mapping[str, Any]) -> None:
             continue
         if isinstance(node, bool) or not isinstance(node, (int, float)) or float(node) != SAMPLE_RATE_HZ:
             raise ParamError(".".join(path), f"must be {SAMPLE_RATE_HZ:g} Hz, got {node!r}: the detector works on a "
-                                             f"{SAMPLE_RATE_HZ:g} Hz grid (hexfdi_runtime.SAMPLE_RATE_HZ)")
+                                             f"{SAMPLE_RATE_HZ:g} Hz grid (pipeline.common.grid.SAMPLE_RATE_HZ)")
 
 
 def block(params: dict[str, Any], name: str) -> dict[str, Any]:
@@ -111,19 +110,6 @@ def require_all(settings: Mapping[str, Any], keys, where: str) -> Mapping[str, A
     for key in keys:
         require(settings, key, where)
     return settings
-
-
-def alarm_block(params: Mapping[str, Any]) -> dict[str, Any]:
-    """params.yaml's ``alarm`` block, every key of the runtime's rule (:data:`DEFAULT_ALARM`) set
-    and none other: a missing or unknown key is a :class:`ParamError` naming ``alarm.<key>``."""
-    from hexfdi_runtime.alarm import DEFAULT_ALARM, check_alarm
-
-    a = check_keys(block(dict(params), "alarm"), list(DEFAULT_ALARM), "alarm")
-    require_all(a, DEFAULT_ALARM, "alarm")
-    try:
-        return check_alarm(a)
-    except ValueError as exc:
-        raise ParamError("alarm", str(exc)) from exc
 
 
 def build(cls, settings: dict[str, Any], name: str, **fixed: Any):

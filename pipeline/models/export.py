@@ -28,7 +28,7 @@ from hexfdi_runtime.alarm import alarm_settings
 from pipeline import __version__
 from pipeline.models.hybrid import LstmForestDetector
 from pipeline.sources.table import SIGNALS
-from pipeline.windowing import Context, Normalizer
+from pipeline.prep.windowing import Context, Normalizer
 
 _ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)
 

@@ -8,7 +8,7 @@ steps) and the outcome: ``correct`` (alarm for the right motor at or after onset
 ``true_negative`` (healthy, no alarm), ``unlabelled``. Only the flight table's rows are scored:
 for ULog the reader keeps the airborne part (``ingest.ulog.airborne_only``).
 
-Flights are read as ``hexfdi ingest`` reads them (:func:`pipeline.ingest.ingest_checked`), so the
+Flights are read as ``hexfdi ingest`` reads them (:func:`pipeline.prep.ingest.ingest_checked`), so the
 validate stage's suite judges each one before it is scored. Status per flight: ``scored``;
 ``quarantined`` (the suite failed it: the report carries the suite's reason, and the flight is not
 scored); ``refused`` (the detector is for another motor count); ``error`` (the file could not be
@@ -29,7 +29,7 @@ import numpy as np
 import pandas as pd
 
 from hexfdi_runtime import SAMPLE_RATE_HZ, Detector
-from pipeline.ingest import ingest_checked
+from pipeline.prep.ingest import ingest_checked
 from pipeline.sources.table import SIGNALS, finite_or_none
 
 FIELDS = ["file", "flight_id", "status", "verdict", "alarm_motor", "alarm_t_s", "alarm_probability", "true_motor",
@@ -105,7 +105,7 @@ def score_paths(model: str | Path, paths: Iterable[str | Path], labels: pd.DataF
                 validate: Any = None) -> dict:
     """Score every flight in ``paths`` that passes the validation suite; unreadable files and
     quarantined flights are listed with their reason. ``params``: the ingest block; ``validate``:
-    the validate block or a :class:`~pipeline.validation.ValidationConfig` (None: defaults);
+    the validate block or a :class:`~pipeline.prep.validation.ValidationConfig` (None: defaults);
     ``workers``: processes per long flight (default :func:`default_workers`)."""
     det = Detector.load(model, streaming=False)
     workers = default_workers() if workers is None else int(workers)
@@ -139,6 +139,6 @@ def to_csv(report: dict) -> str:
 
 
 def to_json(report: dict) -> str:
-    from pipeline.io import _clean
+    from pipeline.common.io import _clean
 
     return json.dumps(_clean(report), indent=2, sort_keys=True) + "\n"

@@ -7,9 +7,9 @@ import time
 import numpy as np
 
 from hexfdi_runtime.alarm import alarm_settings
-from pipeline.metrics import (alarm_rule_metrics, alarm_startup_steps, balanced_accuracy, classification_metrics,
+from pipeline.evaluation.metrics import (alarm_rule_metrics, alarm_startup_steps, balanced_accuracy, classification_metrics,
                               confusion_matrix)
-from pipeline.windowing import Windows
+from pipeline.prep.windowing import Windows
 
 
 def evaluate(model, test: Windows, n_classes: int, alarm: dict | None = None,

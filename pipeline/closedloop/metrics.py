@@ -1,5 +1,5 @@
-"""The closed loop's numbers beyond its report (reports/recovery.json, :mod:`pipeline.recovery`):
-the headline's three (:mod:`pipeline.headline` reads them from the report's ``headline``) and what
+"""The closed loop's numbers beyond its report (reports/recovery.json, :mod:`pipeline.closedloop.recovery`):
+the headline's three (:mod:`pipeline.reports.headline` reads them from the report's ``headline``) and what
 MLflow logs as ``recovery.*`` (the track stage). Plain functions of the report dict, no imports."""
 
 from __future__ import annotations

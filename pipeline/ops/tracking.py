@@ -9,7 +9,7 @@ runtime latency is within the budget; the first version becomes champion.
 
 What a run looks like (:func:`track_run`): its name says what ran (:func:`run_name`: the DVC
 experiment, else ``repro-<short commit>``, ``-dirty`` when the pipeline's inputs have uncommitted
-changes); the headline numbers (reports/headline.json, :mod:`pipeline.headline`) are the metrics
+changes); the headline numbers (reports/headline.json, :mod:`pipeline.reports.headline`) are the metrics
 ``headline.<key>``, which sort together; the detail stays under its namespaces (``eval.*`` from
 reports/metrics.json, ``pretrain.*``, the curves) and every report is an artifact under
 ``reports/``; the tags ``champion_version``, ``model_version``, ``gate.promoted`` and
@@ -31,7 +31,7 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from hexfdi_runtime.alarm import alarm_settings
-from pipeline.metrics import alarm_startup_steps, balanced_accuracy, confusion_matrix
+from pipeline.evaluation.metrics import alarm_startup_steps, balanced_accuracy, confusion_matrix
 
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
 os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
@@ -282,7 +282,7 @@ class GateConfig:
 
     @classmethod
     def from_params(cls, p: Mapping[str, Any] | None) -> "GateConfig":
-        from pipeline.params import ParamError, check_keys
+        from pipeline.common.params import ParamError, check_keys
 
         p = check_keys(dict(p or {}), GATE_KEYS, "track.gate")
         m = p.get("balanced_accuracy_margin", 0.0)
@@ -341,8 +341,8 @@ def champion_gate(challenger: Mapping[str, Any], champion: Mapping[str, Any] | N
 
 def gate_scores(model, windows, n_classes: int, alarm: Mapping[str, Any]) -> dict:
     """Balanced accuracy and alarm-rule false alarms of an MLflow pyfunc detector on labelled raw
-    windows (``windows``: X (n, L, 6) rad/s, y, flight, step as :class:`pipeline.windowing.Windows`)."""
-    from pipeline.metrics import alarm_rule_metrics
+    windows (``windows``: X (n, L, 6) rad/s, y, flight, step as :class:`pipeline.prep.windowing.Windows`)."""
+    from pipeline.evaluation.metrics import alarm_rule_metrics
 
     inner = model.unwrap_python_model()
     proba = np.asarray(inner.predict_proba({"windows": windows.X, "context": windows.C}))
@@ -361,10 +361,10 @@ def gate_scores(model, windows, n_classes: int, alarm: Mapping[str, Any]) -> dic
 
 def soak_scores(model, windows, alarm: Mapping[str, Any]) -> dict:
     """Alarm events per hour of an MLflow pyfunc detector on the soak's healthy raw windows
-    (``windows`` as :class:`pipeline.windowing.Windows`; every event is false,
-    :func:`pipeline.soak.alarm_events`)."""
-    from pipeline.metrics import SAMPLE_RATE_HZ
-    from pipeline.soak import flight_events
+    (``windows`` as :class:`pipeline.prep.windowing.Windows`; every event is false,
+    :func:`pipeline.soak.scoring.alarm_events`)."""
+    from pipeline.evaluation.metrics import SAMPLE_RATE_HZ
+    from pipeline.soak.scoring import flight_events
 
     inner = model.unwrap_python_model()
     if len(windows.X) == 0:
@@ -412,7 +412,7 @@ def track_run(*, root: str | os.PathLike, params: Mapping[str, Any], metrics: Ma
     ``log_detector()`` logs and registers the model inside the active run and returns its
     ModelInfo; ``windows_of(L, flight_ids, context)`` gives the labelled raw windows (length L)
     of those flights from the current flight table, with the flight context a model reads
-    (:class:`pipeline.windowing.Context`). The gate compares challenger and champion on the same
+    (:class:`pipeline.prep.windowing.Context`). The gate compares challenger and champion on the same
     windows: the union of the champion's test flights (logged with its run) and the challenger's
     ``test_flights``, as far as they are in the table. ``soak_windows_of(L, context)`` (optional)
     gives the soak's healthy raw windows: both models' alarm events per hour on them enter the

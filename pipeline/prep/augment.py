@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.errors import ParamError
+from pipeline.common.errors import ParamError
 
 
 def class_weights(y: np.ndarray, n_classes: int) -> dict[int, float]:
@@ -56,7 +56,7 @@ def noise_levels(start: float, stop: float, step: float) -> list[float]:
 def flight_rows(w) -> list[tuple[np.ndarray, np.ndarray]]:
     """The rows behind stride-1 windows, one flight at a time: [(window indices (m,), rows
     (m + P, d) or (m + P + 1, d) when the last window has a next step)]. Windows of a flight are
-    consecutive (as :func:`pipeline.windowing.make_windows` cuts them): window i is rows i..i+P."""
+    consecutive (as :func:`pipeline.prep.windowing.make_windows` cuts them): window i is rows i..i+P."""
     out = []
     flight, step = np.asarray(w.flight), np.asarray(w.step)
     starts = np.flatnonzero(np.r_[True, (flight[1:] != flight[:-1]) | (np.diff(step) != 1)])
@@ -71,9 +71,9 @@ def flight_rows(w) -> list[tuple[np.ndarray, np.ndarray]]:
 def noisy_windows(w, level: float, sigma: np.ndarray, rng: np.random.Generator, norm=None, context=None):
     """A copy of the (normalised) windows ``w`` with noise N(0, level * sigma) added to the rows
     of each flight, so overlapping windows share a row's noise, as on a real sensor; X_next is
-    the next noisy row. With a ``context`` (:class:`pipeline.windowing.Context`) the windows'
+    the next noisy row. With a ``context`` (:class:`pipeline.prep.windowing.Context`) the windows'
     C is recomputed from the noisy rows in rad/s (``norm``: the normaliser that made ``w``)."""
-    from pipeline.windowing import Windows
+    from pipeline.prep.windowing import Windows
 
     L = w.X.shape[1]
     X, Xn, C = np.empty_like(w.X), np.zeros_like(w.X_next), np.array(w.C, np.float32, copy=True)

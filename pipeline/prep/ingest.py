@@ -16,7 +16,7 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 import pandas as pd
 
-from pipeline.parallel import ParallelConfig
+from pipeline.common.parallel import ParallelConfig
 from pipeline.sources.csv_flights import LABELS, read_csv_files, read_csv_folder, read_labels
 from pipeline.sources.table import META_COLUMNS, IngestResult, SegmentRule, concat
 
@@ -105,12 +105,12 @@ def ingest_checked(paths: Iterable[str | os.PathLike], params: Mapping[str, Any]
                    labels: pd.DataFrame | None = None, parallel: ParallelConfig | None = None,
                    validate: Any = None) -> IngestResult:
     """:func:`ingest_paths`, then the validate stage's suite on what was read
-    (:func:`pipeline.validation.keep_valid`): the result holds only the flights that pass, and
+    (:func:`pipeline.prep.validation.keep_valid`): the result holds only the flights that pass, and
     every failing flight is in ``quarantine`` as ``{"file", "flight_id", "reason", "stage":
     "validate"}`` with the suite's reason. ``validate``: the params ``validate`` block or a
-    :class:`~pipeline.validation.ValidationConfig` (None: its defaults). The validation module,
+    :class:`~pipeline.prep.validation.ValidationConfig` (None: its defaults). The validation module,
     and through it Great Expectations (seconds), is imported only when this runs."""
-    from pipeline.validation import ValidationConfig, keep_valid
+    from pipeline.prep.validation import ValidationConfig, keep_valid
 
     cfg = validate if isinstance(validate, ValidationConfig) else ValidationConfig.from_params(validate)
     return keep_valid(ingest_paths(paths, params, labels, parallel), cfg)

@@ -11,7 +11,7 @@ params.yaml ``generalize.sets`` names each set and its shift as ``scale`` (multi
 
 :func:`resolve_set` applies a shift and returns the changed paths, so a test can check that a set
 differs from training in what it claims and only in it. Scoring a model on the sets is
-:mod:`pipeline.generalization_scores` (this module only makes and stores them, so the stages that
+:mod:`pipeline.evaluation.generalization_scores` (this module only makes and stores them, so the stages that
 simulate the sets do not depend on the metrics or the runtime).
 """
 
@@ -23,8 +23,8 @@ from typing import Any, Mapping
 import numpy as np
 import pandas as pd
 
-from pipeline.errors import ParamError
-from pipeline.params import require
+from pipeline.common.errors import ParamError
+from pipeline.common.params import require
 from pipeline.sources.table import TABLE_COLUMNS, as_table
 
 

@@ -19,8 +19,8 @@ from __future__ import annotations
 import re
 from typing import Any, Mapping
 
-from pipeline.errors import ParamError
-from pipeline.headline import nested_get
+from pipeline.common.errors import ParamError
+from pipeline.reports.headline import nested_get
 
 EXP_PREFIX = "study-"
 """DVC experiment names of the study: ``study-<variant>``."""

@@ -27,8 +27,8 @@ import numpy as np
 import pandas as pd
 
 from hexfdi_runtime import alarm_runs
-from pipeline.metrics import SAMPLE_RATE_HZ
-from pipeline.params import require
+from pipeline.evaluation.metrics import SAMPLE_RATE_HZ
+from pipeline.common.params import require
 from pipeline.sources.table import SIGNALS
 
 SIM = "simulated"
@@ -245,13 +245,13 @@ def rule_tradeoff(load, variants, healthy: Mapping[str, tuple], faulty: Mapping[
     ``load(alarm)`` (the exported runtime with that rule, the file's start-up hold) on the healthy
     flights ``healthy`` ({condition: (table, meta)}: alarm events, hours) and on the flights of
     ``faulty`` ({set: flight table with labels}): the latched rule's outcomes there
-    (:func:`pipeline.metrics.alarm_rule_metrics`: faulty flights named right, false alarms before
+    (:func:`pipeline.evaluation.metrics.alarm_rule_metrics`: faulty flights named right, false alarms before
     onset or on its healthy flights, the median delay after onset, ms). One scan per flight and
     probability floor; the k of a floor share it. ``healthy_scans`` ({floor: scans}): the healthy
     flights already scanned at that floor (:func:`score_runtime`'s ``keep``), used instead of
     scanning ``healthy`` again (the scans of a floor are the same whoever made them); ``workers``
     processes scan (:func:`scan_flights`)."""
-    from pipeline.metrics import alarm_rule_metrics
+    from pipeline.evaluation.metrics import alarm_rule_metrics
 
     out = []
     for p in sorted({float(p) for _, p in variants}):

@@ -1,5 +1,5 @@
 """Which healthy flights the soak flies (stage simulate_soak): the training settings with long
-mission parts, params ``soak``. Kept apart from :mod:`pipeline.soak` (the scoring) so that the
+mission parts, params ``soak``. Kept apart from :mod:`pipeline.soak.scoring` (the scoring) so that the
 simulated hours depend on the simulator and the params only."""
 
 from __future__ import annotations
@@ -7,8 +7,8 @@ from __future__ import annotations
 import math
 from typing import Any, Mapping
 
-from pipeline.errors import ParamError
-from pipeline.params import require
+from pipeline.common.errors import ParamError
+from pipeline.common.params import require
 
 SOAK_KEYS = ["seed", "hours", "flight_s", "mission_weights", "batches", "confidence", "ood_sets", "real_logs",
              "rule_variants"]

@@ -2,7 +2,7 @@
 controller then reallocates around the motor and lands, as a function of who tells it and when.
 
 The same faulty flights (same seeds, fault, onset) fly once per policy
-(:mod:`pipeline.sim.response`): ``none`` (nobody tells the controller), ``hexfdi`` (the exported
+(:mod:`pipeline.closedloop.response`): ``none`` (nobody tells the controller), ``hexfdi`` (the exported
 runtime in the loop), ``oracle_<d>`` (the right motor, d ms after the onset). Each flight's
 outcome (:func:`outcome`): crash or not, maximum tilt, altitude loss, horizontal drift,
 touchdown speed, yaw rate, time to land. Healthy flights (a soak sample) fly with the hexfdi policy
@@ -23,9 +23,9 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from pipeline.errors import ParamError
-from pipeline.params import check_keys, require
-from pipeline.recovery_metrics import headline_numbers
+from pipeline.common.errors import ParamError
+from pipeline.common.params import check_keys, require
+from pipeline.closedloop.metrics import headline_numbers
 
 RECOVERY_KEYS = ["seed", "full", "flights_per_scenario", "full_flights_per_scenario", "healthy_flights",
                  "full_healthy_flights", "healthy_flight_s", "onset_s", "post_fault_s", "descent_ms", "brake_ms2", "policies",
@@ -97,8 +97,8 @@ def oracle_name(delay_ms: float) -> str:
 
 
 def response_of(name: str):
-    """The :class:`pipeline.sim.response.FlightResponse` of a policy name."""
-    from pipeline.sim.response import FlightResponse
+    """The :class:`pipeline.closedloop.response.FlightResponse` of a policy name."""
+    from pipeline.closedloop.response import FlightResponse
 
     if name.startswith("oracle_"):
         return FlightResponse("oracle", delay_s=float(name[len("oracle_"):]) / 1000.0)
@@ -185,7 +185,7 @@ def healthy_specs(simulate: Mapping[str, Any], soak: Mapping[str, Any], airframe
     from pipeline.sim.config import sim_config_from_params
     from pipeline.sim.flyability import flyable_specs
     from pipeline.sim.scenario import mixed_specs
-    from pipeline.soak_flights import soak_simulate_params
+    from pipeline.soak.flights import soak_simulate_params
 
     sim, _ = soak_simulate_params(simulate, {"hours": 1.0, "flight_s": list(flight_s),
                                              "mission_weights": soak.get("mission_weights")})
@@ -439,7 +439,7 @@ def run_study(recovery: Mapping[str, Any], simulate: Mapping[str, Any], airframe
     from hexfdi_runtime import Detector
 
     from pipeline.sim.config import sim_config_from_params
-    from pipeline.sim.response import ClosedLoop, FlightResponse
+    from pipeline.closedloop.response import ClosedLoop, FlightResponse
     from pipeline.sim.simulator import simulate_responses
 
     r = check_keys(dict(recovery), RECOVERY_KEYS, "recovery")

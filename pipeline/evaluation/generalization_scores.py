@@ -1,4 +1,4 @@
-"""Scores on the generalization sets (:mod:`pipeline.generalization`) and the real logs.
+"""Scores on the generalization sets (:mod:`pipeline.evaluation.generalization`) and the real logs.
 
 :func:`evaluate_windows` scores one model's window predictions the same way for every set:
 balanced accuracy, the alarm rule's per-flight right-motor rate, median detection delay and false
@@ -15,7 +15,7 @@ import numpy as np
 import pandas as pd
 
 from hexfdi_runtime.alarm import alarm_settings
-from pipeline.metrics import SAMPLE_RATE_HZ, alarm_rule_metrics, alarm_startup_steps, balanced_accuracy, confusion_matrix
+from pipeline.evaluation.metrics import SAMPLE_RATE_HZ, alarm_rule_metrics, alarm_startup_steps, balanced_accuracy, confusion_matrix
 
 
 def evaluate_windows(y: np.ndarray, pred: np.ndarray, proba: np.ndarray, flight: np.ndarray, step: np.ndarray,

@@ -18,7 +18,7 @@ next run instead of leaving files half-moved):
 3. **Plan**: every ``.ulg`` / ``.csv`` under the incoming folder (``labels.csv`` rows there give the
    labels) is hashed (sha256) and checked: a file whose content is already in the real-flight folder
    (or earlier in this batch) is a *duplicate*; the others are ingested and run through the
-   pipeline's Great Expectations suite (:func:`pipeline.validation.validate_flights`) -- a file with
+   pipeline's Great Expectations suite (:func:`pipeline.prep.validation.validate_flights`) -- a file with
    at least one valid flight is *added*, the rest are *quarantined* with their reasons.
 4. **Move** (journal written first): added files into ``data/raw/real/`` (a name already taken
    there gets the content hash appended), their label rows merged into its ``labels.csv``;
@@ -29,7 +29,7 @@ next run instead of leaving files half-moved):
    unlink across file systems), never deleted; the incoming labels.csv is kept in the quarantine
    folder of the run.
 5. ``dvc add`` the real-flight folder (and the quarantine), then ``dvc repro``: the pipeline
-   retrains and its track stage applies the champion gate (:func:`pipeline.tracking.champion_gate`).
+   retrains and its track stage applies the champion gate (:func:`pipeline.ops.tracking.champion_gate`).
    A DVC or git command that fails ends the run with that command's own output in the message; a
    failed ``dvc add`` puts the git index back as it was before.
 6. **Summary** (printed, ``data/retrain/last.json`` and ``data/retrain/history/<run id>.json``):
@@ -60,7 +60,7 @@ from typing import Any, Callable
 
 import pandas as pd
 
-from pipeline.errors import HexfdiError
+from pipeline.common.errors import HexfdiError
 
 EXIT_PROMOTED, EXIT_FAILED, EXIT_USAGE, EXIT_NOTHING_NEW, EXIT_NOT_PROMOTED, EXIT_LOCKED = 0, 1, 2, 3, 4, 5
 EXIT_DVC_BUSY = 6
@@ -276,8 +276,8 @@ def _known_hashes(real_dir: Path) -> dict[str, Path]:
 
 def check_file(path: Path, label_rows: pd.DataFrame | None, params: dict) -> tuple[list[str], str]:
     """Ingest one file and run the validation suite, as ``hexfdi ingest`` does
-    (:func:`pipeline.ingest.ingest_checked`): (valid flight ids, reason when there are none)."""
-    from pipeline.ingest import ingest_checked
+    (:func:`pipeline.prep.ingest.ingest_checked`): (valid flight ids, reason when there are none)."""
+    from pipeline.prep.ingest import ingest_checked
 
     res = ingest_checked([path], params.get("ingest"), label_rows, validate=params.get("validate"))
     if len(res.meta):
@@ -596,7 +596,7 @@ def retrain(incoming: str | os.PathLike, repo: str | os.PathLike | None = None, 
             run: Runner = run_command, now: Callable[[], datetime] | None = None) -> tuple[int, dict]:
     """The whole retrain (see the module docstring). Returns (exit code, summary); when an
     interrupted run was finished first, its summary is the returned one's ``recovered_run``."""
-    from pipeline.params import load_params, repo_root
+    from pipeline.common.params import load_params, repo_root
 
     repo = Path(repo).resolve() if repo else repo_root()
     params = load_params(repo / "params.yaml")

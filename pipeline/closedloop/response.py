@@ -1,5 +1,6 @@
-"""The fault-tolerant response in the simulator's loop: who tells the controller that a motor has
-failed, and what the controller then does.
+"""The fault-tolerant response in the simulator's loop (its hooks:
+:mod:`pipeline.sim.response_hooks`): who tells the controller that a motor has failed, and what the
+controller then does.
 
 When a flight's controller is told that motor i has failed (right or wrong, at a time a policy
 gives), its allocation drops motor i as PX4's ``CA_FAILURE_MODE`` 1 does
@@ -29,9 +30,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pipeline.errors import ParamError
+from hexfdi_runtime import Detector
+from pipeline.common.errors import ParamError
 from pipeline.sim.airframes import Airframe, failed_motor_allocation, failed_motor_redistribution
+from pipeline.sim import quaternion as Q
 from pipeline.sim.control import BatchMix, Px4LikeController
+from pipeline.sim.response_hooks import BatchStart
+from pipeline.sim.scenario import flight_rng
+from pipeline.sim.simulator import topic_hold
 
 POLICY_KINDS = ("none", "oracle", "hexfdi")
 
@@ -69,13 +75,16 @@ class ClosedLoop:
             if not (v > 0 and math.isfinite(v)):
                 raise ParamError(f"recovery.{name}", f"must be > 0, got {v}")
 
+    def begin(self, start: BatchStart) -> "BatchResponse":
+        """The batch's response state (the simulator's :class:`pipeline.sim.response_hooks.ResponseFactory`)."""
+        return BatchResponse.of(start.specs, start.responses, start.airframe, start.controller, self, start.drifts,
+                                start.n_log, start.log_hz, start.log_start_fraction, start.keep_samples)
+
 
 def detector_streams(path: str, n: int) -> list:
     """``n`` independent streams of the exported detector at ``path``: one file load and one forest
     compilation (about 0.2 s) shared by all, each with its own streaming state (LSTM chains, flight
     context, alarm latch), the state a fresh :meth:`Detector.load` would have."""
-    from hexfdi_runtime import Detector
-
     det = Detector.load(path)
     return [det.new_stream() for _ in range(n)]
 
@@ -91,9 +100,6 @@ class LogStream:
     exponents (0: none); ``src_rate`` / ``src_sp`` (n_log, B) the log row each row holds."""
 
     def __init__(self, specs, drifts, n_log: int, log_hz: float):
-        from pipeline.sim.scenario import flight_rng
-        from pipeline.sim.simulator import topic_hold
-
         B = len(specs)
         self.noise = np.zeros((n_log, B, 3))
         self.vib = np.zeros(B)
@@ -203,8 +209,6 @@ class BatchResponse:
     def _tell(self, b: int, t: float, motor: int, body) -> None:
         """Flight b is told at t that ``motor`` has failed: its allocation drops it, it lands from
         where it is (``body``: the batch's :class:`pipeline.sim.dynamics.BodyState`)."""
-        from pipeline.sim import quaternion as Q
-
         self.told_s[b], self.told_motor[b] = t, motor
         self.hold_m[b] = body.pos[b]
         self.hold_v_ms[b] = body.vel[b, :2]

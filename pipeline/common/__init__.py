@@ -1,0 +1,1 @@
+"""Shared helpers of every layer: errors, file I/O, params.yaml, parallel work, cost."""

@@ -1,0 +1,1 @@
+"""How good a detector is: metrics, the test split, the ood sets, latency profiling."""

@@ -1,0 +1,1 @@
+"""Operations: MLflow tracking and the champion gate, the scheduled retrain, scoring logs, the robustness study."""

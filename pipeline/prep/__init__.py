@@ -1,0 +1,1 @@
+"""Data preparation: ingest, validation (Great Expectations), windowing, augmentation."""

@@ -1,0 +1,1 @@
+"""What a person reads: the headline, the thesis's tables, the figures."""
