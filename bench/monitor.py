@@ -42,7 +42,6 @@ def offline_alarm_ms(detector, flight: dict, first_ms: int) -> int | None:
     ``first_ms`` (zero-order hold, the ULog reader's rule), or None without an alarm."""
     from pipeline.autopilot import SimFlight
     from pipeline.autopilot.sources import sim_telemetry
-
     from pipeline.sources.ulog import resample_zoh
 
     tel = sim_telemetry(SimFlight(**flight))

@@ -31,8 +31,8 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from pipeline.evaluation.alarm import alarm_block  # noqa: E402
 from pipeline.common.params import block, load_params  # noqa: E402
+from pipeline.evaluation.alarm import alarm_block  # noqa: E402
 from pipeline.evaluation.profiling import latency_stats, machine, stream_latency, time_per_window  # noqa: E402
 from pipeline.sim.dataset import simulate_dataset  # noqa: E402
 
@@ -146,8 +146,8 @@ def small_detectors(hidden_sizes=(256, 64), n_train: int = 20000) -> list[tuple[
     """Quickly trained detectors of other LSTM sizes on the pipeline's windows (for timing)."""
     import torch
 
-    from pipeline.models.export import export_detector
     from pipeline.common.io import read_json
+    from pipeline.models.export import export_detector
     from pipeline.models.hybrid import LstmForestDetector
     from pipeline.models.lstm import LstmForecaster
     from pipeline.prep.windowing import Normalizer

@@ -14,7 +14,6 @@ import signal
 import sys
 import threading
 from pathlib import Path
-
 from typing import Sequence
 
 from .settings import ACTIONS, AUTOPILOTS, MonitorSettingsError, check_settings

@@ -18,6 +18,7 @@ from typing import Callable
 
 from hexfdi_runtime.context import SAMPLE_DT_S
 from hexfdi_runtime.detector import Detector
+
 from .core import MonitorCore
 from .link import MavlinkLink
 from .log import MonitorLog

@@ -36,8 +36,8 @@ from .alarm import AlarmLatch, Verdict, check_alarm, startup_steps
 from .context import CONTEXT_AXES, compile_context, context_features, context_names, ema_coefficient
 from .detector_file import check_arrays, read_npz
 from .forest import Forest
-from .parameters import detector_parameter_count
 from .lstm import Lstm, LstmStream
+from .parameters import detector_parameter_count
 from .scan import Scan, scan_arrays
 
 

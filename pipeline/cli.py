@@ -56,9 +56,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 def _cmd_ingest(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from pipeline.prep.ingest import ingest_checked, tidy_meta
     from pipeline.common.parallel import ParallelConfig
     from pipeline.common.params import block, load_params
+    from pipeline.prep.ingest import ingest_checked, tidy_meta
 
     all_params = load_params(args.params)
     res = ingest_checked(args.paths, block(all_params, "ingest"), _labels(args.labels),
@@ -85,8 +85,8 @@ def _cmd_ingest(args: argparse.Namespace) -> int:
 def _cmd_score(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from pipeline.common.params import block, load_params
     from hexfdi_runtime import DetectorFileError
+    from pipeline.common.params import block, load_params
     from pipeline.ops.scoring import score_paths, to_csv, to_json
 
     params = load_params(args.params)
@@ -125,8 +125,8 @@ def _cmd_profile(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from pipeline.evaluation.profiling import latency_table, profile
     from hexfdi_runtime import Detector, DetectorFileError, sliding_windows
+    from pipeline.evaluation.profiling import latency_table, profile
 
     try:
         det = Detector.load(args.model)
@@ -232,7 +232,8 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--params", help="params.yaml whose monitor block holds the settings (default: the project's)")
     m.set_defaults(func=_cmd_monitor)
 
-    from pipeline.autopilot.options import HELP as AUTOPILOT_HELP, add_arguments as autopilot_arguments
+    from pipeline.autopilot.options import HELP as AUTOPILOT_HELP
+    from pipeline.autopilot.options import add_arguments as autopilot_arguments
 
     a = sub.add_parser("autopilot", help=AUTOPILOT_HELP)
     autopilot_arguments(a)

@@ -60,9 +60,9 @@ def train_small_detector(train_dir: Path, path: Path, sim: dict, flights: int, s
     from pipeline.models.export import export_detector
     from pipeline.models.hybrid import LstmForestDetector
     from pipeline.models.lstm import LstmForecaster
+    from pipeline.prep.windowing import Normalizer, make_windows, normalize_windows
     from pipeline.sim.dataset import simulate_dataset, write_dataset
     from pipeline.sources.csv_flights import read_csv_folder
-    from pipeline.prep.windowing import Normalizer, make_windows, normalize_windows
 
     train = write_dataset(simulate_dataset(sim, flights=flights, seed=seed), train_dir)
     table = read_csv_folder(train_dir).table

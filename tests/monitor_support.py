@@ -7,7 +7,6 @@ import os
 from pathlib import Path
 
 import numpy as np
-
 from conftest import CALM, QUICK_SIM, merged, train_small_detector
 
 os.environ.setdefault("MAVLINK20", "1")

@@ -7,19 +7,25 @@ import pickle
 
 import numpy as np
 import pytest
+from conftest import CALM, QUICK_SIM, merged
 from sklearn.base import clone
 from sklearn.metrics import balanced_accuracy_score
 
 from pipeline.common.errors import ParamError
-from pipeline.models.baselines import (BASELINES, LstmClassifierBaseline, RateResidualBaseline, SvmBaseline,
-                                       make_baseline, motor_signatures, stratified_subsample)
+from pipeline.models.baselines import (
+    BASELINES,
+    LstmClassifierBaseline,
+    RateResidualBaseline,
+    SvmBaseline,
+    make_baseline,
+    motor_signatures,
+    stratified_subsample,
+)
 from pipeline.models.lstm import LstmForecaster
 from pipeline.sim.airframes import airframe_from_params
 from pipeline.sim.config import sim_config_from_params
 from pipeline.sim.scenario import draw_spec
 from pipeline.sim.simulator import simulate_flights
-
-from conftest import CALM, QUICK_SIM, merged
 
 N_CLASSES = 7
 # REFERENCE.md Table 1.2: sign of (roll, pitch, yaw) angular acceleration change when motor i stops.

@@ -13,13 +13,13 @@ import pytest
 
 import hexfdi_runtime as runtime
 from hexfdi_runtime import Detector, DetectorFileError, context_features, ema_coefficient
-from pipeline.prep.augment import channel_sigma, flight_rows, noisy_windows
 from pipeline.common.errors import ParamError
 from pipeline.models.export import export_detector
 from pipeline.models.hybrid import LstmForestDetector
 from pipeline.models.lstm import LstmForecaster
-from pipeline.sources.table import SIGNALS
+from pipeline.prep.augment import channel_sigma, flight_rows, noisy_windows
 from pipeline.prep.windowing import Context, Normalizer, make_windows, normalize_windows
+from pipeline.sources.table import SIGNALS
 
 P = 3
 CTX = Context(error_tau_s=(0.1, 0.5), noise_tau_s=(1.0,))

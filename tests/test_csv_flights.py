@@ -11,8 +11,15 @@ import pandas as pd
 import pytest
 
 from pipeline.sources.csv_flights import labels_from_column, read_csv_folder, read_flight_csv
-from pipeline.sources.table import (SIGNALS, TABLE_COLUMNS, IngestResult, SegmentRule, concat, drop_short_segments,
-                                    split_segments)
+from pipeline.sources.table import (
+    SIGNALS,
+    TABLE_COLUMNS,
+    IngestResult,
+    SegmentRule,
+    concat,
+    drop_short_segments,
+    split_segments,
+)
 
 RATE = 50.0  # Hz
 

@@ -19,10 +19,10 @@ from sklearn.exceptions import NotFittedError
 from sklearn.utils import estimator_checks as ec
 
 from pipeline.common.errors import ParamError
+from pipeline.common.params import build
 from pipeline.models.baselines import BASELINES, make_baseline
 from pipeline.models.hybrid import LstmForestDetector
 from pipeline.models.lstm import LstmForecaster
-from pipeline.common.params import build
 
 # sklearn's checks of the API alone (no data), which apply to every model here.
 API_CHECKS = ["check_estimator_cloneable", "check_estimator_repr", "check_no_attributes_set_in_init",

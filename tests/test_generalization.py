@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 from pipeline.common.errors import ParamError
+from pipeline.common.params import load_params
 from pipeline.evaluation.generalization import flights_table, resolve_set
 from pipeline.evaluation.generalization_scores import evaluate_windows
-from pipeline.common.params import load_params
-from pipeline.sim.config import sim_config_from_params
 from pipeline.sim.airframes import airframe_from_params
+from pipeline.sim.config import sim_config_from_params
 
 
 def test_every_default_ood_set_shifts_what_it_claims_and_nothing_else():

@@ -41,8 +41,8 @@ def test_real_folder_with_ulog_csv_labels_and_junk(tmp_path):
 def test_cli_simulate_ulog_then_ingest(tmp_path, capsys):
     """`hexfdi simulate --format ulog` writes PX4 logs whose labels come back through ingest."""
     import yaml
-
     from conftest import CALM, QUICK_SIM, merged
+
     from pipeline.cli import main
 
     params = tmp_path / "params.yaml"

@@ -5,8 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.evaluation.metrics import (balanced_accuracy, classification_metrics, confusion_matrix, detection_delays,
-                              false_alarms, per_class_accuracy)
+from pipeline.evaluation.metrics import (
+    balanced_accuracy,
+    classification_metrics,
+    confusion_matrix,
+    detection_delays,
+    false_alarms,
+    per_class_accuracy,
+)
 
 
 def test_confusion_and_balanced_accuracy_by_hand():
@@ -78,8 +84,8 @@ def test_alarm_rule_latches_after_k_consecutive_same_motor():
 
 def test_alarm_rule_matches_the_runtime_stream():
     """The evaluation's latch and the numpy runtime's streaming latch agree on random sequences."""
-    from pipeline.evaluation.metrics import latch_alarm
     from hexfdi_runtime.alarm import AlarmLatch
+    from pipeline.evaluation.metrics import latch_alarm
 
     rng = np.random.default_rng(0)
     for _ in range(200):

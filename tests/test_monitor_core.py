@@ -10,13 +10,23 @@ import numpy as np
 import pandas as pd
 import pytest
 import yaml
+from monitor_support import (
+    LEAD_S,
+    MONITOR_SIM,
+    Encoder,
+    attitude,
+    attitude_target,
+    flight_messages,
+    heartbeat,
+    landed,
+    mavlink,
+    train_detector,
+)
 
-from monitor_support import (LEAD_S, MONITOR_SIM, Encoder, attitude, attitude_target, flight_messages, heartbeat,
-                             landed, mavlink, train_detector)
-from hexfdi_runtime import Detector
 from hexfdi_monitor import DEFAULT_MONITOR, MonitorCore, MonitorSettingsError, check_settings
 from hexfdi_monitor import core as C
 from hexfdi_monitor.log import MonitorLog, events_path
+from hexfdi_runtime import Detector
 from pipeline.common.params import ParamsLoader
 from pipeline.sim.dataset import simulate_dataset
 

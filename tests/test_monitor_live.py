@@ -20,11 +20,11 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-
 from conftest import free_udp_port
-from hexfdi_runtime import Detector
+
 from hexfdi_monitor.log import events_path
 from hexfdi_monitor.run import run_monitor
+from hexfdi_runtime import Detector
 
 ROOT = Path(__file__).resolve().parents[1]
 MODEL = ROOT / "tests" / "data" / "monitor" / "detector.npz"

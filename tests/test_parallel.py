@@ -13,12 +13,12 @@ import numpy as np
 import pandas as pd
 import pytest
 import yaml
-
 from conftest import QUICK_SIM, merged
+
 from pipeline.common import parallel as par
 from pipeline.common.errors import ParamError
-from pipeline.prep.ingest import ingest_folder, tidy_meta
 from pipeline.common.parallel import ParallelConfig, map_tasks
+from pipeline.prep.ingest import ingest_folder, tidy_meta
 from pipeline.sim.dataset import simulate_dataset, write_dataset
 from pipeline.sources.ulog import read_ulog_paths
 

@@ -5,10 +5,10 @@ from __future__ import annotations
 import pytest
 
 from pipeline.common.errors import ParamError
+from pipeline.common.params import build, check_keys, load_params, require, require_all
+from pipeline.evaluation.alarm import alarm_block
 from pipeline.models.hybrid import LstmForestDetector
 from pipeline.models.lstm import LstmForecaster
-from pipeline.evaluation.alarm import alarm_block
-from pipeline.common.params import build, check_keys, load_params, require, require_all
 
 
 def test_unknown_key_names_the_parameter():

@@ -11,13 +11,22 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from pipeline.closedloop.recovery import (
+    Limits,
+    build_report,
+    outcome,
+    policy_names,
+    report_md,
+    run_study,
+    scenario,
+    scenario_specs,
+    tilt_rad,
+)
+from pipeline.closedloop.response import ClosedLoop, FlightResponse
 from pipeline.common.errors import ParamError
 from pipeline.common.params import load_params
-from pipeline.closedloop.recovery import (Limits, build_report, outcome, policy_names, report_md, run_study, scenario,
-                               scenario_specs, tilt_rad)
 from pipeline.sim.airframes import airframe_from_params, allocation_matrix, failed_motor_allocation
 from pipeline.sim.config import sim_config_from_params
-from pipeline.closedloop.response import ClosedLoop, FlightResponse
 from pipeline.sim.scenario import draw_spec
 from pipeline.sim.simulator import RATE_COLUMNS, SP_COLUMNS, simulate_flights, simulate_responses
 
@@ -142,7 +151,6 @@ def test_hexfdi_streams_the_flight_table_rows_and_its_alarm_is_the_written_fligh
     and latency of the training domain), and scoring the written flight afterwards gives the alarm
     that told the controller, at the same step."""
     from hexfdi_runtime import Detector
-
     from pipeline.sim.dataset import write_dataset
 
     sim = _hover_block(False)

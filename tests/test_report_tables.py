@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import copy
 
+import numpy as np
+
 from pipeline.evaluation.metrics import classification_metrics
 from pipeline.reports.tables import build_tables
-
-import numpy as np
 
 
 def _metrics():

@@ -17,13 +17,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-
 from conftest import CALM, QUICK_SIM, ROOT, free_udp_port, merged
+from test_runtime import HEALTHY, M3, P, toy_arrays
+
 from hexfdi_runtime import Detector, __version__
 from pipeline.models.export import write_npz
 from pipeline.sim.dataset import simulate_dataset, write_dataset
 from pipeline.sources.table import SIGNALS
-from test_runtime import HEALTHY, M3, P, toy_arrays
 
 pytestmark = pytest.mark.slow
 

@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-
 from conftest import CALM, QUICK_SIM, merged, train_small_detector
+
 from pipeline.cli import main
 from pipeline.sim.dataset import simulate_dataset, write_dataset
 

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import CALM, QUICK_SIM, merged
 
 from pipeline.common.errors import ParamError
 from pipeline.sim.airframes import G, airframe_from_params, allocation_matrix
@@ -13,8 +14,6 @@ from pipeline.sim.config import sim_config_from_params
 from pipeline.sim.dataset import simulate_dataset, write_dataset
 from pipeline.sim.scenario import draw_spec
 from pipeline.sim.simulator import simulate_flights
-
-from conftest import CALM, QUICK_SIM, merged
 
 # REFERENCE.md Table 1.2: sign of (roll, pitch, yaw) rate change right after motor i stops.
 TABLE_1_2 = {1: (+1, 0, +1), 2: (-1, 0, -1), 3: (-1, -1, +1), 4: (+1, +1, -1), 5: (+1, -1, -1), 6: (-1, +1, +1)}

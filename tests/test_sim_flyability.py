@@ -9,19 +9,17 @@ import itertools
 
 import numpy as np
 import pytest
+from conftest import CALM, QUICK_SIM, merged
 
 from pipeline.common.errors import ParamError
-from pipeline.sim.config import MISSIONS
 from pipeline.common.params import block, load_params
 from pipeline.sim.airframes import airframe_from_params
-from pipeline.sim.config import sim_config_from_params
+from pipeline.sim.config import MISSIONS, sim_config_from_params
 from pipeline.sim.dataset import simulate_dataset, write_dataset
 from pipeline.sim.flyability import flyable_specs, redraw_summary, ring_decay_per_s
 from pipeline.sim.flyability_study import steady_rate_rms
 from pipeline.sim.scenario import DomainDraw, domain_draws, draw_domain, draw_spec, mixed_specs
 from pipeline.sim.simulator import simulate_flights
-
-from conftest import CALM, QUICK_SIM, merged
 
 HEXA = airframe_from_params("typhoon_h480")
 # The steady-hover rate RMS no healthy default-like flight may exceed (rad/s, 3-axis norm of the logged

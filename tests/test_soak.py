@@ -10,8 +10,8 @@ import pandas as pd
 import pytest
 
 from pipeline.common.errors import ParamError
-from pipeline.soak.scoring import alarm_events, flight_phase, poisson_upper, score_windows, summarize, table_md, totals
 from pipeline.soak.flights import soak_simulate_params
+from pipeline.soak.scoring import alarm_events, flight_phase, poisson_upper, score_windows, summarize, table_md, totals
 
 
 def test_poisson_upper_bound_known_values():
@@ -174,9 +174,8 @@ def test_rule_tradeoff_reuses_the_healthy_scans_it_is_given_for_a_floor():
 
 def test_scan_flights_in_forked_processes_is_the_scan_in_this_one(monkeypatch):
     """The soak scans its hours of flight in worker processes: the same scans, in the same order."""
-    from hexfdi_runtime import Detector
-
     import pipeline.soak.scoring as soak
+    from hexfdi_runtime import Detector
 
     det = Detector.load("tests/data/monitor/detector.npz")
     rng = np.random.default_rng(7)

@@ -13,11 +13,23 @@ import mlflow.pyfunc
 import numpy as np
 import pytest
 
-from pipeline.reports.headline import HEADLINE_KEYS
 from pipeline.common.params import ParamError
-from pipeline.ops.tracking import (HEADLINE_VIEW, GateConfig, champion_gate, flatten, headline_metrics,
-                               headline_view_state, numeric_metrics, run_name, store_root, track_run,
-                               tracking_uri, ui_path, uncommitted_changes)
+from pipeline.ops.tracking import (
+    HEADLINE_VIEW,
+    GateConfig,
+    champion_gate,
+    flatten,
+    headline_metrics,
+    headline_view_state,
+    numeric_metrics,
+    run_name,
+    store_root,
+    track_run,
+    tracking_uri,
+    ui_path,
+    uncommitted_changes,
+)
+from pipeline.reports.headline import HEADLINE_KEYS
 
 
 def test_store_root_escapes_dvc_temp_copies(monkeypatch, tmp_path):

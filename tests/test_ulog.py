@@ -22,8 +22,16 @@ from pyulog import ULog
 
 from pipeline.common.errors import InputFileError, ParamError
 from pipeline.sources.table import SIGNALS, TABLE_COLUMNS, TABLE_DTYPES, UNKNOWN_LABEL
-from pipeline.sources.ulog import (TOPICS, Injection, UlogConfig, flights_from_ulog, injection_from_commands,
-                                   read_ulog, read_ulog_paths, resample_zoh)
+from pipeline.sources.ulog import (
+    TOPICS,
+    Injection,
+    UlogConfig,
+    flights_from_ulog,
+    injection_from_commands,
+    read_ulog,
+    read_ulog_paths,
+    resample_zoh,
+)
 
 DATA = Path(__file__).parent / "data" / "ulog"
 QUAD = DATA / "px4-ulog-rs_quadrotor_local.ulg"

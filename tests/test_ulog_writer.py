@@ -9,17 +9,24 @@ import dataclasses
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import CALM, QUICK_SIM, merged
 from pyulog import ULog
 
 from pipeline.common.errors import ParamError
 from pipeline.sim.dataset import simulate_dataset, write_dataset
-from pipeline.sim.ulog_writer import (ARM_OFFSET_S, LOG_START_US, NUM_MOTOR_CONTROLS, TOPICS, labels_frame,
-                                      px4_version_number, write_dataset_ulog, write_flight_ulog)
+from pipeline.sim.ulog_writer import (
+    ARM_OFFSET_S,
+    LOG_START_US,
+    NUM_MOTOR_CONTROLS,
+    TOPICS,
+    labels_frame,
+    px4_version_number,
+    write_dataset_ulog,
+    write_flight_ulog,
+)
 from pipeline.sources.csv_flights import read_csv_folder
 from pipeline.sources.table import SIGNALS, UNKNOWN_LABEL
 from pipeline.sources.ulog import UlogConfig, read_ulog, read_ulog_paths
-
-from conftest import CALM, QUICK_SIM, merged
 
 HEXA_MOTOR = 3
 ALL_DATA = UlogConfig(airborne_only=False)

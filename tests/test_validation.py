@@ -17,8 +17,8 @@ import pandas as pd
 import pytest
 
 from pipeline.common.errors import HexfdiError, ParamError
-from pipeline.sources.table import SIGNALS, as_table
 from pipeline.prep.validation import ValidationConfig, ValidationResult, check_failed_fraction, validate_flights
+from pipeline.sources.table import SIGNALS, as_table
 
 N = 150
 RATE = 50.0
@@ -330,8 +330,8 @@ def test_config_from_params():
 def test_keep_valid_quarantines_failing_flights_with_the_suites_reason(cfg):
     """What `hexfdi score` and `hexfdi ingest` read through: the same suite, failing flights moved
     to quarantine (earlier entries and warnings kept)."""
-    from pipeline.sources.table import IngestResult
     from pipeline.prep.validation import keep_valid
+    from pipeline.sources.table import IngestResult
 
     table, meta = inject_25hz(*clean())
     before = IngestResult(table, meta, [{"file": "x.csv", "reason": "empty file"}], [{"file": "y.csv", "warning": "w"}])

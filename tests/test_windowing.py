@@ -6,11 +6,18 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline.prep.augment import add_noise, channel_sigma, class_weights, noise_levels, sample_weights
 from pipeline.common.errors import ParamError
+from pipeline.prep.augment import add_noise, channel_sigma, class_weights, noise_levels, sample_weights
+from pipeline.prep.windowing import (
+    Normalizer,
+    from_inputs,
+    input_channels,
+    make_windows,
+    normalize_windows,
+    split_flights,
+    to_inputs,
+)
 from pipeline.sources.table import SIGNALS
-from pipeline.prep.windowing import Normalizer, from_inputs, input_channels, make_windows, normalize_windows, split_flights, \
-    to_inputs
 
 
 def _flight(fid: str, n: int, motor: int = 0, onset_step: int | None = None, offset: float = 0.0) -> pd.DataFrame:

@@ -23,9 +23,9 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from pipeline.closedloop.metrics import headline_numbers
 from pipeline.common.errors import ParamError
 from pipeline.common.params import check_keys, require
-from pipeline.closedloop.metrics import headline_numbers
 
 RECOVERY_KEYS = ["seed", "full", "flights_per_scenario", "full_flights_per_scenario", "healthy_flights",
                  "full_healthy_flights", "healthy_flight_s", "onset_s", "post_fault_s", "descent_ms", "brake_ms2", "policies",
@@ -437,9 +437,8 @@ def run_study(recovery: Mapping[str, Any], simulate: Mapping[str, Any], airframe
     "no_detector": scenarios flown without hexfdi (the detector's motor count differs),
     "detector_motors"}. Deterministic by ``recovery.seed``."""
     from hexfdi_runtime import Detector
-
-    from pipeline.sim.config import sim_config_from_params
     from pipeline.closedloop.response import ClosedLoop, FlightResponse
+    from pipeline.sim.config import sim_config_from_params
     from pipeline.sim.simulator import simulate_responses
 
     r = check_keys(dict(recovery), RECOVERY_KEYS, "recovery")

@@ -32,8 +32,8 @@ import numpy as np
 
 from hexfdi_runtime import Detector
 from pipeline.common.errors import ParamError
-from pipeline.sim.airframes import Airframe, failed_motor_allocation, failed_motor_redistribution
 from pipeline.sim import quaternion as Q
+from pipeline.sim.airframes import Airframe, failed_motor_allocation, failed_motor_redistribution
 from pipeline.sim.control import BatchMix, Px4LikeController
 from pipeline.sim.response_hooks import BatchStart
 from pipeline.sim.scenario import flight_rng

@@ -7,8 +7,13 @@ import time
 import numpy as np
 
 from hexfdi_runtime.alarm import alarm_settings
-from pipeline.evaluation.metrics import (alarm_rule_metrics, alarm_startup_steps, balanced_accuracy, classification_metrics,
-                              confusion_matrix)
+from pipeline.evaluation.metrics import (
+    alarm_rule_metrics,
+    alarm_startup_steps,
+    balanced_accuracy,
+    classification_metrics,
+    confusion_matrix,
+)
 from pipeline.prep.windowing import Windows
 
 

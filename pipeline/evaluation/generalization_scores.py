@@ -15,7 +15,13 @@ import numpy as np
 import pandas as pd
 
 from hexfdi_runtime.alarm import alarm_settings
-from pipeline.evaluation.metrics import SAMPLE_RATE_HZ, alarm_rule_metrics, alarm_startup_steps, balanced_accuracy, confusion_matrix
+from pipeline.evaluation.metrics import (
+    SAMPLE_RATE_HZ,
+    alarm_rule_metrics,
+    alarm_startup_steps,
+    balanced_accuracy,
+    confusion_matrix,
+)
 
 
 def evaluate_windows(y: np.ndarray, pred: np.ndarray, proba: np.ndarray, flight: np.ndarray, step: np.ndarray,

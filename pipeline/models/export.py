@@ -27,8 +27,8 @@ from hexfdi_runtime import FORMAT, FORMAT_VERSION, Detector
 from hexfdi_runtime.alarm import alarm_settings
 from pipeline import __version__
 from pipeline.models.hybrid import LstmForestDetector
-from pipeline.sources.table import SIGNALS
 from pipeline.prep.windowing import Context, Normalizer
+from pipeline.sources.table import SIGNALS
 
 _ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)
 

@@ -21,7 +21,6 @@ from sklearn.utils.validation import check_is_fitted
 
 from hexfdi_runtime.parameters import detector_parameter_count
 from pipeline.common.errors import ParamError
-
 from pipeline.models.lstm import LstmForecaster
 
 

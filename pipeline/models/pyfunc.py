@@ -18,7 +18,6 @@ import warnings
 import mlflow.pyfunc
 import numpy as np
 
-
 # The input is a plain numpy array; MLflow's type-hint validation is not used here.
 warnings.filterwarnings("ignore", message=r"(?s).*Add type hints to the `predict` method")
 

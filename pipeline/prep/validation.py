@@ -48,8 +48,8 @@ from typing import Any, Mapping
 import numpy as np
 import pandas as pd
 
-from pipeline.common.grid import SAMPLE_RATE_HZ
 from pipeline.common.errors import HexfdiError, ParamError
+from pipeline.common.grid import SAMPLE_RATE_HZ
 from pipeline.sources.table import SIGNALS, TABLE_COLUMNS, UNKNOWN_LABEL, IngestResult
 
 MAX_MOTORS = 8  # labels allowed on a flight whose n_motors is unknown: -1, 0..8

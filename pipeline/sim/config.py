@@ -10,8 +10,8 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
-from pipeline.common.grid import SAMPLE_RATE_HZ
 from pipeline.common.errors import ParamError
+from pipeline.common.grid import SAMPLE_RATE_HZ
 from pipeline.sim.manual import STICK_KINDS
 
 MISSIONS = ("hover", "waypoints", "yaw_turns", "survey", "manual_position", "manual_stabilized", "manual_acro")

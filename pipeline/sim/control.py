@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pipeline.sim import quaternion as Q
-from pipeline.sim.airframes import G, Airframe, allocation_matrix
+from pipeline.sim.airframes import Airframe, G, allocation_matrix
 from pipeline.sim.config import ControlGains
 
 _EZ = np.array([0.0, 0.0, 1.0])

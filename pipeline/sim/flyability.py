@@ -35,7 +35,7 @@ from typing import Sequence
 import numpy as np
 
 from pipeline.common.errors import ParamError
-from pipeline.sim.airframes import G, Airframe
+from pipeline.sim.airframes import Airframe, G
 from pipeline.sim.config import SimConfig
 from pipeline.sim.control import Px4LikeController
 from pipeline.sim.dynamics import BodyState, Physics

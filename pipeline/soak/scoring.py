@@ -27,8 +27,8 @@ import numpy as np
 import pandas as pd
 
 from hexfdi_runtime import alarm_runs
-from pipeline.evaluation.metrics import SAMPLE_RATE_HZ
 from pipeline.common.params import require
+from pipeline.evaluation.metrics import SAMPLE_RATE_HZ
 from pipeline.sources.table import SIGNALS
 
 SIM = "simulated"

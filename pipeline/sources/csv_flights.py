@@ -41,9 +41,20 @@ import numpy as np
 import pandas as pd
 
 from pipeline.common.parallel import ParallelConfig, in_root, map_tasks
-from pipeline.sources.table import (META_COLUMNS, SIGNALS, UNKNOWN_LABEL, IngestResult, SegmentRule, as_table,
-                                    drop_short_segments, ends_before_onset, finite_or_none, onset_index,
-                                    segment_ids, split_segments)
+from pipeline.sources.table import (
+    META_COLUMNS,
+    SIGNALS,
+    UNKNOWN_LABEL,
+    IngestResult,
+    SegmentRule,
+    as_table,
+    drop_short_segments,
+    ends_before_onset,
+    finite_or_none,
+    onset_index,
+    segment_ids,
+    split_segments,
+)
 
 MANIFEST = "manifest.csv"
 LABELS = "labels.csv"

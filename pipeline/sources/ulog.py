@@ -79,12 +79,21 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from pipeline.common.grid import SAMPLE_RATE_HZ
 from pipeline.common.errors import InputFileError, ParamError
+from pipeline.common.grid import SAMPLE_RATE_HZ
 from pipeline.common.parallel import ParallelConfig, in_root, map_tasks
 from pipeline.sources.csv_flights import LABELS, read_labels
-from pipeline.sources.table import (META_COLUMNS, RATES, SETPOINTS, TABLE_COLUMNS, UNKNOWN_LABEL, IngestResult,
-                                    as_table, empty_table, onset_index)
+from pipeline.sources.table import (
+    META_COLUMNS,
+    RATES,
+    SETPOINTS,
+    TABLE_COLUMNS,
+    UNKNOWN_LABEL,
+    IngestResult,
+    as_table,
+    empty_table,
+    onset_index,
+)
 
 PARAM_PREFIX = "ingest.ulog"
 

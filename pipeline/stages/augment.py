@@ -11,10 +11,9 @@ import sys
 
 import numpy as np
 
-from pipeline.prep.augment import channel_sigma, noise_levels, noisy_windows
 from pipeline.common.io import read_json, run_stage, save_npz, stage_timer, write_json
 from pipeline.common.params import block, check_keys, load_params, require
-
+from pipeline.prep.augment import channel_sigma, noise_levels, noisy_windows
 from pipeline.prep.windowing import Context, Normalizer, Windows
 
 WINDOWS, NORM = "data/processed/windows.npz", "data/processed/norm.json"

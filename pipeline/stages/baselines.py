@@ -14,13 +14,13 @@ from pathlib import Path
 import joblib
 import numpy as np
 
-from pipeline.prep.augment import sample_weights
 from pipeline.common.cost import measure
 from pipeline.common.errors import ParamError
-from pipeline.common.io import run_stage, read_json, save_npz, stage_timer, write_json
+from pipeline.common.io import read_json, run_stage, save_npz, stage_timer, write_json
+from pipeline.common.params import block, load_params, require
 from pipeline.models.baselines import make_baseline
 from pipeline.models.lstm import LstmForecaster
-from pipeline.common.params import block, load_params, require
+from pipeline.prep.augment import sample_weights
 
 TRAIN, WINDOWS, SWEEP = "data/processed/train_aug.npz", "data/processed/windows.npz", "data/processed/noise_sweep.npz"
 NORM, WEIGHTS, FORECASTER = "data/processed/norm.json", "reports/class_weights.json", "models/forecaster"

@@ -9,16 +9,16 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from pipeline.common.io import read_json, run_stage, stage_timer, write_json
+from pipeline.common.params import load_params
+from pipeline.evaluation.alarm import alarm_block
 from pipeline.evaluation.evaluate import evaluate, noise_sweep
-from pipeline.reports.figures import confusion_figure, flights_figure, noise_figure
-from pipeline.common.io import run_stage, read_json, stage_timer, write_json
 from pipeline.evaluation.metrics import balanced_accuracy, classification_metrics, confusion_matrix, detection_delays
 from pipeline.models.hybrid import LstmForestDetector
 from pipeline.models.lstm import LstmForecaster
-from pipeline.evaluation.alarm import alarm_block
-from pipeline.common.params import load_params
-from pipeline.sources.table import RATES
 from pipeline.prep.windowing import Windows
+from pipeline.reports.figures import confusion_figure, flights_figure, noise_figure
+from pipeline.sources.table import RATES
 
 WINDOWS, SWEEP = "data/processed/windows.npz", "data/processed/noise_sweep.npz"
 BASELINE_PRED, BASELINE_REPORT = "data/processed/baseline_predictions.npz", "reports/baselines.json"

@@ -6,12 +6,12 @@ import sys
 
 import numpy as np
 
+from pipeline.common.io import read_json, run_stage, save_npz, stage_timer, write_json
+from pipeline.common.params import block, check_keys, load_params, require
+from pipeline.evaluation.alarm import alarm_block
 from pipeline.models.export import export_detector
-from pipeline.common.io import run_stage, read_json, save_npz, stage_timer, write_json
 from pipeline.models.hybrid import LstmForestDetector
 from pipeline.models.lstm import LstmForecaster
-from pipeline.evaluation.alarm import alarm_block
-from pipeline.common.params import block, check_keys, load_params, require
 from pipeline.prep.windowing import Context, Normalizer
 
 WINDOWS, NORM = "data/processed/windows.npz", "data/processed/norm.json"

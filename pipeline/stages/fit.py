@@ -6,12 +6,12 @@ import sys
 
 import numpy as np
 
-from pipeline.prep.augment import sample_weights
 from pipeline.common.cost import measure
-from pipeline.common.io import run_stage, read_json, stage_timer, write_json
+from pipeline.common.io import read_json, run_stage, stage_timer, write_json
+from pipeline.common.params import block, build, load_params
 from pipeline.models.hybrid import LstmForestDetector
 from pipeline.models.lstm import LstmForecaster
-from pipeline.common.params import block, build, load_params
+from pipeline.prep.augment import sample_weights
 
 TRAIN, WEIGHTS, FORECASTER = "data/processed/train_aug.npz", "reports/class_weights.json", "models/forecaster"
 OUT, REPORT = "models/detector", "reports/fit.json"

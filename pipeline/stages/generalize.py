@@ -19,11 +19,11 @@ from pathlib import Path
 import joblib
 import numpy as np
 
+from pipeline.common.io import read_json, run_stage, stage_timer, write_json
+from pipeline.common.params import block, check_keys, load_params, require
+from pipeline.evaluation.alarm import alarm_block
 from pipeline.evaluation.generalization import FRESH, GENERALIZE_KEYS, load_test_sets
 from pipeline.evaluation.generalization_scores import evaluate_windows, ood_mean, real_log_false_alarms
-from pipeline.common.io import read_json, run_stage, stage_timer, write_json
-from pipeline.evaluation.alarm import alarm_block
-from pipeline.common.params import block, check_keys, load_params, require
 from pipeline.prep.windowing import Context, Normalizer, Windows, make_windows
 
 WINDOWS, NORM, BASELINES = "data/processed/windows.npz", "data/processed/norm.json", "models/baselines"

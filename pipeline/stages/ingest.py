@@ -8,10 +8,10 @@ import sys
 from pathlib import Path
 
 from pipeline.common.errors import HexfdiError
-from pipeline.prep.ingest import ingest_folder, tidy_meta
 from pipeline.common.io import run_stage, stage_timer, write_json
 from pipeline.common.parallel import ParallelConfig
 from pipeline.common.params import block, check_keys, load_params, require, require_all
+from pipeline.prep.ingest import ingest_folder, tidy_meta
 from pipeline.sources.table import concat
 from pipeline.sources.ulog import UlogConfig
 

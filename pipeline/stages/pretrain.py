@@ -10,8 +10,8 @@ import numpy as np
 
 from pipeline.common.cost import measure
 from pipeline.common.io import run_stage, stage_timer, write_json
-from pipeline.models.lstm import LstmForecaster
 from pipeline.common.params import block, build, load_params
+from pipeline.models.lstm import LstmForecaster
 
 TRAIN, OUT = "data/processed/train_aug.npz", "models/forecaster"
 METRICS, PLOT = "reports/pretrain.json", "reports/plots/pretrain_loss.csv"

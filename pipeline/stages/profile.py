@@ -13,7 +13,7 @@ import joblib  # noqa: E402
 import numpy as np  # noqa: E402
 
 from hexfdi_runtime import Detector  # noqa: E402
-from pipeline.common.io import run_stage, read_json, stage_timer, write_json  # noqa: E402
+from pipeline.common.io import read_json, run_stage, stage_timer, write_json  # noqa: E402
 from pipeline.common.params import block, check_keys, load_params, require  # noqa: E402
 from pipeline.evaluation.profiling import latency_table, profile  # noqa: E402
 from pipeline.prep.windowing import Normalizer  # noqa: E402

@@ -16,12 +16,12 @@ import sys
 import time
 from pathlib import Path
 
-from pipeline.common.errors import ParamError
-from pipeline.reports.figures import recovery_figure, recovery_flights_figure
-from pipeline.common.io import run_stage, stage_timer, write_json
-from pipeline.common.params import block, load_params, require
-from pipeline.common.parallel import ParallelConfig
 from pipeline.closedloop.recovery import build_report, report_md, run_study
+from pipeline.common.errors import ParamError
+from pipeline.common.io import run_stage, stage_timer, write_json
+from pipeline.common.parallel import ParallelConfig
+from pipeline.common.params import block, load_params, require
+from pipeline.reports.figures import recovery_figure, recovery_flights_figure
 
 DETECTOR = "models/detector.npz"
 OUTS = ("reports/recovery.json", "reports/recovery.md", "reports/recovery.png", "reports/recovery_flights.png")

@@ -7,8 +7,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from pipeline.common.io import read_json, run_stage, stage_timer, write_json
 from pipeline.reports.headline import headline
-from pipeline.common.io import run_stage, read_json, stage_timer, write_json
 from pipeline.reports.tables import build_tables
 
 METRICS, OUT = "reports/metrics.json", "reports/tables.md"

@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import sys
 
-from pipeline.evaluation.generalization import GENERALIZE_KEYS, save_test_sets, simulate_test_sets
 from pipeline.common.io import run_stage, stage_timer
 from pipeline.common.parallel import ParallelConfig
 from pipeline.common.params import block, check_keys, load_params
+from pipeline.evaluation.generalization import GENERALIZE_KEYS, save_test_sets, simulate_test_sets
 
 OUT = "data/test_sets"
 

@@ -19,16 +19,16 @@ import joblib
 import numpy as np
 import pandas as pd
 
-from pipeline.reports.figures import soak_figure
-from pipeline.evaluation.generalization import GENERALIZE_KEYS, load_test_sets
-from pipeline.common.io import read_json, run_stage, stage_timer, write_json
-from pipeline.evaluation.alarm import alarm_block
-from pipeline.common.params import block, check_keys, load_params, require
 from pipeline.common.errors import ParamError
-from pipeline.soak.scoring import SIM, rule_tradeoff, score_runtime, score_windows, table_md, totals
-from pipeline.soak.flights import SOAK_KEYS
-from pipeline.sources.table import RATES, SETPOINTS, SIGNALS
+from pipeline.common.io import read_json, run_stage, stage_timer, write_json
+from pipeline.common.params import block, check_keys, load_params, require
+from pipeline.evaluation.alarm import alarm_block
+from pipeline.evaluation.generalization import GENERALIZE_KEYS, load_test_sets
 from pipeline.prep.windowing import Context, Normalizer, make_windows
+from pipeline.reports.figures import soak_figure
+from pipeline.soak.flights import SOAK_KEYS
+from pipeline.soak.scoring import SIM, rule_tradeoff, score_runtime, score_windows, table_md, totals
+from pipeline.sources.table import RATES, SETPOINTS, SIGNALS
 
 DETECTOR, NORM, BASELINES = "models/detector.npz", "data/processed/norm.json", "models/baselines"
 SOAK_FLIGHTS, TEST_SETS = "data/soak", "data/test_sets"

@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from pipeline.common.io import run_stage, read_json, stage_timer, write_json
-from pipeline.evaluation.alarm import alarm_block
-from pipeline.common.params import block, check_keys, load_params, repo_root, require, require_all
 from pipeline.closedloop.metrics import recovery_metrics
+from pipeline.common.io import read_json, run_stage, stage_timer, write_json
+from pipeline.common.params import block, check_keys, load_params, repo_root, require, require_all
+from pipeline.evaluation.alarm import alarm_block
 from pipeline.ops.tracking import GATE_KEYS, GateConfig, artifacts_sha256, track_run
 from pipeline.prep.windowing import make_windows
 

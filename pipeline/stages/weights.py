@@ -6,8 +6,8 @@ import sys
 
 import numpy as np
 
-from pipeline.prep.augment import class_weights
 from pipeline.common.io import run_stage, stage_timer, write_json
+from pipeline.prep.augment import class_weights
 
 WINDOWS, OUT = "data/processed/windows.npz", "reports/class_weights.json"
 
