@@ -7,8 +7,9 @@ export PATH := $(CURDIR)/$(VENV)/bin:$(PATH)
 export DVC_NO_ANALYTICS := 1
 export MLFLOW_DISABLE_TELEMETRY := true
 PYTEST_ARGS ?=
+TEST_WORKERS ?= 2   # pytest-xdist workers (the 2 cores; the shared builds run beside them: tests/shared_build.py)
 
-.PHONY: setup run test bench ui exps study wheel clean
+.PHONY: setup run test test-quick bench ui exps study wheel clean
 
 setup: $(STAMP)
 
@@ -26,7 +27,11 @@ run: setup
 	dvc repro
 
 test: setup
-	$(VENV)/bin/python -m pytest -q $(PYTEST_ARGS)
+	$(VENV)/bin/python -m pytest -q -n $(TEST_WORKERS) --dist worksteal $(PYTEST_ARGS)
+
+# The edit loop: every test but the slow end-to-end ones (the shared pipeline, servers, wheels).
+test-quick: setup
+	$(VENV)/bin/python -m pytest -q -n $(TEST_WORKERS) --dist worksteal -m "not slow" $(PYTEST_ARGS)
 
 bench: setup
 	$(VENV)/bin/python -m bench.run

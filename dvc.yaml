@@ -498,16 +498,6 @@ stages:
   simulate_soak:
     cmd: python -m pipeline.stages.simulate_soak
     deps:
-      - hexfdi_runtime/__init__.py
-      - hexfdi_runtime/alarm.py
-      - hexfdi_runtime/context.py
-      - hexfdi_runtime/detector.py
-      - hexfdi_runtime/detector_file.py
-      - hexfdi_runtime/forest.py
-      - hexfdi_runtime/lstm.py
-      - hexfdi_runtime/parameters.py
-      - hexfdi_runtime/profiling.py
-      - hexfdi_runtime/scan.py
       - pipeline/__init__.py
       - pipeline/common/errors.py
       - pipeline/common/grid.py

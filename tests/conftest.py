@@ -1,18 +1,21 @@
 """Shared fixtures: short, quiet simulator settings so the suite stays fast on 2 cores, and the
-tiny-params pipeline repo that the end-to-end tests share (one `dvc repro` per pytest run)."""
+tiny-params pipeline repo that the end-to-end tests share (one `dvc repro` per test run, whatever
+the number of xdist workers: tests/pipeline_build.py, tests/shared_build.py)."""
 
 from __future__ import annotations
 
-import copy
 import os
 import shutil
+import signal
 import socket
-import subprocess
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+import pipeline_build
 import pytest
+import shared_build
+from pipeline_build import TINY, merged, repo_env, run_checked  # noqa: F401  (tests import them from here)
 
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
 os.environ.setdefault("DVC_NO_ANALYTICS", "1")
@@ -32,18 +35,6 @@ QUICK_SIM = {
     },
 }
 CALM = {"wind": {"mean_max_ms": 0.0, "turbulence_std_ms": 0.0, "gust_probability": 0.0}}
-
-
-def merged(*blocks: dict) -> dict:
-    """Deep-merge parameter blocks (later wins)."""
-    out: dict = {}
-    for b in blocks:
-        for k, v in b.items():
-            if isinstance(v, dict) and isinstance(out.get(k), dict):
-                out[k] = merged(out[k], v)
-            else:
-                out[k] = copy.deepcopy(v)
-    return out
 
 
 def free_udp_port() -> int:
@@ -87,41 +78,14 @@ def calm_sim() -> dict:
 
 
 # ---------------------------------------------------------------------------------------------
-# The pipeline on tiny params in a temporary git repo, run once per pytest run (`dvc repro` takes
-# a while even tiny). test_pipeline_e2e goes on to change and rerun it; any other test that
-# writes to it must work on a copy (`PipelineRepo.copy`), so test order never matters.
+# The pipeline on tiny params in a temporary git repo, built once per test run (tests/pipeline_build.py),
+# in the background from the run's start when the run holds a test that uses it. The shared repo is
+# read-only: a test that runs anything in it works on a copy (`PipelineRepo.copy`), so neither test
+# order nor the xdist worker a test lands on ever matters.
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
-
-TINY = {
-    "simulate": {"flights_per_motor": 2, "healthy_flights": 3,
-                 "mission": {"onset_s": [1.0, 2.0], "post_fault_s": 1.5, "altitude_m": [2.0, 3.0]}},
-    "pretrain": {"hidden_size": 8, "max_epochs": 1, "batch_size": 64, "threads": 1},
-    "fit": {"n_estimators": 5, "n_jobs": 1},
-    "generalize": {"flights": 7, "in_distribution_flights": 7},
-    "soak": {"hours": 0.01, "flight_s": [15.0, 25.0]},
-    "recovery": {"flights_per_scenario": 1, "healthy_flights": 1, "healthy_flight_s": [5.0, 8.0], "post_fault_s": 6.0,
-                 "policies": {"oracle_delays_ms": [0, 200]}},
-    "profile": {"windows": 100, "baselines": False},
-    "baselines": [
-        {"name": "logistic_regression", "max_iter": 200},
-        {"name": "svm", "max_train_samples": 300},
-        {"name": "random_forest", "n_estimators": 5, "n_jobs": 1},
-        {"name": "rotation_forest", "n_estimators": 3, "max_features": "sqrt", "max_train_samples": 500, "n_jobs": 1},
-        {"name": "mlp", "epochs": 1, "threads": 1},
-        {"name": "lstm_classifier", "epochs": 1, "threads": 1},
-        {"name": "rate_residual"},
-    ],
-}
-
-
-def run_checked(cmd: list[str], cwd: Path, env: dict) -> str:
-    """Run a command; its stdout + stderr, or a failed assertion showing their tail."""
-    proc = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True)
-    out = proc.stdout + proc.stderr
-    assert proc.returncode == 0, f"{' '.join(cmd)} failed:\n{out[-6000:]}"
-    return out
+TESTS = Path(__file__).resolve().parent
 
 
 @dataclass
@@ -138,49 +102,50 @@ class PipelineRepo:
     def copy(self, dst: Path) -> "PipelineRepo":
         """A full copy (git, DVC cache, outputs, mlflow.db) to change without touching this one."""
         shutil.copytree(self.path, dst, symlinks=True)
-        return PipelineRepo(dst, {**self.env, "PYTHONPATH": str(dst)}, self.first_repro)
+        return PipelineRepo(dst, repo_env(dst), self.first_repro)
 
 
-def _nan_flight(project: Path) -> None:
-    """A flight CSV with NaNs in the user's raw folder, with its labels row."""
-    import numpy as np
-    import pandas as pd
+def _uses(path: Path, fixture: str) -> bool:
+    return path.suffix == ".py" and fixture in path.read_text(errors="replace")
 
-    t = np.arange(200) / 50.0
-    df = pd.DataFrame({"t": t, **{c: np.zeros(200) for c in ["roll_rate", "pitch_rate", "yaw_rate", "roll_rate_sp",
-                                                            "pitch_rate_sp", "yaw_rate_sp"]}})
-    df.loc[50:60, "pitch_rate"] = np.nan
-    df.to_csv(project / "data/raw/real/bad_nan.csv", index=False)
-    with open(project / "data/raw/real/labels.csv", "a") as f:
-        f.write("bad_nan.csv,0,,\n")
+
+def _runs_tests_using(config, fixture: str) -> bool:
+    """Whether this run (its paths and -m expression) may hold a test that takes ``fixture``: the
+    background build starts only then (a test that needs it anyway builds it on first use)."""
+    if config.option.collectonly or "not slow" in (config.option.markexpr or ""):
+        return False
+    paths = [Path(str(a).split("::")[0]) for a in config.args] or [TESTS]
+    for p in paths:
+        p = p if p.is_absolute() else Path(config.invocation_params.dir) / p
+        files = sorted(p.rglob("test_*.py")) if p.is_dir() else [p]
+        if any(_uses(f, fixture) for f in files if f.exists()):
+            return True
+    return False
+
+
+def pytest_configure(config):
+    if hasattr(config, "workerinput"):      # an xdist worker: the controlling process started the builds
+        return
+    shared_build.shared_root()
+    config._hexfdi_builds = []
+    if _runs_tests_using(config, "pipeline_repo"):
+        config._hexfdi_builds.append(shared_build.start("pipeline", [sys.executable, str(TESTS / "pipeline_build.py")]))
+
+
+def pytest_unconfigure(config):
+    if hasattr(config, "workerinput"):
+        return
+    for proc in getattr(config, "_hexfdi_builds", []):
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGTERM)
+            proc.wait(timeout=60)
+    shutil.rmtree(shared_build.shared_root(), ignore_errors=True)
 
 
 @pytest.fixture(scope="session")
-def pipeline_repo(tmp_path_factory) -> PipelineRepo:
-    """The project's files (not tests/) in a fresh git repo with tiny params, a NaN flight added
-    to data/raw/real/ (to be quarantined), after one `dvc repro`. Its MLflow store is the default
-    sqlite one, <repo>/mlflow.db."""
-    import yaml
-
-    dst = tmp_path_factory.mktemp("e2e") / "hexfdi"
-    files = subprocess.run(["git", "ls-files", "-co", "--exclude-standard"], cwd=ROOT, capture_output=True,
-                           text=True, check=True).stdout.split()
-    for f in files:
-        src = ROOT / f
-        if src.is_file() and (not f.startswith("tests/") or f.startswith("tests/data/")):  # real logs: generalize
-            (dst / f).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(src, dst / f)
-    params = merged(yaml.safe_load((dst / "params.yaml").read_text()), TINY)
-    # three of the ood sets are enough here (a merge cannot drop keys, so they are picked)
-    params["generalize"]["sets"] = {k: params["generalize"]["sets"][k] for k in ("heavy", "slow_motors", "noisy_gyro")}
-    (dst / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
-    git = lambda *a: subprocess.run(["git", *a], cwd=dst, check=True, capture_output=True)
-    git("init", "-q")
-    git("add", "-A")
-    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "tiny copy")
-
-    env = {k: v for k, v in os.environ.items() if not k.startswith(("MLFLOW_TRACKING", "DVC_"))}
-    env.update(PATH=f"{BIN}{os.pathsep}{env.get('PATH', '')}", DVC_NO_ANALYTICS="1",
-               MLFLOW_DISABLE_TELEMETRY="true", PYTHONPATH=str(dst))
-    _nan_flight(dst)
-    return PipelineRepo(dst, env, run_checked(["dvc", "repro"], dst, env))
+def pipeline_repo() -> PipelineRepo:
+    """The shared tiny pipeline repo (tests/pipeline_build.py), read-only: copy it to change it. Its
+    MLflow store is the default sqlite one, <repo>/mlflow.db."""
+    folder = shared_build.wait("pipeline", pipeline_build.build)
+    dst = folder / "hexfdi"
+    return PipelineRepo(dst, repo_env(dst), (folder / "first_repro.txt").read_text())

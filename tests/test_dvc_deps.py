@@ -80,8 +80,10 @@ def test_the_closure_sees_lazy_and_transitive_imports():
     assert "pipeline/models/lstm.py" in fit     # through pipeline.models.hybrid
     assert "pipeline/models/__init__.py" not in fit and "pipeline/__init__.py" in fit   # docstring only / __version__
     assert "hexfdi_runtime/lstm.py" in dvc_deps.code_deps("pipeline.stages.profile")   # the runtime's relative imports
+    for stage in ("simulate", "simulate_tests", "simulate_soak"):       # the simulated data: no detector code
+        deps = dvc_deps.code_deps(f"pipeline.stages.{stage}")
+        assert not [f for f in deps if f.startswith(("hexfdi_runtime", "pipeline/closedloop", "pipeline/models"))], deps
     sim = dvc_deps.code_deps("pipeline.stages.simulate")
-    assert not [f for f in sim if f.startswith(("hexfdi_runtime", "pipeline/closedloop", "pipeline/models"))], sim
     assert "pipeline/sim/flyability_study.py" not in sim     # a module of the folder the stage never imports
     assert not covered("pipeline/common/io.py", {"pipeline/stages/fit.py"}) and covered("pipeline/sim/x.py", {"pipeline/sim"})
 

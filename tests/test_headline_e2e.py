@@ -1,6 +1,6 @@
-"""Results a person can read, on the tiny-params pipeline: `dvc metrics show` is the headline;
-two experiments side by side fit a 200-column terminal with the documented `dvc exp show`
-command; the experiment's MLflow run is named after it."""
+"""The robustness study on the tiny-params pipeline: each variant a DVC experiment and an MLflow
+run, a bad variant refused before anything runs, a second study replacing its experiments. (The
+headline and `dvc exp show` are checked in tests/test_pipeline_e2e.py.)"""
 
 from __future__ import annotations
 
@@ -10,52 +10,6 @@ import sys
 
 import pytest
 import yaml
-
-from pipeline.reports.headline import DETECTOR_KEYS, EXP_SHOW_ARGS, HEADLINE_KEYS
-
-
-@pytest.mark.slow
-def test_metrics_and_experiments_fit_a_terminal(pipeline_repo, tmp_path):
-    repo = pipeline_repo.copy(tmp_path / "hexfdi")   # dvc exp run changes the workspace
-    git = lambda *a: subprocess.run(["git", *a], cwd=repo.path, check=True, capture_output=True)
-    repo.run("dvc", "repro")                          # whatever the shared repo's last test left
-    git("add", "-A")
-    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "baseline")
-
-    shown = json.loads(repo.run("dvc", "metrics", "show", "--json"))
-    files = next(iter(shown.values()))["data"]
-    assert list(files) == ["reports/headline.json"]
-    headline = json.loads((repo.path / "reports/headline.json").read_text())
-    assert sorted(files["reports/headline.json"]["data"]) == sorted(k for k in HEADLINE_KEYS if headline[k] is not None)
-
-    n = yaml.safe_load((repo.path / "params.yaml").read_text())["fit"]["n_estimators"]
-    out = repo.run("dvc", "exp", "run", "-S", f"fit.n_estimators={n + 1}")
-    assert "Running stage 'track'" in out
-
-    # The default table shows every param and dependency (why a command is documented) ...
-    exps = json.loads(repo.run("dvc", "exp", "show", "--json"))
-    data = exps[0]["data"]
-    assert len(data["metrics"]) == 1 and len(data["params"]["params.yaml"]["data"]) > 10
-    # ... the documented one fits 200 columns, nothing collapsed, the headline and the changed param.
-    table = subprocess.run(["dvc", "exp", "show", *EXP_SHOW_ARGS], cwd=repo.path, capture_output=True, text=True,
-                           env={**repo.env, "COLUMNS": "200"}, check=True).stdout
-    lines = table.splitlines()
-    assert max(len(line.rstrip()) for line in lines) <= 200, table
-    assert "…" not in table, table
-    header = next(line for line in lines if "Experiment" in line).split()
-    assert {k for k in DETECTOR_KEYS if headline[k] is not None} <= set(header), header
-    assert "fit.n_estimators" in header and not any("/" in h for h in header), header
-    assert sum(1 for line in lines if "[" in line and "]" in line) == 1        # the experiment's row
-
-    # Its MLflow run carries the experiment's name.
-    from mlflow.tracking import MlflowClient
-
-    name = json.loads((repo.path / "reports/mlflow.json").read_text())["run_name"]
-    uri = f"sqlite:///{repo.path / 'mlflow.db'}"
-    client = MlflowClient(tracking_uri=uri, registry_uri=uri)
-    exp = client.get_experiment_by_name("hexfdi")
-    latest = client.search_runs([exp.experiment_id], order_by=["attributes.start_time DESC"])[0]
-    assert latest.info.run_name == name == latest.data.tags["dvc_exp_name"] and f"[{name}]" in table
 
 
 @pytest.mark.slow
@@ -102,5 +56,15 @@ def test_the_study_runs_each_variant_as_a_dvc_experiment(pipeline_repo, tmp_path
     runs = client.search_runs([client.get_experiment_by_name("hexfdi").experiment_id])
     assert "study-alarm_k_plus_1" in {r.info.run_name for r in runs}
 
-    # a second study replaces its experiments instead of failing on their names
-    repo.run(sys.executable, "-m", "pipeline.stages.study")
+    # a second study on the same commit replaces its experiments instead of failing on their names
+    # (the default one, which reruns nothing; the study block is no stage's param)
+    params["study"]["variants"] = {"default": {}}
+    (repo.path / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    out = repo.run(sys.executable, "-m", "pipeline.stages.study")
+    assert "1 of 1 variants" in out, out[-3000:]
+    study = json.loads((repo.path / "reports/study.json").read_text())
+    assert set(study["rows"]) == {"default"} and not study["errors"]
+    assert study["rows"]["default"]["bal_acc_test"] == headline["bal_acc_test"]
+    revs = [e["name"] for base in json.loads(repo.run("dvc", "exp", "show", "--json"))
+            for exp in (base.get("experiments") or []) for e in exp.get("revs", [])]
+    assert revs.count("study-default") == 1 and "study-alarm_k_plus_1" in revs, revs   # the other one is kept

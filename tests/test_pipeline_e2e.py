@@ -1,15 +1,25 @@
 """End to end: the real `dvc repro` on tiny params in a temporary git repo, tracked in MLflow.
 
-One test walks the user's day: first repro (with a bad flight dropped into the raw data), a
-second repro that does nothing, a forest change that reruns fit and later stages only.
+The user's day: the first repro (with a bad flight dropped into the raw data; the shared repo's,
+read here), then on a copy a second repro that does nothing, `dvc metrics show` as the headline,
+and a forest change as a DVC experiment that reruns fit and later stages only, named in MLflow
+after the experiment and side by side with the baseline in `dvc exp show`.
 """
 
 from __future__ import annotations
 
 import json
+import subprocess
 
+import numpy as np
 import pytest
 import yaml
+
+from pipeline.reports.headline import DETECTOR_KEYS, EXP_SHOW_ARGS, HEADLINE_KEYS
+from pipeline.soak.scoring import poisson_upper
+
+STAGES = ("simulate", "ingest", "validate", "window", "weights", "augment", "pretrain", "fit", "baselines", "evaluate",
+          "export", "profile", "simulate_tests", "generalize", "simulate_soak", "soak", "recovery", "report", "track")
 
 
 @pytest.mark.slow
@@ -17,9 +27,8 @@ def test_dvc_repro_end_to_end(pipeline_repo):
     # The first repro (with a bad flight in the raw data) is the shared fixture's (conftest.py).
     project = pipeline_repo.path
     out1 = pipeline_repo.first_repro
-    for stage in ("simulate", "ingest", "validate", "window", "weights", "augment", "pretrain", "fit", "baselines",
-                  "evaluate", "export", "profile", "simulate_tests", "generalize", "simulate_soak", "soak", "report",
-                  "track"):
+    assert set(STAGES) == set(yaml.safe_load((project / "dvc.yaml").read_text())["stages"])
+    for stage in STAGES:
         assert f"Running stage '{stage}'" in out1, stage
 
     # The NaN flight is quarantined with its reason; the rest went on.
@@ -34,7 +43,11 @@ def test_dvc_repro_end_to_end(pipeline_repo):
                 "detection_delay_steps_median", "false_alarms_per_hour"):
         assert key in metrics, key
     assert len(metrics["per_class_accuracy"]) == 7
-    assert 0.0 <= metrics["balanced_accuracy"] <= 1.0
+    cm = np.array(metrics["confusion_matrix"])
+    assert cm.shape == (7, 7) and cm.sum(axis=1).min() > 0            # every class among the test windows
+    assert metrics["per_class_accuracy"] == pytest.approx((np.diag(cm) / cm.sum(axis=1)).tolist())
+    assert metrics["balanced_accuracy"] == pytest.approx(np.mean(metrics["per_class_accuracy"]))
+    assert metrics["balanced_accuracy"] > 1 / 7                        # better than chance, even this tiny
     # The detector reads the flight context of params (window.context) in the exported file too.
     from hexfdi_runtime import Detector
 
@@ -58,7 +71,8 @@ def test_dvc_repro_end_to_end(pipeline_repo):
     # The soak: the detector and every baseline on healthy flight, the simulated hours among the conditions.
     soak = json.loads((project / "reports/soak.json").read_text())
     sim = soak["models"]["lstm_rf"]["conditions"]["simulated"]
-    assert sim["flights"] == 2 and 0.005 < sim["hours"] < 0.02 and sim["false_alarms_per_hour_upper"] > 0
+    assert sim["flights"] == 2 and 0.005 < sim["hours"] < 0.02
+    assert sim["false_alarms_per_hour_upper"] == pytest.approx(poisson_upper(sim["false_alarms"]) / sim["hours"])
     assert {"in_distribution_fresh", "heavy", "slow_motors", "noisy_gyro", "real_logs"} <= set(soak["conditions"])
     assert soak["conditions"]["real_logs"]["flights"] == 1     # the Typhoon H480 log; the quadrotor logs are refused
     assert set(soak["models"]) == set(json.loads((project / "reports/metrics.json").read_text()))
@@ -66,10 +80,6 @@ def test_dvc_repro_end_to_end(pipeline_repo):
     assert (project / "reports/soak_worst.png").stat().st_size > 1000
     head = json.loads((project / "reports/headline.json").read_text())
     assert head["soak_h"] == pytest.approx(soak["models"]["lstm_rf"]["all"]["hours"], abs=0.01)
-
-    # Second repro: nothing to do.
-    out2 = pipeline_repo.run("dvc", "repro")
-    assert "Running stage" not in out2, out2
 
     # The MLflow store of the repo: one run with params, metrics, artifacts; champion alias.
     import mlflow
@@ -103,15 +113,40 @@ def test_dvc_repro_end_to_end(pipeline_repo):
     tracked = json.loads((project / "reports/mlflow.json").read_text())
     assert tracked["run_id"] == run.info.run_id and tracked["promoted"] is True
 
-    # A forest change reruns fit and later stages, not pretrain.
-    params = yaml.safe_load((project / "params.yaml").read_text())
-    params["fit"]["n_estimators"] = 6
-    (project / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
-    out3 = pipeline_repo.run("dvc", "repro")
+
+
+@pytest.mark.slow
+def test_second_repro_does_nothing_and_a_forest_experiment_reruns_fit_on(pipeline_repo, tmp_path):
+    """On a copy: `dvc repro` again does nothing; `dvc metrics show` is the headline; a forest
+    change as `dvc exp run` reruns fit and later stages (not pretrain), registers a second model
+    version behind the gate, names its MLflow run after the experiment, and the documented
+    `dvc exp show` fits 200 columns with the headline and the changed param."""
+    repo = pipeline_repo.copy(tmp_path / "hexfdi")
+    git = lambda *a: subprocess.run(["git", *a], cwd=repo.path, check=True, capture_output=True)
+    out2 = repo.run("dvc", "repro")
+    assert "Running stage" not in out2, out2
+    git("add", "-A")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "baseline")
+
+    shown = json.loads(repo.run("dvc", "metrics", "show", "--json"))
+    files = next(iter(shown.values()))["data"]
+    assert list(files) == ["reports/headline.json"]
+    headline = json.loads((repo.path / "reports/headline.json").read_text())
+    assert sorted(files["reports/headline.json"]["data"]) == sorted(k for k in HEADLINE_KEYS if headline[k] is not None)
+
+    n = yaml.safe_load((repo.path / "params.yaml").read_text())["fit"]["n_estimators"]
+    out3 = repo.run("dvc", "exp", "run", "-S", f"fit.n_estimators={n + 1}")
     assert "Running stage 'fit'" in out3 and "Running stage 'evaluate'" in out3 and "Running stage 'track'" in out3
-    for stage in ("simulate", "ingest", "validate", "window", "pretrain", "simulate_tests"):
+    for stage in ("simulate", "ingest", "validate", "window", "pretrain", "simulate_tests", "simulate_soak"):
         assert f"Running stage '{stage}'" not in out3, stage
     assert "Running stage 'generalize'" in out3        # scored again, on the test sets simulated once
+
+    # a second MLflow run and model version; the champion alias follows the gate
+    from mlflow.tracking import MlflowClient
+
+    uri = f"sqlite:///{repo.path / 'mlflow.db'}"
+    client = MlflowClient(tracking_uri=uri, registry_uri=uri)
+    exp = client.get_experiment_by_name("hexfdi")
     assert len(client.search_runs([exp.experiment_id])) == 2
     v2 = client.get_model_version("hexfdi-detector", "2")
     assert v2.tags["gate.champion_version"] == "1"
@@ -120,4 +155,23 @@ def test_dvc_repro_end_to_end(pipeline_repo):
     assert now == ("2" if promoted else "1")
     latest = client.search_runs([exp.experiment_id], order_by=["attributes.start_time DESC"])[0]
     assert latest.data.tags["champion_version"] == now and latest.data.tags["gate.promoted"] == str(promoted).lower()
-    assert latest.info.run_name.endswith("-dirty") and "params.yaml" in latest.data.tags["git_changed"]
+    assert latest.data.params["fit.n_estimators"] == str(n + 1) and "params.yaml" in latest.data.tags["git_changed"]
+
+    # The default table shows every param and dependency (why a command is documented) ...
+    exps = json.loads(repo.run("dvc", "exp", "show", "--json"))
+    data = exps[0]["data"]
+    assert len(data["metrics"]) == 1 and len(data["params"]["params.yaml"]["data"]) > 10
+    # ... the documented one fits 200 columns, nothing collapsed, the headline and the changed param.
+    table = subprocess.run(["dvc", "exp", "show", *EXP_SHOW_ARGS], cwd=repo.path, capture_output=True, text=True,
+                           env={**repo.env, "COLUMNS": "200"}, check=True).stdout
+    lines = table.splitlines()
+    assert max(len(line.rstrip()) for line in lines) <= 200, table
+    assert "…" not in table, table
+    header = next(line for line in lines if "Experiment" in line).split()
+    assert {k for k in DETECTOR_KEYS if headline[k] is not None} <= set(header), header
+    assert "fit.n_estimators" in header and not any("/" in h for h in header), header
+    assert sum(1 for line in lines if "[" in line and "]" in line) == 1        # the experiment's row
+
+    # Its MLflow run carries the experiment's name.
+    name = json.loads((repo.path / "reports/mlflow.json").read_text())["run_name"]
+    assert latest.info.run_name == name == latest.data.tags["dvc_exp_name"] and f"[{name}]" in table

@@ -8,8 +8,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from hexfdi_runtime import SAMPLE_RATE_HZ
 from pipeline.common.errors import ParamError
+from pipeline.common.grid import SAMPLE_RATE_HZ
 from pipeline.common.io import run_stage, stage_timer
 from pipeline.common.parallel import ParallelConfig
 from pipeline.common.params import block, check_keys, load_params, require
