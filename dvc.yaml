@@ -588,6 +588,7 @@ stages:
       - pipeline/sim/scenario.py
       - pipeline/sim/simulator.py
       - pipeline/soak/flights.py
+      - pipeline/soak/run.py
       - pipeline/soak/scoring.py
       - pipeline/sources/csv_flights.py
       - pipeline/sources/table.py

@@ -211,3 +211,129 @@ def test_the_summed_probability_rule_of_the_soak_tool():
     np.testing.assert_array_equal(tool.summed_rule_events(cls, prob, 0.5, 2.0, first_window=3), [5])
     assert len(tool.summed_rule_events(cls, prob, 0.5, 2.0, first_window=4)) == 0
     assert len(tool.summed_rule_events(cls, prob, 0.95, 1.0)) == 1 and len(tool.summed_rule_events([], [], 0.5, 1.0)) == 0
+
+
+class _Always:
+    """A baseline that names one motor in every window."""
+
+    def __init__(self, motor):
+        self.motor = motor
+
+    def predict(self, X):
+        return np.full(len(X), self.motor)
+
+
+class _Broken:
+    def predict(self, X):
+        raise ValueError("boom")
+
+
+def _healthy_flights(ids, n=400, seed=3, n_motors=6):
+    """Healthy flights: a slow random walk of the six signals (rad/s) at 50 Hz, and their metadata."""
+    from pipeline.sources.table import SIGNALS
+
+    rng = np.random.default_rng(seed)
+    parts = []
+    for fid in ids:
+        df = pd.DataFrame(np.cumsum(rng.normal(0, 0.01, (n, len(SIGNALS))), axis=0), columns=SIGNALS)
+        df.insert(0, "t", np.arange(n) * 0.02)
+        df.insert(0, "flight_id", fid)
+        df["label"] = 0
+        parts.append(df)
+    meta = pd.DataFrame({"flight_id": list(ids), "fault_motor": 0, "n_motors": n_motors, "mission": "hover",
+                         "liftoff_s": 0.0, "altitude_m": 2.0})
+    return pd.concat(parts, ignore_index=True), meta
+
+
+MISSION = {"takeoff_speed_ms": 1.0, "hover_settle_s": 1.0}
+
+
+def test_healthy_conditions_in_the_report_order():
+    from pipeline.soak.run import REAL, healthy_conditions
+
+    sim = _healthy_flights(["s0"], n=10)
+    t, m = _healthy_flights(["a", "b", "c"], n=10)
+    m["fault_motor"] = [0, 2, 0]
+    real_t, real_m = _healthy_flights(["q", "h"], n=10)
+    real_m["n_motors"] = [4, 6]
+    data = healthy_conditions(sim, {"heavy": {"table": t, "meta": m}}, (real_t, real_m), n_motors=6)
+    assert list(data) == ["simulated", "heavy", REAL]
+    assert data["simulated"] is sim
+    assert sorted(data["heavy"][0]["flight_id"].unique()) == ["a", "c"]
+    assert list(data["heavy"][1]["flight_id"]) == ["a", "c"]
+    assert list(data[REAL][1]["flight_id"]) == ["h"] and set(data[REAL][0]["flight_id"]) == {"h"}
+    # no real log of the detector's motor count: no condition for them
+    assert list(healthy_conditions(sim, None, (real_t, real_m[real_m["n_motors"] == 4]), n_motors=6)) == ["simulated"]
+
+
+def test_rule_variants_are_checked():
+    from pipeline.soak.run import rule_variants
+
+    assert rule_variants([[5, 0.85], [6.0, 0.7]]) == [(5, 0.85), (6, 0.7)]
+    assert rule_variants(None) == [] and rule_variants([]) == []
+    for bad in ([[0, 0.5]], [[5, 1.2]], [[5.5, 0.5]], [[5]], [5]):
+        with pytest.raises(ParamError, match="soak.rule_variants"):
+            rule_variants(bad)
+
+
+def test_score_conditions_scores_the_detector_and_every_baseline_per_condition():
+    """The detector as score_runtime scores it, each baseline's verdicts on the normalised windows
+    as score_windows does, a failing baseline reported, and the same report for any worker count."""
+    from hexfdi_runtime import Detector
+    from pipeline.prep.windowing import Context, Normalizer, make_windows
+    from pipeline.soak.run import MODEL, score_conditions, worst_case
+    from pipeline.soak.scoring import score_runtime, score_windows
+
+    det = Detector.load("tests/data/monitor/detector.npz")
+    data = {"simulated": _healthy_flights(["s0", "s1"]), "heavy": _healthy_flights(["h0"], seed=4)}
+    norm = Normalizer(np.zeros(6), np.ones(6))
+    baselines = {"always_2": _Always(2), "broken": _Broken()}
+    alarm = {"k": 3, "min_probability": 0.85}
+    seen = []
+    runs = [score_conditions(det, baselines, data, norm, det.P, Context(), alarm, MISSION, 0.95, workers=w,
+                             progress=lambda c, r: seen.append(c)) for w in (1, 2)]
+    assert seen == ["simulated", "heavy"] * 2
+    a, b = runs
+    assert a.report == b.report and list(a.seconds) == [MODEL, "always_2", "broken"]
+    rep = a.report
+    assert list(rep["models"]) == [MODEL, "always_2", "broken"]
+    assert rep["models"]["broken"] == {"error": "ValueError: boom"}
+    assert rep["alarm"]["k"] == int(det.alarm_config["k"]) and rep["confidence"] == 0.95
+    for cond, (table, meta) in data.items():
+        assert rep["models"][MODEL]["conditions"][cond] == score_runtime(det, table, meta, cond, MISSION, 0.95)
+        w = make_windows(table, meta["flight_id"], det.P)
+        want = score_windows(np.full(len(w), 2), w.flight, w.step, w.t, meta, cond, MISSION, 3, 0.95,
+                             det.startup_steps)
+        assert rep["models"]["always_2"]["conditions"][cond] == want
+        assert rep["conditions"][cond] == {"flights": want["flights"], "hours": want["hours"]}
+    # motor 2 named in every window after the start-up hold: one event per flight
+    assert rep["models"]["always_2"]["all"]["false_alarms"] == 3
+    assert len(a.shipped_scans) == 3
+    case = worst_case(det, rep, data)
+    assert case["k"] == int(det.alarm_config["k"]) and case["title"].startswith("soak, ")
+    assert len(case["t_windows"]) == len(case["cls"]) == len(case["run"])
+
+
+def test_worst_case_is_the_first_false_alarm_and_none_without_flights(tmp_path):
+    from pipeline.reports.figures import soak_figure
+    from pipeline.soak.run import MODEL, worst_case
+
+    class Det:
+        P, alarm_config = 3, {"k": 5}
+
+        def scan_arrays(self, signals, exact_probability=False):
+            n = len(signals) - self.P
+            return type("S", (), {"cls": np.zeros(n, int), "run": np.zeros(n, int)})()
+
+    data = {"simulated": _healthy_flights(["s0", "s1"], n=20)}
+    ev = {"flight_id": "s1", "t_s": 0.2, "motor": 4}
+    rep = {"models": {MODEL: {"conditions": {"simulated": {"events": [ev], "longest_run": 5,
+                                                            "longest_at": {"flight_id": "s0", "t_s": 0.1}}}}}}
+    case = worst_case(Det(), rep, data)
+    assert case["title"] == "soak, simulated, s1: false alarm, motor 4 named at t = 0.20 s"
+    assert case["t_mark_s"] == 0.2 and len(case["t"]) == 20 and case["rates"].shape == (20, 3)
+    rep["models"][MODEL]["conditions"]["simulated"]["events"] = []
+    assert worst_case(Det(), rep, data)["title"].endswith("no false alarm; longest run 5 of k 5 ends at t = 0.10 s")
+    assert worst_case(Det(), {"models": {MODEL: {"conditions": {}}}}, {}) is None
+    soak_figure(None, tmp_path / "w.png")                     # no flight scored: a figure that says so
+    assert (tmp_path / "w.png").stat().st_size > 0

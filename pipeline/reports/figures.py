@@ -114,12 +114,20 @@ def latency_figure(by_class_ms, path) -> None:
     plt.close(fig)
 
 
-def soak_figure(case: dict, path) -> None:
+def soak_figure(case: dict | None, path) -> None:
     """The soak's worst case for the detector, so a person sees why: the rates and their setpoints
     (rad/s, one panel per axis) and the detector's verdicts (the motor each window names and the
     run of windows naming it, against the alarm rule's k) around ``case["t_mark_s"]`` (a false
     alarm, or the longest run). Items: t (s), rates (T, 3), setpoints (T, 3) rad/s, t_windows (s),
-    cls, run, k, title, t_mark_s."""
+    cls, run, k, title, t_mark_s (:func:`pipeline.soak.run.worst_case`). ``case`` None (no flight
+    scored): a figure that says so, rather than a stale one."""
+    if case is None:
+        fig = plt.figure(figsize=(4, 1))
+        fig.text(0.5, 0.5, "no flight scored", ha="center")
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path)
+        plt.close(fig)
+        return
     t0, t1 = case["t_mark_s"] - 4.0, case["t_mark_s"] + 2.0
     fig, axes = plt.subplots(4, 1, figsize=(8, 7.5), dpi=100, sharex=True)
     t = np.asarray(case["t"])
