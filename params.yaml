@@ -14,9 +14,9 @@ simulate:
   seed: 2024
   airframe: typhoon_h480          # a name from `airframes` below
   flights_per_motor: 12           # faulty flights per motor (the thesis: 10 missions per motor)
-  healthy_flights: 24             # demanding healthy flight (manual modes, surveys), each mission.healthy_extra_s longer than
-                                  # a faulty flight. 2 h of soak at commit 2c2851f: 12 healthy flights of the faulty ones'
-                                  # length gave 2 false alarms (yaw turns of a noisy 20 Hz-topic vehicle), 36 gave 1
+  healthy_flights: 24             # demanding healthy flights (manual modes, surveys), each mission.healthy_extra_s
+                                  # longer than a faulty flight; evidence:
+                                  # docs/simulator.md#how-many-healthy-flights-train
   severity: null                  # null: drawn from `faults`; a number forces it (remaining thrust fraction)
   format: csv                     # csv, or ulog: PX4 logs with the fault as a failure-injection command
   batch_size: 128                 # flights integrated together as arrays
@@ -66,7 +66,7 @@ simulate:
     hover_settle_s: 1.0
     onset_s: [2.0, 5.0]           # fault onset after the mission part starts
     post_fault_s: 3.0             # flight ends this long after onset, or at impact
-    healthy_extra_s: 20.0         # healthy flights fly 20 s more of their mission (manoeuvres, surveys): more healthy
+    healthy_extra_s: 20.0         # s more of their mission that healthy flights fly (manoeuvres, surveys): more healthy
                                   # demanding flight per flight simulated
     max_duration_s: 120.0         # no flight is longer; a fault onset after it is an error
     speed_ms: [1.0, 4.0]
@@ -100,9 +100,8 @@ simulate:
     rotor_wear_ramp_s: [1.0, 30.0]
     vibration_exponent: [0.0, 1.5]    # logged noise * (thrust / hover) ** this
   faults:
-    stop_fraction: 0.75           # complete stops; the rest are partial thrust losses. Commit 25b4555 (rate-error
-                                  # inputs, 20-60 Hz topics): 0.75 with partials in [0.05, 0.4] gave in-dist
-                                  # balanced accuracy 0.969 (stops 0.973 alone), 0.5 with [0.2, 0.6] gave 0.933
+    stop_fraction: 0.75           # share of the faults that are complete stops (0-1); the rest are partial thrust
+                                  # losses; evidence: docs/generalization.md#the-fault-mix
     partial_severity: [0.05, 0.4] # remaining thrust fraction of partial faults (milder losses are compensated
                                   # by the controller and barely visible in the body rates)
   domain:                         # domain randomisation, drawn per flight (multipliers unless a unit is named);
@@ -120,18 +119,18 @@ simulate:
     gust_scale: [0.5, 1.3]
     control_latency_s: [0.0, 0.008]   # 0..2 rate-loop steps of motor command delay
     log_latency_s: [0.0, 0.008]       # logged rate up to 2 steps older than the logged setpoint
-    topic_rate_hz: [20.0, 60.0]       # rate and setpoint topics published at 20..60 Hz, held on the 50 Hz
-                                      # grid (real PX4 logs in data/real: 20-31 Hz attitude, 47-55 Hz rates)
-    log_noise_rad_s: [0.0, 0.6]       # vibration noise on the logged rates (the v1.9 log in data/real: about
-                                      # 0.55 rad/s on roll; the simulated filtered gyro: about 0.02)
-  flyability:                     # every drawn vehicle must fly like a tuned one (pipeline/sim/flyability.py): from
-    enabled: true                 # hover, kicked, its attitude + rate loops must damp the rate-loop ringing; a draw
-    kick_rad_s: [0.5, 0.5, 0.3]   # that fails is redrawn on the flight's domain stream (manifest domain_redraws).
-    early_s: [0.25, 0.5]          # Ringing = RMS of the body rate's step-to-step change in each window (s after the
-    late_s: [0.75, 1.0]           # kick); decay rate = ln(early / late) / 0.5 s, in 1/s.
-    min_decay_per_s: 2.0          # `python -m pipeline.sim.flyability_study`: of 1024 default draws flown 15 s
-                                  # in hover, the 156 above 0.3 rad/s rate RMS (limit cycles near 10 Hz, 8 ms latency)
-                                  # all decay at <= 0.26 1/s; at >= 2.0, 79 % pass and their hovers stay <= 0.19 rad/s
+    topic_rate_hz: [20.0, 60.0]       # rate and setpoint topics published at this rate (Hz), held on the 50 Hz grid
+    log_noise_rad_s: [0.0, 0.6]       # white vibration noise on the logged rates (rad/s); evidence for both (the real
+                                      # logs' rates and noise): docs/generalization.md#train-wide-domain-randomisation
+  # Every drawn vehicle must fly like a tuned one (pipeline/sim/flyability.py): from hover, kicked, its attitude and
+  # rate loops must damp the rate-loop ringing; a draw that fails is redrawn on the flight's domain stream (manifest
+  # domain_redraws). Evidence: docs/simulator.md#every-drawn-vehicle-flies-like-a-tuned-one.
+  flyability:
+    enabled: true                 # false: no check, every draw flies
+    kick_rad_s: [0.5, 0.5, 0.3]   # the hover's roll, pitch, yaw rates kicked by this (rad/s)
+    early_s: [0.25, 0.5]          # ringing (RMS of the body rate's step-to-step change, rad/s) measured in this window
+    late_s: [0.75, 1.0]           # ... and in this one (s after the kick)
+    min_decay_per_s: 2.0          # the decay rate ln(early / late) / 0.5 s must reach this (1/s)
     max_draws: 20                 # draws per flight before giving up with an error
 
 # Airframes (REFERENCE.md sections 3-4). A new planar layout: give `rotors: [{x, y, spin}, ...]`
@@ -191,14 +190,12 @@ window:
   P: 3                            # windows of P + 1 steps (thesis: P = 3)
   test_fraction: 0.3              # 70/30 split by flight, stratified by fault motor
   seed: 2024
-  inputs: rate_errors             # the model's channels: rates_and_setpoints (thesis) or rate_errors (rates
-                                  # and rate - setpoint). Chosen in commit 25b4555 (partial-loss windows 0.77
-                                  # -> 0.86 right); with the flight context the two tie (reports/study.md: ood
-                                  # 0.965 raw vs 0.968; reports/study_quad_x.md real logs: longest run 5 of k 6 for both)
+  inputs: rate_errors             # the model's channels: rates_and_setpoints (thesis) or rate_errors (rates and
+                                  # rate - setpoint, rad/s); evidence: docs/generalization.md#inputs, reports/study.md
   context:                        # the flight context beside [h | X_T] (beyond the thesis): causal averages over
     error_tau_s: [0.1, 0.5, 2.0]  # the flight of rate - setpoint (rad/s), one per time constant (s), and the
-    noise_tau_s: [1.0]            # rates' noise level; [] and []: the thesis's features. reports/study.md:
-                                  # without it in-dist (fresh flights) 0.929, ood mean 0.918; with it 0.976, 0.968
+    noise_tau_s: [1.0]            # rates' noise level; [] and []: the thesis's features. Evidence: reports/study.md
+                                  # (no_context, context_*), docs/generalization.md#flight-context-beyond-the-thesis
 
 augment:
   seed: 2024
@@ -207,20 +204,23 @@ augment:
   sweep: {start: 0.0, stop: 1.8, step: 0.2}
 
 pretrain:                         # REFERENCE.md section 1 (lr, batch size); hidden size our choice:
-  hidden_size: 32                 # the thesis's 256 gave balanced acc 0.9935, 32 gave 0.9959 here at 1/8 the
-                                  # streaming cost (commit a70fe5e; reports/study.md: lstm_16, lstm_64)
+  hidden_size: 32                 # LSTM units (the thesis: 256); evidence: reports/study.md (lstm_16, lstm_64),
+                                  # docs/runtime.md#how-the-runtime-is-fast-and-why-the-lstm-has-32-units
   lr: 2.0e-4
   batch_size: 8
-  max_epochs: 8                   # ~6 s per epoch at batch 8 and H 32 on this 2-core machine; the val loss flattens by then
+  max_epochs: 8                   # at most; early stopping after `patience` epochs without a better validation loss.
+                                  # Evidence: reports/pretrain.json (epochs),
+                                  # docs/pipeline.md#training-costs-behind-the-defaults
   patience: 2
   val_fraction: 0.15
   seed: 2024
-  threads: 1                     # at H 32 and batch 8 a second thread only adds synchronisation (26 s vs 6 s per epoch)
+  threads: 1                     # torch threads; evidence: docs/pipeline.md#training-costs-behind-the-defaults
 
 fit:
   n_estimators: 20                # L = 20 trees, Gini, class weights w_c = n / n_c
   max_depth: null
-  min_samples_leaf: 5             # commit 07f2659: 1 grew 27.6k nodes on the noisy data (forest time x2.8)
+  min_samples_leaf: 5             # training windows per leaf at least; evidence: reports/study.md (leaf_1),
+                                  # docs/pipeline.md#training-costs-behind-the-defaults
   max_features: sqrt
   criterion: gini
   seed: 2024
@@ -241,7 +241,7 @@ baselines:
     n_jobs: 2
   - name: rotation_forest         # two stages: fault or not, then which motor (aeon)
     n_estimators: 20
-    max_features: sqrt            # all 24 features per split takes ~4 min on 30k windows
+    max_features: sqrt            # features tried per split; docs/pipeline.md#training-costs-behind-the-defaults
     n_jobs: 2
   - name: mlp                     # 256-128-128-64, batch norm + ReLU after each linear layer
     epochs: 20
@@ -262,20 +262,14 @@ baselines:
 # evaluation use the same rule; metrics.json reports it beside the raw per-window verdict).
 alarm:
   rule: consecutive
-  k: 5                            # with min_probability 0.85 (reports/soak.md, rule trade-off): on 10 h of soak (seed 5150)
-                                  # and 10 h more (dvc exp run -S soak.seed=6161) the longest healthy run is 2 and 3
-                                  # windows, 0 false alarms, 130 of 132 test-set faulty flights right, median delay 180 ms;
-                                  # k 6 / 0.7 before: 1 and 2 false alarms (longest runs 6 and 7), the same 130, 180 ms.
-                                  # k 4 / 0.85: 160 ms, a margin of 1 window on seed 6161. A third seed (7373), not used to
-                                  # choose: 1 false alarm with k 4, 5 or 6 at 0.85, 3 with k 6 / 0.7 (docs/generalization.md)
-  min_probability: 0.85           # healthy windows that name a motor mostly do so at 0.5-0.8, a failed motor's windows soon
-                                  # pass 0.9 (k 3 at 0.9: 130 of 132 right, 160 ms): at 0.85 the soak's runs >= 3 windows fall from 22 to 0 (seed 5150)
-                                  # and 15 to 1 (seed 6161); at 0.9 a few faulty flights are named later (k 5: 200 ms)
-  startup_s: 1.0                  # windows ending in the first 1 s of a sequence (take-off, a log starting in flight) name
-                                  # no motor for the rule: the real Typhoon H480 log in tests/data/ulog starts airborne with
-                                  # its rates held at 0 against a 0.97 rad/s pitch setpoint for 0.3 s (ground contact), which
-                                  # latched motor 5 at 0.6 s (reports/soak.md before this rule); a fault in that first second
-                                  # is alarmed at >= 1 s + k windows
+  k: 5                            # windows in a row naming one motor that latch the alarm; evidence: reports/soak.md
+                                  # (rule trade-off), docs/generalization.md#the-soak-hours-of-healthy-flight
+  min_probability: 0.85           # a window counts for the rule only when its class probability is at least this (0-1);
+                                  # evidence: as for k
+  startup_s: 1.0                  # windows ending in the first this many s of a sequence (take-off, a log starting in
+                                  # flight) name no motor for the rule; a fault then is alarmed at >= startup_s + k
+                                  # windows. Evidence:
+                                  # docs/generalization.md#a-real-hexacopter-log-flown-hard-and-the-alarms-start-up-hold
 
 export:
   parity_windows: 5000            # test windows the exported file is checked on against torch + sklearn
@@ -286,7 +280,7 @@ export:
 profile:
   windows: 1000                   # per-window latency over this many test windows, one thread
   baselines: true                 # also time every baseline per window ...
-  baseline_windows: 200           # ... on this many of the windows (the rotation forest takes 26 ms a window)
+  baseline_windows: 200           # ... on this many of the windows (the slower baselines: reports/latency.md)
 
 # Out-of-distribution test sets (reports/generalization.md): the training simulator with one setting shifted beyond
 # what training saw. `scale` multiplies (lists element-wise), `set` replaces; paths are
@@ -294,8 +288,8 @@ profile:
 generalize:
   seed: 4242                      # never the training seed
   flights: 14                     # per set, cycling healthy, motor 1, ..., N
-  in_distribution_flights: 56     # fresh flights of the training settings (0: none): the in-distribution
-                                  # figure without the +-0.02-0.04 of which flights fall in the test split
+  in_distribution_flights: 56     # fresh flights of the training settings (0: none): the in-distribution figure without
+                                  # the luck of the test split; docs/generalization.md#in-distribution-twice
   real_logs: tests/data/ulog      # real healthy PX4 logs (airborne parts scored; every alarm is false)
   sets:                           # each beyond simulate.domain's training range of the same setting
     heavy:        {scale: {airframe.mass_kg: 1.4}}
@@ -312,9 +306,11 @@ generalize:
 # for the shipped detector and every baseline under the alarm rule (reports/soak.md).
 soak:
   seed: 5150                      # held out: never simulate.seed nor generalize.seed
-  hours: 10.0                     # simulated healthy flight hours: 0 false alarms in 10 h bounds the rate at 0.3 per hour
-                                  # (95 %); `make bench` soak_flights.* gives the simulator's rate
-  flight_s: [180.0, 300.0]        # each flight's mission part (3-5 min), drawn per flight (after take-off); it ends with a landing
+  hours: 10.0                     # simulated healthy flight hours (h): 0 false alarms in 10 h bound the rate at 0.3 per
+                                  # hour (95 %); the simulator's cost: `make bench` soak_flights.*,
+                                  # docs/generalization.md#the-soak-hours-of-healthy-flight
+  flight_s: [180.0, 300.0]        # each flight's mission part (s, after take-off), drawn per flight; it ends with a
+                                  # landing
   mission_weights: {hover: 0.05, waypoints: 0.15, yaw_turns: 0.1, survey: 0.2, manual_position: 0.25,
                     manual_stabilized: 0.15, manual_acro: 0.1}
   batches: 2                      # the flights integrated in this many batches of similar length (2: both cores busy)
@@ -331,13 +327,11 @@ soak:
 # drops the motor from its allocation (PX4 CA_FAILURE_MODE 1) and lands at descent_ms.
 recovery:
   seed: 8080                      # held out (the healthy flights use seed + 1); never simulate/generalize/soak's seeds
-  full: false                     # true: the full study (full_flights_per_scenario, full_healthy_flights): >= 200 faulty
-                                  # flights per airframe (reports/recovery_full.md has its command and time)
-  flights_per_scenario: 6         # default size for make run's budget: 84 faulty flights (48 hexa, 36 quad) x 7 policies
-                                  # and 2 healthy flights: 18-24 s of dvc repro --force's 5 min 19 s to 6 min 0 s (2 cores,
-                                  # commits 8fe36d7-41fe3b5 and the next); a batch's time is mostly its steps, fewer policies
-                                  # save little
-  full_flights_per_scenario: 36   # full: 288 hexa and 216 quad faulty flights x 10 policies, 24 healthy: 67 s (python -m
+  full: false                     # true: the full study (full_flights_per_scenario, full_healthy_flights): >= 200
+                                  # faulty flights per airframe (reports/recovery_full.md has its command and time)
+  flights_per_scenario: 6         # faulty flights per scenario, the failed motor cycling: 84 (48 hexa, 36 quad) x 7
+                                  # policies, the size of make run's budget (docs/recovery.md#running-it)
+  full_flights_per_scenario: 36   # full: 288 hexa and 216 quad faulty flights x 10 policies (python -m
                                   # pipeline.stages.recovery --full, reports/recovery_full.md)
   healthy_flights: 2              # soak-sample healthy flights with hexfdi in the loop (each reallocation is false)
   full_healthy_flights: 24
@@ -357,7 +351,8 @@ recovery:
   limits:                         # a crash: any of these
     touchdown_ms: 2.0             # ground contact faster than this (m/s)
     tilt_deg: 60.0                # tilt beyond this (PX4's FD_FAIL_R / FD_FAIL_P default)
-    box_m: 10.0                   # more than this horizontally from the setpoints' path, or above the altitude setpoint (m)
+    box_m: 10.0                   # more than this horizontally from the setpoints' path, or above the altitude
+                                  # setpoint (m)
   scenarios:                      # every motor: the failed motor cycles 1..N over each scenario's flights
     hexa_hover_stop:      {airframe: typhoon_h480, mission: hover, severity: 0.0}
     hexa_hover_partial:   {airframe: typhoon_h480, mission: hover, partial: [0.05, 0.4]}
@@ -379,9 +374,11 @@ recovery:
 # vehicle's wheel reads this block as JSON (hexfdi-monitor --settings). docs/monitor.md.
 monitor:
   autopilot: auto               # px4 | ardupilot | auto (from the autopilot's HEARTBEAT)
-  action: statustext            # on alarm: none | statustext | land | rtl | terminate (terminate needs --allow-terminate)
+  action: statustext            # on alarm: none | statustext | land | rtl | terminate (terminate needs
+                                # --allow-terminate)
   max_age_s: 0.2                # an input older than this is stale: the ULog reader's rule (ingest.ulog.max_gap_s)
-  min_rate_hz: 20.0             # a slower stream is not used: the training's slowest topics (simulate.domain.topic_rate_hz)
+  min_rate_hz: 20.0             # a slower stream is not used: the training's slowest topics
+                                # (simulate.domain.topic_rate_hz)
   rate_window_s: 2.0            # each stream's rate is measured over this much of the latest time
   max_rate_rad_s: 35.0          # a larger input is a glitch and not used (validate.rate_limit_rad_s)
   heartbeat_timeout_s: 3.0      # no autopilot HEARTBEAT this long: link lost (stream reset, still listening)
@@ -395,8 +392,8 @@ monitor:
 
 # The robustness study (make study; not part of dvc repro): each variant changes params (dotted keys of this
 # file) and runs as the DVC experiment study-<variant> (dvc exp run --temp: the real stages, tracked in MLflow);
-# reports/study.md compares them. Its table at commit f85708c (an earlier study code, on earlier data) decided
-# the flight context defaults above.
+# reports/study.md compares them; it is the evidence for the flight context defaults above
+# (docs/generalization.md#the-robustness-study).
 study:
   variants:
     default: {}
