@@ -1,87 +1,28 @@
 """Write simulated flights as PX4 ULog files (``.ulg``, ULog file format version 1).
 
 The binary format is written here with :mod:`struct` and numpy (no pyulog needed to write):
-file header (magic ``ULog\\x01\\x12\\x35``, version 1, uint64 start timestamp), the flag-bits
-message ``B``, info ``I``, initial parameters ``P``, formats ``F``, then add-logged ``A`` and
-data ``D`` messages in time order. https://docs.px4.io/main/en/dev_log/ulog_file_format.html
+file header, flag bits ``B``, info ``I``, initial parameters ``P``, formats ``F``, then
+add-logged ``A`` and data ``D`` messages in time order.
+https://docs.px4.io/main/en/dev_log/ulog_file_format.html
 
-Clock (all timestamps uint64 microseconds, one clock as on PX4):
+Clock (all timestamps uint64 microseconds, one clock as on PX4): the log starts
+:data:`LOG_START_US` after "boot" and the vehicle arms (t = 0 of the
+:class:`~pipeline.sim.simulator.FlightResult`) :data:`ARM_OFFSET_S` after the log start, a whole
+number of 20 ms steps, so the reader's 50 Hz grid falls exactly on the simulator's samples::
 
-- the log starts (file-header timestamp) :data:`LOG_START_US` after "boot";
-- the vehicle arms, which is t = 0 of the :class:`~pipeline.sim.simulator.FlightResult`,
-  :data:`ARM_OFFSET_S` after the log start. So for a sample at flight time ``t_s``::
+    timestamp = LOG_START_US + ARM_OFFSET_US + round(t_s * 1e6)
+    (seconds since the log start, what the ULog reader calls t) = t_s + ARM_OFFSET_S
 
-      timestamp = LOG_START_US + ARM_OFFSET_US + round(t_s * 1e6)
-      (seconds since the log start, what the ULog reader calls t) = t_s + ARM_OFFSET_S
+Topics (PX4 v1.14 uORB layouts): ``vehicle_angular_velocity`` (xyz, rad/s FRD) and
+``vehicle_rates_setpoint`` (roll, pitch, yaw, rad/s) at every sample (50 Hz),
+``actuator_motors`` (control, 0..1), ``vehicle_status`` (arming_state, nav_state),
+``vehicle_land_detected`` and ``vehicle_command`` (arming; for a faulty flight the failure
+injection ``failure motor off -i N``, command 420, at the onset). A dataset
+(:func:`write_dataset_ulog`) is ``<flight_id>.ulg`` per flight, ``manifest.csv`` and by default
+``labels.csv``.
 
-  ARM_OFFSET_S is a whole number of 20 ms steps, so the reader's 50 Hz grid (multiples of
-  20 ms from the log start) falls exactly on the simulator's samples.
-
-Topics (PX4 v1.14 uORB names, field names and types; fields in the order PX4's message
-generator lays them out, largest type first; no padding fields):
-
-=========================  =======================================================  ==================
-topic                      fields written                                           when
-=========================  =======================================================  ==================
-vehicle_angular_velocity   timestamp, timestamp_sample (uint64), xyz[3] (float,     every sample of
-                           rad/s FRD, the simulator's filtered gyro rate),          the flight (the
-                           xyz_derivative[3] (float, rad/s^2: backward difference   simulator's log
-                           of xyz at the log rate, 0 at the first sample)           rate, 50 Hz)
-vehicle_rates_setpoint     timestamp, roll, pitch, yaw (float, rad/s),              every sample
-                           thrust_body[3] (float: 0, 0, -mean(u)), reset_integral
-actuator_motors            timestamp, timestamp_sample, reversible_flags (uint16    every sample
-                           0), control[12] (float: the motor commands u in 0..1,
-                           NaN for outputs beyond n_motors)
-vehicle_status             timestamp, armed_time, takeoff_time,                     log start, arming,
-                           nav_state_timestamp (uint64), failure_detector_status    take-off, nav-state
-                           (uint16), arming_state (1 disarmed, 2 armed),            changes, and every
-                           latest_arming_reason, latest_disarming_reason,           0.5 s (2 Hz)
-                           nav_state_user_intention, nav_state, hil_state,
-                           vehicle_type (1 rotary wing), failsafe, system_type
-                           (MAV_TYPE), system_id, component_id,
-                           pre_flight_checks_pass (uint8 / bool)
-vehicle_land_detected      timestamp, freefall, ground_contact, maybe_landed,       log start, then
-                           landed (bool; the three contact flags are the            1 Hz and on every
-                           simulator's ``on_ground``)                               change (as PX4's
-                                                                                    LandDetector)
-vehicle_command            timestamp, param1..param4 (float), param5, param6        arming (command 400,
-                           (double, as PX4 >= v1.13), param7 (float), command       param1 1, from a
-                           (uint32), target_system, target_component,               GCS), and for a
-                           source_system, source_component, confirmation (uint8),   faulty flight the
-                           from_external (bool) - the v1.14 layout (v1.15 made      failure injection at
-                           source_component uint16)                                 the onset
-=========================  =======================================================  ==================
-
-nav_state: AUTO_LOITER (4) while disarmed, AUTO_TAKEOFF (17) from arming until the mission
-part starts, then AUTO_LOITER for a hover mission and AUTO_MISSION (3) otherwise.
-
-Failure injection: what PX4's shell command ``failure motor off -i N`` publishes, command 420
-(VEHICLE_CMD_INJECT_FAILURE), param1 101 (FAILURE_UNIT_SYSTEM_MOTOR), param2 1
-(FAILURE_TYPE_OFF), param3 N (1-based PX4 motor number), from_external false, at the onset
-(``spec.onset_s`` after arming; rounded up to the next whole microsecond so that the reader's
-labels start on the same 20 ms step as the simulator's). A partial fault (severity in (0, 1))
-is also written as type OFF: PX4's FailureInjector has no partial-thrust motor failure, and the
-project's reader labels only "off" commands (other types are reported and ignored). The
-remaining thrust fraction is kept in the info message ``hexfdi_fault_severity`` and in the
-manifest; the reader reports fault_severity 0 for every injection it finds.
-
-Parameters (int32): SYS_AUTOSTART (6011 typhoon_h480, 4001 quad_x, else 0, or the
-``sys_autostart`` argument), CA_ROTOR_COUNT = n_motors, MAV_TYPE (2 quad, 13 hexa, 14 octo,
-29 dodeca, else 0), SYS_FAILURE_EN = 1. Info: sys_name "hexfdi-sim", ver_hw "HEXFDI_SIM",
-ver_sw (the ``px4_version`` string), ver_sw_release (uint32 0xAABBCCTT as PX4's
-``version_tag_to_number`` encodes the tag; omitted when the tag is not vX.Y.Z[-suffix]),
-time_ref_utc 0, and hexfdi_* keys with the flight's simulation metadata (flight_id, airframe,
-mission, seed, fault_motor, fault_severity, fault_onset_s in seconds since the log start,
-arm_offset_s).
-
-A dataset (:func:`write_dataset_ulog`) is ``<flight_id>.ulg`` per flight, the CSV dataset's
-``manifest.csv`` (``file`` naming the .ulg, plus ``log_offset_s``) and, by default, a
-``labels.csv`` (DESIGN.md: onset in seconds since the log start) so that the ULog reader labels
-healthy flights 0 (from the log alone they are unknown) and keeps partial-fault severities.
-
-Public API: :func:`write_flight_ulog`, :func:`write_dataset_ulog`, :func:`labels_frame`,
-:func:`px4_version_number`, :func:`flight_timestamps_us`, :func:`onset_timestamp_us` and the
-clock constants :data:`LOG_START_US`, :data:`ARM_OFFSET_S`.
+Every field, when each topic is written, the parameters and info keys, and why a partial fault is
+written as a motor "off": docs/simulator.md#px4-ulog-output.
 """
 
 from __future__ import annotations

@@ -6,62 +6,19 @@ Signals (REFERENCE.md section 5), always multi-instance 0:
   (PX4 v1.9 and older) use ``vehicle_attitude.rollspeed / pitchspeed / yawspeed``;
 - rate setpoints (rad/s): ``vehicle_rates_setpoint.roll / pitch / yaw``.
 
-Resampling, the one method used for every log: both topics are put on a uniform grid of
-``sample_rate_hz`` (50 Hz) whose times are whole multiples of the grid step counted from the log
-start (``ULog.start_timestamp``). Each grid step takes, per topic, the latest sample at or before
-it (zero-order hold); no interpolation, no filtering. ``t`` in the table is the grid time in
-seconds since the log start, the same clock as ``fault_onset_s`` in labels.csv. All timestamp
-arithmetic is done in int64 microseconds (PX4 writes uint64, which wraps on subtraction).
+Both topics go onto a uniform ``sample_rate_hz`` (50 Hz) grid counted from ``ULog.start_timestamp``
+by zero-order hold; ``t`` is the grid time in s since the log start (the clock of labels.csv's
+``fault_onset_s``); timestamps are int64 microseconds. A step is usable when both topics are at
+most ``max_gap_s`` old and, with ``airborne_only``, the vehicle is airborne
+(``vehicle_land_detected``, else ``vehicle_status.arming_state``); runs of usable steps are the
+flights (``<stem>``, or ``<stem>-seg1``, ... in time order), runs shorter than ``min_segment_s``
+are dropped. Labels: labels.csv, else PX4's failure injection in the log
+(:func:`injection_from_commands`: ``vehicle_command`` 420, param1 101, param3 the 1-based motor),
+else unknown (-1). Unusable files raise :class:`~pipeline.common.errors.InputFileError`
+(:func:`read_ulog`) or become quarantine entries (:func:`read_ulog_paths`).
 
-A grid step is usable when both topics have a sample at or before it that is at most
-``max_gap_s`` old, and the step lies inside the overlap of the two topics (between the later of
-their first samples and the earlier of their last samples). With ``airborne_only`` it must also
-be airborne: the latest ``vehicle_land_detected`` at or before it has ``landed`` 0 and, when the
-log has them, ``ground_contact`` and ``maybe_landed`` 0 (the land detector's stages before landed,
-when the vehicle already touches the ground; a step before the first land-detector sample counts
-as landed); logs without a land detector use
-``vehicle_status.arming_state == 2`` (armed) instead; a log with neither keeps every step and
-says so in a warning.
-
-Segments: the usable steps form runs of consecutive grid steps. A data gap (a step whose latest
-rate or setpoint sample is older than ``max_gap_s``) or a stretch on the ground ends a run, so a
-log can give several flights. Runs shorter than ``min_segment_s`` (measured from their first to
-their last grid time) are dropped with a warning. The kept runs are named after the file stem:
-``<stem>`` when there is one, ``<stem>-seg1``, ``<stem>-seg2``, ... in time order when there are
-more. Every split is reported as a warning naming the times.
-
-Labels, first match wins:
-
-1. a labels.csv row (``file,fault_motor,fault_onset_s[,fault_severity]``, see
-   :func:`pipeline.sources.csv_flights.read_labels`); fault_motor 0 means healthy. A row naming a
-   motor beyond the airframe's motor count makes the file unusable. When the log holds its own
-   failure-injection command for another motor, a warning says so and labels.csv wins.
-2. PX4's failure injection in the log (:func:`injection_from_commands`): ``vehicle_command``
-   with command 420 (VEHICLE_CMD_INJECT_FAILURE), param1 101 (motor), param2 1 (off), param3 the
-   motor number. param3 is 1-based, as PX4's FailureInjector reads it: ``instance`` N stops
-   the motor in output bit N-1 (motor N in PX4 numbering), and 0 means all motors (no
-   single-motor label, so it is reported and ignored). The onset is the command's timestamp
-   minus the log start (signed, so commands queued before the log start give a negative onset
-   instead of wrapping). A later "ok" command for that motor makes the rows after it unknown.
-   With ``SYS_FAILURE_EN`` set to something other than 1, PX4 ignores the command, and so does
-   this reader (with a warning).
-3. otherwise unknown: label -1 on every row, fault_motor NaN.
-
-Per segment, a faulty flight whose onset comes after the segment's last step is a healthy
-segment (fault_motor 0, onset NaN); a segment that starts after the onset is labelled with the
-motor on every row.
-
-Metadata per segment: META_COLUMNS plus label_source (labels.csv / log / none), px4_version
-(decoded ``ver_sw_release``, e.g. ``v1.16.1-rc``, else the ``ver_sw`` hash), sys_autostart,
-mav_type, rates_topic, t_start_s / t_end_s (first and last grid time), duration_s (t_end_s -
-t_start_s) and log_duration_s (log start to the last sample of the topics this reader loads,
-:data:`TOPICS`; within a few ms of ``ulog_info``'s figure). airframe is ``px4_<SYS_AUTOSTART>``;
-n_motors is CA_ROTOR_COUNT, else 4 / 6 / 8 from MAV_TYPE 2 / 13 / 14, else NaN.
-
-Files that cannot be used raise :class:`~pipeline.common.errors.InputFileError` from :func:`read_ulog`
-and become quarantine entries in :func:`read_ulog_paths`. Damage that pyulog recovers from
-(``file_corruption``, a file that ends inside a message) is reported as a warning when data
-remains usable, and is named in the quarantine reason when it does not.
+The rules in full (usable steps, segments, label precedence, metadata columns, damaged files):
+docs/scoring.md#the-ulog-reader-in-full.
 """
 
 from __future__ import annotations
