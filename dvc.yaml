@@ -248,7 +248,14 @@ stages:
       - pipeline/common/grid.py
       - pipeline/common/io.py
       - pipeline/common/params.py
-      - pipeline/models/baselines.py
+      - pipeline/models/baselines/__init__.py
+      - pipeline/models/baselines/base.py
+      - pipeline/models/baselines/forests.py
+      - pipeline/models/baselines/logistic.py
+      - pipeline/models/baselines/registry.py
+      - pipeline/models/baselines/residual.py
+      - pipeline/models/baselines/svm.py
+      - pipeline/models/baselines/torch_nets.py
       - pipeline/models/hybrid.py
       - pipeline/models/lstm.py
       - pipeline/prep/augment.py

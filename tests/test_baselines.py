@@ -1,4 +1,4 @@
-"""Baselines (pipeline/models/baselines.py): interface, toy separability, determinism, registry,
+"""Baselines (pipeline/models/baselines/): interface, toy separability, determinism, registry,
 and the physics baseline on simulated motor stops."""
 
 from __future__ import annotations
@@ -170,7 +170,7 @@ def test_rotation_forest_combines_the_stages(toy):
 def test_rotation_forest_predicts_what_aeon_predicts_bit_for_bit(toy):
     """The chunked predict (_rotation_proba) against aeon's own predict_proba, both stages, over
     chunk boundaries; a stage whose trees miss a class (small bootstrap) takes the remap path."""
-    from pipeline.models.baselines import _rotation_proba
+    from pipeline.models.baselines.forests import _rotation_proba
 
     (X, y, w), (Xt, _, _) = toy
     m = _build("rotation_forest", None).fit(X, y, w)

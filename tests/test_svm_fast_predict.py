@@ -1,4 +1,4 @@
-"""SvmBaseline's BLAS scoring path (pipeline/models/baselines.py, _rbf_ovr_decision_function) gives
+"""SvmBaseline's BLAS scoring path (pipeline/models/baselines/svm.py, _rbf_ovr_decision_function) gives
 sklearn's SVC.decision_function / predict on many windows, and the libsvm fallback is used where
 it should be (few windows, another kernel, two classes, bad input)."""
 
@@ -9,8 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.models import baselines
-from pipeline.models.baselines import N_CHANNELS, SvmBaseline, _rbf_ovr_decision_function, flatten_windows
+from pipeline.models.baselines import N_CHANNELS, SvmBaseline, flatten_windows
+from pipeline.models.baselines import svm as svm_module
+from pipeline.models.baselines.svm import _rbf_ovr_decision_function
 
 REAL_MODEL = Path(__file__).resolve().parents[1] / "models" / "baselines" / "svm.joblib"
 ATOL = 1e-9  # ovr values are votes (0 .. n_classes - 1) plus a term in (-1/3, 1/3)
@@ -67,7 +68,7 @@ def test_fast_decision_function_equals_sklearn(name, request):
     np.testing.assert_allclose(got, ref, rtol=0, atol=ATOL)
     # predict = classes_[argmax predict_proba] as before the fast path: same labels
     np.testing.assert_array_equal(model.predict(X), model.classes_[np.argmax(ref, axis=1)])
-    np.testing.assert_allclose(model.predict_proba(X), baselines._softmax(ref), rtol=0, atol=ATOL)
+    np.testing.assert_allclose(model.predict_proba(X), svm_module._softmax(ref), rtol=0, atol=ATOL)
 
 
 def test_chunk_and_block_boundaries(seven):
@@ -84,8 +85,8 @@ def test_fallback_below_threshold_and_for_other_models(seven, monkeypatch):
     spy = _Spy(seven.model_)
     monkeypatch.setattr(seven.model_, "decision_function", spy)
     fast_calls = []
-    real_fast = baselines._rbf_ovr_decision_function
-    monkeypatch.setattr(baselines, "_rbf_ovr_decision_function",
+    real_fast = svm_module._rbf_ovr_decision_function
+    monkeypatch.setattr(svm_module, "_rbf_ovr_decision_function",
                         lambda *a, **k: fast_calls.append(1) or real_fast(*a, **k))
     X, _ = _windows(threshold, seven.classes_, seed=12)
     seven.decision_function(X[:threshold - 1])
