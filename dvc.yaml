@@ -14,12 +14,13 @@ stages:
       - pipeline/sim/dataset.py
       - pipeline/sim/dynamics.py
       - pipeline/sim/flyability.py
-      - pipeline/sim/manual.py
+      - pipeline/sim/manual_modes.py
       - pipeline/sim/pilot.py
       - pipeline/sim/quaternion.py
       - pipeline/sim/response_hooks.py
       - pipeline/sim/scenario.py
       - pipeline/sim/simulator.py
+      - pipeline/sim/sticks.py
       - pipeline/sim/ulog_writer.py
       - pipeline/sources/csv_flights.py
       - pipeline/sources/table.py
@@ -426,12 +427,13 @@ stages:
       - pipeline/sim/dataset.py
       - pipeline/sim/dynamics.py
       - pipeline/sim/flyability.py
-      - pipeline/sim/manual.py
+      - pipeline/sim/manual_modes.py
       - pipeline/sim/pilot.py
       - pipeline/sim/quaternion.py
       - pipeline/sim/response_hooks.py
       - pipeline/sim/scenario.py
       - pipeline/sim/simulator.py
+      - pipeline/sim/sticks.py
       - pipeline/sources/table.py
       - pipeline/stages/simulate_tests.py
     params:
@@ -482,12 +484,13 @@ stages:
       - pipeline/sim/dataset.py
       - pipeline/sim/dynamics.py
       - pipeline/sim/flyability.py
-      - pipeline/sim/manual.py
+      - pipeline/sim/manual_modes.py
       - pipeline/sim/pilot.py
       - pipeline/sim/quaternion.py
       - pipeline/sim/response_hooks.py
       - pipeline/sim/scenario.py
       - pipeline/sim/simulator.py
+      - pipeline/sim/sticks.py
       - pipeline/sources/csv_flights.py
       - pipeline/sources/table.py
       - pipeline/sources/ulog.py
@@ -528,12 +531,13 @@ stages:
       - pipeline/sim/dataset.py
       - pipeline/sim/dynamics.py
       - pipeline/sim/flyability.py
-      - pipeline/sim/manual.py
+      - pipeline/sim/manual_modes.py
       - pipeline/sim/pilot.py
       - pipeline/sim/quaternion.py
       - pipeline/sim/response_hooks.py
       - pipeline/sim/scenario.py
       - pipeline/sim/simulator.py
+      - pipeline/sim/sticks.py
       - pipeline/soak/flights.py
       - pipeline/sources/table.py
       - pipeline/stages/simulate_soak.py
@@ -588,12 +592,13 @@ stages:
       - pipeline/sim/dataset.py
       - pipeline/sim/dynamics.py
       - pipeline/sim/flyability.py
-      - pipeline/sim/manual.py
+      - pipeline/sim/manual_modes.py
       - pipeline/sim/pilot.py
       - pipeline/sim/quaternion.py
       - pipeline/sim/response_hooks.py
       - pipeline/sim/scenario.py
       - pipeline/sim/simulator.py
+      - pipeline/sim/sticks.py
       - pipeline/soak/flights.py
       - pipeline/soak/scoring.py
       - pipeline/sources/csv_flights.py
@@ -644,12 +649,13 @@ stages:
       - pipeline/sim/control.py
       - pipeline/sim/dynamics.py
       - pipeline/sim/flyability.py
-      - pipeline/sim/manual.py
+      - pipeline/sim/manual_modes.py
       - pipeline/sim/pilot.py
       - pipeline/sim/quaternion.py
       - pipeline/sim/response_hooks.py
       - pipeline/sim/scenario.py
       - pipeline/sim/simulator.py
+      - pipeline/sim/sticks.py
       - pipeline/soak/flights.py
       - pipeline/stages/recovery.py
     params:
@@ -736,9 +742,10 @@ stages:
       - pipeline/ops/tracking.py
       - pipeline/prep/windowing.py
       - pipeline/sim/config.py
-      - pipeline/sim/manual.py
+      - pipeline/sim/manual_modes.py
       - pipeline/sim/pilot.py
       - pipeline/sim/quaternion.py
+      - pipeline/sim/sticks.py
       - pipeline/soak/scoring.py
       - pipeline/sources/table.py
       - pipeline/stages/track.py

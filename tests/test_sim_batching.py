@@ -13,9 +13,10 @@ import numpy as np
 import pytest
 import yaml
 
-from pipeline.sim import manual as M
+from pipeline.sim import manual_modes as M
 from pipeline.sim import pilot
 from pipeline.sim import quaternion as Q
+from pipeline.sim import sticks as S
 from pipeline.sim.airframes import airframe_from_params
 from pipeline.sim.config import sim_config_from_params
 from pipeline.sim.dataset import STEP_COST_FLIGHTS, balanced_batch_sizes, simulate_dataset
@@ -78,8 +79,8 @@ def test_hand_lag_matches_row_loop(noise):
     if noise:
         target[:, [0, 2, 3]] += rng.normal(0.0, noise, (400, 3))
     for alpha in (0.33, 1.0):
-        np.testing.assert_array_equal(M._hand_lag(target, alpha), ref_hand_lag(target, alpha))
-    sticks = M.stick_profile("figure_eight", 9.0, 50.0, np.random.default_rng(7), noise_std=noise)
+        np.testing.assert_array_equal(S._hand_lag(target, alpha), ref_hand_lag(target, alpha))
+    sticks = S.stick_profile("figure_eight", 9.0, 50.0, np.random.default_rng(7), noise_std=noise)
     assert np.all(np.abs(sticks) <= 1.0) and np.all(sticks[:, 2:] == 0.0) == (noise == 0.0)
 
 

@@ -13,7 +13,7 @@ import pytest
 import yaml
 
 from pipeline.common.errors import ParamError
-from pipeline.sim import manual as M
+from pipeline.sim import manual_modes as M
 from pipeline.sim import pilot
 from pipeline.sim.airframes import airframe_from_params
 from pipeline.sim.config import sim_config_from_params

@@ -1,4 +1,5 @@
-"""Manual-mode stick mapping (pipeline/sim/manual.py) against PX4's own formulas, computed by hand.
+"""Manual-mode stick mapping (pipeline/sim/manual_modes.py) against PX4's own formulas, computed by
+hand, and the stick generator (pipeline/sim/sticks.py).
 
 PX4 sources (PX4-Autopilot): src/lib/mathlib/math/Functions.hpp (expo, superexpo, deadzone,
 expo_deadzone), src/modules/mc_rate_control/MulticopterRateControl.cpp (Acro),
@@ -15,7 +16,8 @@ import numpy as np
 import pytest
 
 from pipeline.common.errors import ParamError
-from pipeline.sim import manual as M
+from pipeline.sim import manual_modes as M
+from pipeline.sim import sticks as S
 
 DEG = math.pi / 180.0
 
@@ -236,9 +238,9 @@ def test_params_validation_and_legacy():
 # -- stick-input generator -----------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("kind", M.STICK_KINDS)
+@pytest.mark.parametrize("kind", S.STICK_KINDS)
 def test_profiles_bounded_and_sized(kind):
-    a = M.stick_profile(kind, 10.0, 50.0, np.random.default_rng(5), noise_std=0.05)
+    a = S.stick_profile(kind, 10.0, 50.0, np.random.default_rng(5), noise_std=0.05)
     assert a.shape == (500, 4)
     assert np.all(np.isfinite(a)) and np.all(np.abs(a) <= 1.0)
     assert np.all(a[0] == pytest.approx(0.0, abs=0.2))  # starts about centred
@@ -248,13 +250,13 @@ def test_profiles_bounded_and_sized(kind):
 
 @pytest.mark.parametrize("duration, rate, n", [(2.0, 50.0, 100), (1.5, 250.0, 375), (0.1, 30.0, 3), (1.0, 1.0, 1)])
 def test_duration_and_rate_give_sample_count(duration, rate, n):
-    assert M.stick_profile("hover", duration, rate, np.random.default_rng(0)).shape == (n, 4)
-    assert M.stick_time_s(n, rate)[-1] == pytest.approx((n - 1) / rate)
+    assert S.stick_profile("hover", duration, rate, np.random.default_rng(0)).shape == (n, 4)
+    assert S.stick_time_s(n, rate)[-1] == pytest.approx((n - 1) / rate)
 
 
 def test_yaw_spin_holds_full_stick_for_the_stated_time():
     rate, hold = 250.0, 1.5
-    a = M.stick_profile("yaw_spin", 3.0, rate, np.random.default_rng(2), hold_s=hold)
+    a = S.stick_profile("yaw_spin", 3.0, rate, np.random.default_rng(2), hold_s=hold)
     at_stop = np.flatnonzero(np.abs(a[:, 2]) == 1.0)
     assert abs(len(at_stop) - hold * rate) <= 1
     assert np.all(np.diff(at_stop) == 1)  # one unbroken hold
@@ -267,33 +269,33 @@ def test_yaw_spin_holds_full_stick_for_the_stated_time():
 
 def test_profiles_are_deterministic_by_seed():
     for kind in ("roll_snap", "yaw_spin", "figure_eight"):
-        a = M.stick_profile(kind, 12.0, 100.0, np.random.default_rng(42), noise_std=0.02)
-        b = M.stick_profile(kind, 12.0, 100.0, np.random.default_rng(42), noise_std=0.02)
-        c = M.stick_profile(kind, 12.0, 100.0, np.random.default_rng(43), noise_std=0.02)
+        a = S.stick_profile(kind, 12.0, 100.0, np.random.default_rng(42), noise_std=0.02)
+        b = S.stick_profile(kind, 12.0, 100.0, np.random.default_rng(42), noise_std=0.02)
+        c = S.stick_profile(kind, 12.0, 100.0, np.random.default_rng(43), noise_std=0.02)
         np.testing.assert_array_equal(a, b)
         assert not np.array_equal(a, c)
 
 
 def test_human_rise_time_and_snap_shapes():
     rate, tau = 1000.0, 0.05
-    a = M.stick_profile("climb", 3.0, rate, np.random.default_rng(1), amplitude=0.5, tau_s=tau, start_s=0.5)
+    a = S.stick_profile("climb", 3.0, rate, np.random.default_rng(1), amplitude=0.5, tau_s=tau, start_s=0.5)
     thr = a[:, 3]
     t10 = np.argmax(thr >= 0.1 * 0.5) / rate
     t90 = np.argmax(thr >= 0.9 * 0.5) / rate
     assert t90 - t10 == pytest.approx(tau * math.log(9.0), abs=2.0 / rate)  # first-order 10-90 %
     assert thr.max() == pytest.approx(0.5, abs=1e-6) and thr[-1] == pytest.approx(0.0, abs=1e-4)
-    step = M.stick_profile("descend", 3.0, 100.0, np.random.default_rng(1), tau_s=0.0, start_s=0.5)
+    step = S.stick_profile("descend", 3.0, 100.0, np.random.default_rng(1), tau_s=0.0, start_s=0.5)
     assert step[49, 3] == 0.0 and step[50, 3] == -1.0  # tau 0: the stick jumps
-    snaps = M.stick_profile("roll_snap", 4.0, 100.0, np.random.default_rng(1), sign=1, count=2)
+    snaps = S.stick_profile("roll_snap", 4.0, 100.0, np.random.default_rng(1), sign=1, count=2)
     assert snaps[:, 0].max() == 1.0 and snaps[:, 0].min() == -1.0
     assert np.argmax(snaps[:, 0]) < np.argmin(snaps[:, 0])  # right first, then left
-    stop = M.stick_profile("stop", 5.0, 100.0, np.random.default_rng(1))
+    stop = S.stick_profile("stop", 5.0, 100.0, np.random.default_rng(1))
     assert stop[:, 1].max() == 1.0 and abs(stop[-1, 1]) < 1e-3  # full forward, then centred
 
 
 def test_figure_eight_in_position_mode_closes():
     rate = 50.0
-    a = M.stick_profile("figure_eight", 12.0, rate, np.random.default_rng(3), period_s=8.0, start_s=0.5)
+    a = S.stick_profile("figure_eight", 12.0, rate, np.random.default_rng(3), period_s=8.0, start_s=0.5)
     v = M.position_mode_velocity(a)
     path = np.cumsum(v[:, :2], axis=0) / rate
     extent = np.ptp(path, axis=0)
@@ -304,22 +306,22 @@ def test_figure_eight_in_position_mode_closes():
 def test_generator_rejects_bad_input():
     rng = np.random.default_rng(0)
     with pytest.raises(ParamError, match="kind"):
-        M.stick_profile("barrel_roll", 5.0, 50.0, rng)
+        S.stick_profile("barrel_roll", 5.0, 50.0, rng)
     with pytest.raises(ParamError, match="rng"):
-        M.stick_profile("hover", 5.0, 50.0, 7)
+        S.stick_profile("hover", 5.0, 50.0, 7)
     with pytest.raises(ParamError, match="unknown: period_s"):
-        M.stick_profile("yaw_spin", 5.0, 50.0, rng, period_s=3.0)
+        S.stick_profile("yaw_spin", 5.0, 50.0, rng, period_s=3.0)
     with pytest.raises(ParamError, match="amplitude"):
-        M.stick_profile("climb", 5.0, 50.0, rng, amplitude=1.5)
+        S.stick_profile("climb", 5.0, 50.0, rng, amplitude=1.5)
     with pytest.raises(ParamError, match="amplitude"):
-        M.stick_profile("climb", 5.0, 50.0, rng, amplitude=0.0)
+        S.stick_profile("climb", 5.0, 50.0, rng, amplitude=0.0)
     with pytest.raises(ParamError, match="needs"):
-        M.stick_profile("yaw_spin", 2.0, 50.0, rng, hold_s=5.0)
+        S.stick_profile("yaw_spin", 2.0, 50.0, rng, hold_s=5.0)
     with pytest.raises(ParamError, match="rate_hz"):
-        M.stick_profile("hover", 5.0, 0.0, rng)
+        S.stick_profile("hover", 5.0, 0.0, rng)
     with pytest.raises(ParamError, match="duration_s"):
-        M.stick_profile("hover", -1.0, 50.0, rng)
+        S.stick_profile("hover", -1.0, 50.0, rng)
     with pytest.raises(ParamError, match="sign"):
-        M.stick_profile("roll_snap", 5.0, 50.0, rng, sign=2)
+        S.stick_profile("roll_snap", 5.0, 50.0, rng, sign=2)
     with pytest.raises(ParamError, match="count"):
-        M.stick_profile("pitch_snap", 5.0, 50.0, rng, count=0)
+        S.stick_profile("pitch_snap", 5.0, 50.0, rng, count=0)

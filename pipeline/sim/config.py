@@ -12,13 +12,13 @@ from typing import Any, Mapping
 
 from pipeline.common.errors import ParamError
 from pipeline.common.grid import SAMPLE_RATE_HZ
-from pipeline.sim.manual import STICK_KINDS
+from pipeline.sim.sticks import STICK_KINDS
 
 MISSIONS = ("hover", "waypoints", "yaw_turns", "survey", "manual_position", "manual_stabilized", "manual_acro")
 """The missions a flight can fly (params ``simulate.mission.weights``); the manual ones are a pilot's
 stick manoeuvres in PX4's Position, Stabilized and Acro modes (pipeline/sim/pilot.py)."""
 MANOEUVRES = STICK_KINDS
-"""The stick manoeuvres of manual flight (the kinds of :func:`pipeline.sim.manual.stick_profile`)."""
+"""The stick manoeuvres of manual flight (the kinds of :func:`pipeline.sim.sticks.stick_profile`)."""
 
 
 @dataclass(frozen=True)

@@ -1,10 +1,10 @@
 """Manual flight: a pilot's stick manoeuvres, turned into what PX4's manual modes give the
-controller (:mod:`pipeline.sim.manual` holds PX4's stick mapping; this module schedules the
+controller (:mod:`pipeline.sim.manual_modes` holds PX4's stick mapping; this module schedules the
 manoeuvres and builds the flight's setpoint tracks).
 
 A manual flight takes off as every flight does (the auto take-off to the drawn altitude and the
 settling hover), then the pilot flies manoeuvres one after the other until the flight ends, each
-a :func:`pipeline.sim.manual.stick_profile` of a kind drawn by ``mission.manoeuvre_weights``, at a
+a :func:`pipeline.sim.sticks.stick_profile` of a kind drawn by ``mission.manoeuvre_weights``, at a
 drawn fraction of full stick, followed by a drawn gap with the sticks centred:
 
 - ``manual_position``: PX4 Position mode. The sticks are a velocity setpoint (heading frame,
@@ -30,8 +30,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.sim import manual as M
+from pipeline.sim import manual_modes as M
 from pipeline.sim import quaternion as Q
+from pipeline.sim import sticks as S
 from pipeline.sim.config import Mission
 
 STICK_HZ = 50.0          # the sticks are generated at this rate and interpolated to the rate loop
@@ -53,7 +54,7 @@ class Manoeuvre:
 def schedule(rng: np.random.Generator, start_s: float, end_s: float, m: Mission) -> list[Manoeuvre]:
     """The manoeuvres from ``start_s`` to ``end_s`` (s since arming), drawn from ``rng``. The last
     one may run past ``end_s`` (the flight ends inside it)."""
-    kinds = [k for k in M.STICK_KINDS if m.manoeuvre_weights.get(k, 0.0) > 0]
+    kinds = [k for k in S.STICK_KINDS if m.manoeuvre_weights.get(k, 0.0) > 0]
     w = np.array([m.manoeuvre_weights[k] for k in kinds], dtype=float)
     out, t = [], float(start_s)
     while t < end_s:
@@ -88,7 +89,7 @@ def _profile(mv: Manoeuvre, rng: np.random.Generator) -> np.ndarray:
         kw.update(amplitude=mv.amplitude, hold_s=max(mv.duration_s - 0.2, 0.1))
     elif mv.kind == "figure_eight":
         kw.update(amplitude=mv.amplitude, period_s=mv.duration_s)
-    return M.stick_profile(mv.kind, n_s, STICK_HZ, rng, **kw)
+    return S.stick_profile(mv.kind, n_s, STICK_HZ, rng, **kw)
 
 
 def stick_track(plan: list[Manoeuvre], t_s: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -124,7 +125,7 @@ def position_tracks(sticks: np.ndarray, dt_s: float, start_pos_m: np.ndarray, ya
                     tau_s: float, altitude_m: float, params: M.Px4ManualParams
                     ) -> tuple[np.ndarray, np.ndarray]:
     """Position mode: the position setpoint (T, 3) m NED and velocity feed-forward (T, 3) m/s from
-    the sticks (T, 4): PX4's stick velocity (:func:`pipeline.sim.manual.position_mode_velocity`,
+    the sticks (T, 4): PX4's stick velocity (:func:`pipeline.sim.manual_modes.position_mode_velocity`,
     rotated by the yaw setpoint), lagged with ``tau_s`` (horizontal; the vertical with 0.2 s),
     integrated from ``start_pos_m``. The height stays within [MIN_ALTITUDE_M, altitude + MAX_CLIMB_M]
     (the vertical speed is 0 where the pilot stops at a limit)."""

@@ -364,7 +364,7 @@ def _stabilized_track(spec: FlightSpec, sticks: np.ndarray | None, yaw_sp: np.nd
     flight at once; the loop reads row k), else None."""
     if spec.mission != "manual_stabilized" or sticks is None:
         return None
-    from pipeline.sim import manual as M
+    from pipeline.sim import manual_modes as M
     from pipeline.sim import pilot
 
     return pilot.stabilized_attitude(sticks, yaw_sp, M.DEFAULT_PARAMS)
@@ -456,7 +456,7 @@ def _manual(spec: FlightSpec, cfg: SimConfig, t: np.ndarray, dt: float, pos: np.
     """A manual flight's tracks from the mission start on (in place on pos, vel, yaw_sp, yawrate):
     the plan and sticks (:mod:`pipeline.sim.pilot`); Position mode writes its setpoints, Stabilized
     and Acro keep the altitude track and return the sticks the loop turns into attitude / rates."""
-    from pipeline.sim import manual as M
+    from pipeline.sim import manual_modes as M
     from pipeline.sim import pilot
 
     m = cfg.mission

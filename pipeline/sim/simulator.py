@@ -24,7 +24,7 @@ from pipeline.sim.airframes import Airframe
 from pipeline.sim.config import SimConfig
 from pipeline.sim.control import Px4LikeController
 from pipeline.sim.dynamics import Physics
-from pipeline.sim.manual import DEFAULT_PARAMS
+from pipeline.sim.manual_modes import DEFAULT_PARAMS
 from pipeline.sim.response_hooks import BatchStart
 from pipeline.sim.scenario import FlightSpec, flight_rng, make_tracks
 
