@@ -14,12 +14,13 @@ stages:
       - pipeline/sim/dataset.py
       - pipeline/sim/dynamics.py
       - pipeline/sim/flyability.py
-      - pipeline/sim/manual.py
+      - pipeline/sim/manual_modes.py
       - pipeline/sim/pilot.py
       - pipeline/sim/quaternion.py
       - pipeline/sim/response_hooks.py
       - pipeline/sim/scenario.py
       - pipeline/sim/simulator.py
+      - pipeline/sim/sticks.py
       - pipeline/sim/ulog_writer.py
       - pipeline/sources/csv_flights.py
       - pipeline/sources/table.py
@@ -248,7 +249,14 @@ stages:
       - pipeline/common/grid.py
       - pipeline/common/io.py
       - pipeline/common/params.py
-      - pipeline/models/baselines.py
+      - pipeline/models/baselines/__init__.py
+      - pipeline/models/baselines/base.py
+      - pipeline/models/baselines/forests.py
+      - pipeline/models/baselines/logistic.py
+      - pipeline/models/baselines/registry.py
+      - pipeline/models/baselines/residual.py
+      - pipeline/models/baselines/svm.py
+      - pipeline/models/baselines/torch_nets.py
       - pipeline/models/hybrid.py
       - pipeline/models/lstm.py
       - pipeline/prep/augment.py
@@ -419,12 +427,13 @@ stages:
       - pipeline/sim/dataset.py
       - pipeline/sim/dynamics.py
       - pipeline/sim/flyability.py
-      - pipeline/sim/manual.py
+      - pipeline/sim/manual_modes.py
       - pipeline/sim/pilot.py
       - pipeline/sim/quaternion.py
       - pipeline/sim/response_hooks.py
       - pipeline/sim/scenario.py
       - pipeline/sim/simulator.py
+      - pipeline/sim/sticks.py
       - pipeline/sources/table.py
       - pipeline/stages/simulate_tests.py
     params:
@@ -475,12 +484,13 @@ stages:
       - pipeline/sim/dataset.py
       - pipeline/sim/dynamics.py
       - pipeline/sim/flyability.py
-      - pipeline/sim/manual.py
+      - pipeline/sim/manual_modes.py
       - pipeline/sim/pilot.py
       - pipeline/sim/quaternion.py
       - pipeline/sim/response_hooks.py
       - pipeline/sim/scenario.py
       - pipeline/sim/simulator.py
+      - pipeline/sim/sticks.py
       - pipeline/sources/csv_flights.py
       - pipeline/sources/table.py
       - pipeline/sources/ulog.py
@@ -511,12 +521,13 @@ stages:
       - pipeline/sim/dataset.py
       - pipeline/sim/dynamics.py
       - pipeline/sim/flyability.py
-      - pipeline/sim/manual.py
+      - pipeline/sim/manual_modes.py
       - pipeline/sim/pilot.py
       - pipeline/sim/quaternion.py
       - pipeline/sim/response_hooks.py
       - pipeline/sim/scenario.py
       - pipeline/sim/simulator.py
+      - pipeline/sim/sticks.py
       - pipeline/soak/flights.py
       - pipeline/sources/table.py
       - pipeline/stages/simulate_soak.py
@@ -571,12 +582,13 @@ stages:
       - pipeline/sim/dataset.py
       - pipeline/sim/dynamics.py
       - pipeline/sim/flyability.py
-      - pipeline/sim/manual.py
+      - pipeline/sim/manual_modes.py
       - pipeline/sim/pilot.py
       - pipeline/sim/quaternion.py
       - pipeline/sim/response_hooks.py
       - pipeline/sim/scenario.py
       - pipeline/sim/simulator.py
+      - pipeline/sim/sticks.py
       - pipeline/soak/flights.py
       - pipeline/soak/run.py
       - pipeline/soak/scoring.py
@@ -628,12 +640,13 @@ stages:
       - pipeline/sim/control.py
       - pipeline/sim/dynamics.py
       - pipeline/sim/flyability.py
-      - pipeline/sim/manual.py
+      - pipeline/sim/manual_modes.py
       - pipeline/sim/pilot.py
       - pipeline/sim/quaternion.py
       - pipeline/sim/response_hooks.py
       - pipeline/sim/scenario.py
       - pipeline/sim/simulator.py
+      - pipeline/sim/sticks.py
       - pipeline/soak/flights.py
       - pipeline/stages/recovery.py
     params:
@@ -720,9 +733,10 @@ stages:
       - pipeline/ops/tracking.py
       - pipeline/prep/windowing.py
       - pipeline/sim/config.py
-      - pipeline/sim/manual.py
+      - pipeline/sim/manual_modes.py
       - pipeline/sim/pilot.py
       - pipeline/sim/quaternion.py
+      - pipeline/sim/sticks.py
       - pipeline/soak/scoring.py
       - pipeline/sources/table.py
       - pipeline/stages/track.py
