@@ -726,6 +726,7 @@ stages:
       - pipeline/models/hybrid.py
       - pipeline/models/lstm.py
       - pipeline/models/pyfunc.py
+      - pipeline/ops/gate.py
       - pipeline/ops/tracking.py
       - pipeline/prep/windowing.py
       - pipeline/sim/config.py

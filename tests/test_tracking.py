@@ -14,10 +14,11 @@ import numpy as np
 import pytest
 
 from pipeline.common.params import ParamError
+from pipeline.ops.gate import GateConfig, GateInputs, champion_gate
 from pipeline.ops.tracking import (
     HEADLINE_VIEW,
-    GateConfig,
-    champion_gate,
+    ModelInputs,
+    RunInputs,
     flatten,
     headline_metrics,
     headline_view_state,
@@ -194,15 +195,17 @@ def _windows(L, flights, context=None):
 def _track(repo: Path, headline: dict, model_name: str = "det", model_sha256: str | None = None):
     import mlflow
 
-    return track_run(root=repo, params={"fit": {"n_estimators": 5}, "window": {"P": 3}},
-                     metrics={"eval": {"lstm_rf": {"balanced_accuracy": headline["bal_acc_test"]}}},
-                     curves={"pretrain.val_loss": [(0, 1.0), (1, 0.5)]}, reports_dir=repo / "reports",
-                     log_detector=lambda: mlflow.pyfunc.log_model(name="detector", python_model=EchoDetector(),
-                                                                  registered_model_name=model_name,
-                                                                  pip_requirements=["numpy"]),
-                     windows_of=_windows, test_flights=["h", "f"], n_classes=3, experiment="hexfdi",
-                     model_name=model_name, gate=GateConfig(latency_budget_ms=1.0), alarm={"k": 3},
-                     latency_p50_ms=0.04, headline=headline, model_sha256=model_sha256)
+    run = RunInputs(root=repo, experiment="hexfdi", params={"fit": {"n_estimators": 5}, "window": {"P": 3}},
+                    metrics={"eval": {"lstm_rf": {"balanced_accuracy": headline["bal_acc_test"]}}},
+                    curves={"pretrain.val_loss": [(0, 1.0), (1, 0.5)]}, reports_dir=repo / "reports",
+                    headline=headline)
+    model = ModelInputs(log_detector=lambda: mlflow.pyfunc.log_model(name="detector", python_model=EchoDetector(),
+                                                                     registered_model_name=model_name,
+                                                                     pip_requirements=["numpy"]),
+                        model_name=model_name, model_sha256=model_sha256)
+    gate = GateInputs(windows_of=_windows, test_flights=["h", "f"], n_classes=3,
+                      config=GateConfig(latency_budget_ms=1.0), alarm={"k": 3}, latency_p50_ms=0.04)
+    return track_run(run, model, gate)
 
 
 def test_track_run_names_tags_and_headline_in_mlflow(tmp_path, monkeypatch):

@@ -1,11 +1,10 @@
-"""MLflow tracking: one run per pipeline result, the registered detector and the champion gate.
+"""MLflow tracking: the store, the experiment and one run per pipeline result with its registered
+detector; the champion alias follows the gate (:mod:`pipeline.ops.gate`).
 
 Tracking URI: $MLFLOW_TRACKING_URI when set, else ``sqlite:///<repo root>/mlflow.db`` (absolute,
 so ``dvc exp run --temp/--queue`` runs land in the same store). The ``champion`` alias moves to a
-new version only when the gate (:func:`champion_gate`, params ``track.gate``) passes: on the same
-windows (the champion's and the challenger's test flights) the challenger's balanced accuracy is
-not worse by more than a margin, its alarm-rule false alarms per flight hour are not higher, and its
-runtime latency is within the budget; the first version becomes champion.
+new version only when the gate (:func:`pipeline.ops.gate.champion_gate`, params ``track.gate``)
+passes.
 
 What a run looks like (:func:`track_run`): its name says what ran (:func:`run_name`: the DVC
 experiment, else ``repro-<short commit>``, ``-dirty`` when the pipeline's inputs have uncommitted
@@ -24,14 +23,21 @@ import hashlib
 import json
 import os
 import subprocess
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
 import numpy as np
 
 from hexfdi_runtime.alarm import alarm_settings
-from pipeline.evaluation.metrics import alarm_startup_steps, balanced_accuracy, confusion_matrix
+from pipeline.ops.gate import (
+    MODEL_SHA_TAG,
+    TEST_FLIGHTS_ARTIFACT,
+    GateInputs,
+    GateOutcome,
+    gate_tags,
+    run_gate,
+)
 
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
 os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
@@ -258,214 +264,90 @@ def artifacts_sha256(artifacts: Mapping[str, str | os.PathLike]) -> str:
     return h.hexdigest()
 
 
-MODEL_SHA_TAG = "model_sha256"
-"""The model version tag holding :func:`artifacts_sha256` of its artifacts."""
+@dataclass(frozen=True)
+class RunInputs:
+    """What one MLflow run logs: into experiment ``experiment`` of the store of the repository
+    ``root`` (:func:`tracking_uri`), params.yaml (flattened), ``metrics`` (nested, to their
+    dotted names), ``curves`` (metric name -> (step, value) points), every report under
+    ``reports_dir`` as an artifact, ``headline`` (reports/headline.json, the metrics
+    ``headline.<key>``; None values left out), ``extra_tags``, and its ``name`` (None:
+    :func:`run_name`)."""
 
-GATE_KEYS = ["balanced_accuracy_margin", "no_more_false_alarms", "latency_budget_ms", "no_more_soak_false_alarms"]
+    root: str | os.PathLike
+    experiment: str
+    params: Mapping[str, Any]
+    metrics: Mapping[str, Any]
+    curves: Mapping[str, list[tuple[int, float]]]
+    reports_dir: str | os.PathLike
+    headline: Mapping[str, Any] | None = None
+    extra_tags: Mapping[str, str] | None = None
+    name: str | None = None
 
 
 @dataclass(frozen=True)
-class GateConfig:
-    """When a challenger replaces the champion (params ``track.gate``).
+class ModelInputs:
+    """The detector the run registers: ``log_detector()`` logs and registers it as ``model_name``
+    inside the active run and returns its ModelInfo; ``alias`` is the champion's alias;
+    ``model_sha256`` (:func:`artifacts_sha256` of the logged artifacts, None: not tagged) tags
+    the new version, so that a champion with the same digest is known to be the same model."""
 
-    balanced_accuracy_margin: the challenger may be worse than the champion by at most this much
-    (balanced accuracy, on the same windows); false alarms per flight hour (the alarm rule, same
-    flights) must not be higher when ``no_more_false_alarms``, nor its alarm events per hour on
-    the soak's healthy flights (both models on the same flights, data/soak) when
-    ``no_more_soak_false_alarms``; the challenger's runtime streaming latency p50
-    (reports/latency.json, ms) must be <= ``latency_budget_ms`` (null: no budget)."""
-
-    balanced_accuracy_margin: float = 0.0
-    no_more_false_alarms: bool = True
-    latency_budget_ms: float | None = None
-    no_more_soak_false_alarms: bool = True
-
-    @classmethod
-    def from_params(cls, p: Mapping[str, Any] | None) -> "GateConfig":
-        from pipeline.common.params import ParamError, check_keys
-
-        p = check_keys(dict(p or {}), GATE_KEYS, "track.gate")
-        m = p.get("balanced_accuracy_margin", 0.0)
-        if isinstance(m, bool) or not isinstance(m, (int, float)) or not 0.0 <= m < 1.0:
-            raise ParamError("track.gate.balanced_accuracy_margin", f"must be a number in [0, 1), got {m!r}")
-        fa = p.get("no_more_false_alarms", True)
-        if not isinstance(fa, bool):
-            raise ParamError("track.gate.no_more_false_alarms", f"must be true or false, got {fa!r}")
-        soak = p.get("no_more_soak_false_alarms", True)
-        if not isinstance(soak, bool):
-            raise ParamError("track.gate.no_more_soak_false_alarms", f"must be true or false, got {soak!r}")
-        lat = p.get("latency_budget_ms")
-        if lat is not None and (isinstance(lat, bool) or not isinstance(lat, (int, float)) or lat <= 0):
-            raise ParamError("track.gate.latency_budget_ms", f"must be a positive number (ms) or null, got {lat!r}")
-        return cls(float(m), fa, None if lat is None else float(lat), soak)
+    log_detector: Callable[[], Any]
+    model_name: str
+    alias: str = "champion"
+    model_sha256: str | None = None
 
 
-def champion_gate(challenger: Mapping[str, Any], champion: Mapping[str, Any] | None,
-                  cfg: GateConfig = GateConfig()) -> tuple[bool, str]:
-    """Promote the challenger? Both dicts hold ``balanced_accuracy`` and ``false_alarms_per_hour``
-    measured on the same windows, and ``soak_false_alarms_per_hour`` on the same soak flights
-    (None: no soak); the challenger also ``latency_p50_ms`` (None when unknown). Returns
-    (promote, reason) with every check in the reason."""
-    checks: list[tuple[bool, str]] = []
-    lat = challenger.get("latency_p50_ms")
-    if cfg.latency_budget_ms is not None:
-        if lat is None:
-            checks.append((False, f"latency unknown (budget {cfg.latency_budget_ms:g} ms)"))
-        else:
-            ok = lat <= cfg.latency_budget_ms
-            checks.append((ok, f"latency p50 {lat:.4f} ms {'<=' if ok else '>'} budget {cfg.latency_budget_ms:g} ms"))
-    if champion is None:
-        checks.insert(0, (True, "first registered version"))
-    else:
-        new, old = challenger["balanced_accuracy"], champion["balanced_accuracy"]
-        ok = new >= old - cfg.balanced_accuracy_margin - 1e-12
-        checks.append((ok, f"balanced accuracy {new:.4f} vs champion {old:.4f} "
-                           f"({'within' if ok else 'worse than'} margin {cfg.balanced_accuracy_margin:g})"))
-        if cfg.no_more_false_alarms:
-            fn, fo = challenger.get("false_alarms_per_hour"), champion.get("false_alarms_per_hour")
-            if fn is None or fo is None:
-                checks.append((True, "false alarms per hour not comparable (no healthy time)"))
-            else:
-                ok = fn <= fo + 1e-12
-                checks.append((ok, f"false alarms {fn:.3g}/h {'<=' if ok else '>'} champion {fo:.3g}/h"))
-        if cfg.no_more_soak_false_alarms:
-            sn, so = challenger.get("soak_false_alarms_per_hour"), champion.get("soak_false_alarms_per_hour")
-            if sn is not None and so is not None:
-                ok = sn <= so + 1e-12
-                checks.append((ok, f"soak false alarms {sn:.3g}/h {'<=' if ok else '>'} champion {so:.3g}/h"))
-    promote = all(ok for ok, _ in checks)
-    failed = [msg for ok, msg in checks if not ok]
-    reason = "; ".join(msg for _, msg in checks) if promote else "not promoted: " + "; ".join(failed)
-    return promote, reason
-
-
-def gate_scores(model, windows, n_classes: int, alarm: Mapping[str, Any]) -> dict:
-    """Balanced accuracy and alarm-rule false alarms of an MLflow pyfunc detector on labelled raw
-    windows (``windows``: X (n, L, 6) rad/s, y, flight, step as :class:`pipeline.prep.windowing.Windows`)."""
-    from pipeline.evaluation.metrics import alarm_rule_metrics
-
-    inner = model.unwrap_python_model()
-    proba = np.asarray(inner.predict_proba({"windows": windows.X, "context": windows.C}))
-    classes = np.asarray(inner.detector.classes_)
-    k = np.argmax(proba, axis=1)
-    pred = classes[k].astype(int)
-    ba = balanced_accuracy(confusion_matrix(np.asarray(windows.y, int), pred, n_classes))
-    alarm = alarm_settings(dict(alarm))
-    rule = alarm_rule_metrics(windows.y, pred, proba[np.arange(len(k)), k], windows.flight, windows.step,
-                              k=int(alarm["k"]), min_probability=float(alarm["min_probability"]),
-                              startup_steps=alarm_startup_steps(alarm))
-    return {"balanced_accuracy": ba, "false_alarms_per_hour": rule["false_alarms_per_hour"],
-            "false_alarm_flights": rule["false_alarm_flights"], "healthy_hours": rule["healthy_hours"],
-            "correct_flights": rule["correct_flights"], "faulty_flights": rule["faulty_flights"]}
-
-
-def soak_scores(model, windows, alarm: Mapping[str, Any]) -> dict:
-    """Alarm events per hour of an MLflow pyfunc detector on the soak's healthy raw windows
-    (``windows`` as :class:`pipeline.prep.windowing.Windows`; every event is false,
-    :func:`pipeline.soak.scoring.alarm_events`)."""
-    from pipeline.evaluation.metrics import SAMPLE_RATE_HZ
-    from pipeline.soak.scoring import flight_events
-
-    inner = model.unwrap_python_model()
-    if len(windows.X) == 0:
-        return {"soak_false_alarms": None, "soak_hours": 0.0, "soak_false_alarms_per_hour": None}
-    proba = np.asarray(inner.predict_proba({"windows": windows.X, "context": windows.C}))
-    k = np.argmax(proba, axis=1)
-    pred, prob = np.asarray(inner.detector.classes_)[k].astype(int), proba[np.arange(len(k)), k]
-    alarm = alarm_settings(dict(alarm))
-    events = sum(len(ev) for _, _, ev, _ in flight_events(pred, prob, windows.flight, windows.step,
-                                                          int(alarm["k"]), float(alarm["min_probability"]),
-                                                          alarm_startup_steps(alarm)))
-    hours = len(pred) / SAMPLE_RATE_HZ / 3600.0
-    return {"soak_false_alarms": int(events), "soak_hours": hours, "soak_false_alarms_per_hour": events / hours}
-
-
-TEST_FLIGHTS_ARTIFACT = "gate/test_flights.json"
-
-
-def champion_test_flights(client, run_id: str) -> list[str] | None:
-    """The test flight ids logged with a champion's run (None if the run has none)."""
-    import tempfile
-
-    try:
-        with tempfile.TemporaryDirectory() as tmp:
-            local = client.download_artifacts(run_id, TEST_FLIGHTS_ARTIFACT, tmp)
-            return [str(f) for f in json.loads(Path(local).read_text())]
-    except Exception:  # noqa: BLE001 -- an older run without the artifact
-        return None
-
-
-def track_run(*, root: str | os.PathLike, params: Mapping[str, Any], metrics: Mapping[str, Any],
-              curves: Mapping[str, list[tuple[int, float]]], reports_dir: str | os.PathLike,
-              log_detector: Callable[[], Any], windows_of: Callable[[int, list[str]], Any],
-              test_flights: list[str], n_classes: int, experiment: str, model_name: str,
-              alias: str = "champion", gate: GateConfig = GateConfig(), alarm: Mapping[str, Any] | None = None,
-              latency_p50_ms: float | None = None, extra_tags: Mapping[str, str] | None = None,
-              headline: Mapping[str, Any] | None = None, name: str | None = None,
-              soak_windows_of: Callable[[int, Any], Any] | None = None, model_sha256: str | None = None) -> dict:
-    """Log one run and gate the champion.
-
-    ``headline`` (reports/headline.json) goes to the metrics ``headline.<key>`` (None values are
-    left out), ``metrics`` (nested) to their dotted names; ``name`` is the run name (default
-    :func:`run_name`).
-
-    ``log_detector()`` logs and registers the model inside the active run and returns its
-    ModelInfo; ``windows_of(L, flight_ids, context)`` gives the labelled raw windows (length L)
-    of those flights from the current flight table, with the flight context a model reads
-    (:class:`pipeline.prep.windowing.Context`). The gate compares challenger and champion on the same
-    windows: the union of the champion's test flights (logged with its run) and the challenger's
-    ``test_flights``, as far as they are in the table. ``soak_windows_of(L, context)`` (optional)
-    gives the soak's healthy raw windows: both models' alarm events per hour on them enter the
-    gate too (:func:`soak_scores`). The comparison goes to the new model version's tags
-    (``gate.*``).
-
-    ``model_sha256`` (:func:`artifacts_sha256` of the logged artifacts) tags the new version; a
-    champion tagged with the same digest is the same model, so its scores on the same windows are
-    the challenger's: they are not computed twice (the gate's reason says so)."""
+def track_run(run: RunInputs, model: ModelInputs, gate: GateInputs) -> dict:
+    """Log one run, register the detector and gate the champion (:func:`pipeline.ops.gate.run_gate`):
+    the alias moves to the new version when the gate passes; the comparison goes to the new
+    version's tags (``gate.*``) and, with the versions, to the run's tags. Returns what
+    reports/mlflow.json holds."""
     import mlflow
     from mlflow.tracking import MlflowClient
 
-    alarm = alarm_settings(alarm)
+    gate = replace(gate, alarm=alarm_settings(gate.alarm))
+    root = run.root
     uri = tracking_uri(root)
     mlflow.set_tracking_uri(uri)
     mlflow.set_registry_uri(uri)
-    ensure_experiment(experiment, root, headline_keys=sorted(headline or {}))
-    mlflow.set_experiment(experiment)
+    ensure_experiment(run.experiment, root, headline_keys=sorted(run.headline or {}))
+    mlflow.set_experiment(run.experiment)
     client = MlflowClient()
-    with mlflow.start_run(run_name=name or run_name(root)) as run:
-        mlflow.set_tags(_run_tags(root, extra_tags))
-        _log_contents(params, metrics, headline, curves, reports_dir, test_flights)
-        info = log_detector()
+    with mlflow.start_run(run_name=run.name or run_name(root)) as active:
+        mlflow.set_tags(_run_tags(root, run.extra_tags))
+        _log_contents(run, gate.test_flights)
+        info = model.log_detector()
         version = str(info.registered_model_version)
-        if model_sha256:
-            client.set_model_version_tag(model_name, version, MODEL_SHA_TAG, model_sha256)
+        if model.model_sha256:
+            client.set_model_version_tag(model.model_name, version, MODEL_SHA_TAG, model.model_sha256)
         new_model = mlflow.pyfunc.load_model(info.model_uri)
-        champ, champ_model, L, flights, note = _gate_flights(client, new_model, version, model_name, alias, test_flights,
-                                                             model_sha256)
-        # the same windows for both (each model uses its last L steps and its own flight context)
-        W = windows_of(L, flights, new_model.unwrap_python_model().context)
-        new_scores, champ_scores, promote, reason = _gate(new_model, champ, champ_model, W, L, flights, windows_of,
-                                                          soak_windows_of, n_classes, alarm, gate, latency_p50_ms)
-        if champ is not None and champ_model is None:
-            reason += f" (the champion v{champ.version} is this model: artifacts sha256 {model_sha256[:12]})"
-        if promote:
-            client.set_registered_model_alias(model_name, alias, version)
-        gate_tags = _gate_tags(new_scores, champ_scores, champ, gate, latency_p50_ms, promote, reason, flights, W, note)
-        for k, v in gate_tags.items():
-            client.set_model_version_tag(model_name, version, k, v)
-        current = client.get_model_version_by_alias(model_name, alias)
-        mlflow.set_tags({**gate_tags, "champion_version": str(current.version), "model_version": version,
-                         "mlflow.note.content": f"{model_name} v{version}; champion v{current.version}. "
-                                                f"Gate: {reason}"[:5000]})
-        return {"run_id": run.info.run_id, "run_name": run.info.run_name, "experiment_id": run.info.experiment_id,
-                "experiment": experiment,
-                "model_name": model_name, "model_version": version, "champion_version": str(current.version),
-                "previous_champion_version": None if champ is None else str(champ.version),
-                "promoted": promote, "reason": reason, "challenger": new_scores, "champion": champ_scores,
-                "gate_flights": len(flights), "gate_windows": int(len(W.y)), "note": note,
-                "challenger_balanced_accuracy": new_scores["balanced_accuracy"],
-                "champion_balanced_accuracy": None if champ_scores is None else champ_scores["balanced_accuracy"],
-                "tracking_uri": uri, "ui_path": ui_path(run.info.experiment_id)}
+        out = run_gate(client, new_model, version, gate, model_name=model.model_name, alias=model.alias,
+                       model_sha256=model.model_sha256)
+        if out.promoted:
+            client.set_registered_model_alias(model.model_name, model.alias, version)
+        tags = gate_tags(out, gate)
+        for k, v in tags.items():
+            client.set_model_version_tag(model.model_name, version, k, v)
+        current = client.get_model_version_by_alias(model.model_name, model.alias)
+        mlflow.set_tags({**tags, "champion_version": str(current.version), "model_version": version,
+                         "mlflow.note.content": f"{model.model_name} v{version}; champion v{current.version}. "
+                                                f"Gate: {out.reason}"[:5000]})
+        return _result(active, run.experiment, model.model_name, version, str(current.version), out, uri)
+
+
+def _result(active, experiment: str, model_name: str, version: str, champion_version: str, out: GateOutcome,
+            uri: str) -> dict:
+    """What reports/mlflow.json holds: the run, the versions, the gate's decision and scores."""
+    new_scores, champ_scores = out.challenger_scores, out.champion_scores
+    return {"run_id": active.info.run_id, "run_name": active.info.run_name,
+            "experiment_id": active.info.experiment_id, "experiment": experiment,
+            "model_name": model_name, "model_version": version, "champion_version": champion_version,
+            "previous_champion_version": None if out.champion is None else str(out.champion.version),
+            "promoted": out.promoted, "reason": out.reason, "challenger": new_scores, "champion": champ_scores,
+            "gate_flights": len(out.flights), "gate_windows": out.n_windows, "note": out.note,
+            "challenger_balanced_accuracy": new_scores["balanced_accuracy"],
+            "champion_balanced_accuracy": None if champ_scores is None else champ_scores["balanced_accuracy"],
+            "tracking_uri": uri, "ui_path": ui_path(active.info.experiment_id)}
 
 
 def _run_tags(root, extra_tags: Mapping[str, str] | None) -> dict:
@@ -477,95 +359,17 @@ def _run_tags(root, extra_tags: Mapping[str, str] | None) -> dict:
             "git_changed": ", ".join(changed or [])[:5000], **(extra_tags or {})}
 
 
-def _log_contents(params, metrics, headline, curves, reports_dir, test_flights) -> None:
+def _log_contents(run: RunInputs, test_flights) -> None:
     """Into the active run: params (flattened), the headline and numeric metrics, the curves by
     step, the reports and the test flights the gate will use next time."""
     import mlflow
 
-    flat = {k: ("null" if v is None else str(v))[:6000] for k, v in flatten(params).items()}
+    flat = {k: ("null" if v is None else str(v))[:6000] for k, v in flatten(run.params).items()}
     mlflow.log_params(flat)
-    mlflow.log_metrics({**headline_metrics(headline or {}), **numeric_metrics(metrics)})
-    for curve, pts in curves.items():
+    mlflow.log_metrics({**headline_metrics(run.headline or {}), **numeric_metrics(run.metrics)})
+    for curve, pts in run.curves.items():
         for step, value in pts:
             if value is not None and np.isfinite(value):
                 mlflow.log_metric(curve, float(value), step=int(step))
-    mlflow.log_artifacts(str(reports_dir), artifact_path="reports")
+    mlflow.log_artifacts(str(run.reports_dir), artifact_path="reports")
     mlflow.log_dict(sorted(map(str, test_flights)), TEST_FLIGHTS_ARTIFACT)
-
-
-def _gate_flights(client, new_model, version: str, model_name: str, alias: str, test_flights,
-                  model_sha256: str | None = None):
-    """The champion (None when there is none or it is this version), its model (None, not loaded,
-    when its :data:`MODEL_SHA_TAG` is ``model_sha256``: the challenger's own), the window length
-    both can be scored at, and the gate's flights: the challenger's test flights and the
-    champion's (a note when the champion's run has no list)."""
-    import mlflow
-    from mlflow.exceptions import MlflowException
-
-    try:
-        champ = client.get_model_version_by_alias(model_name, alias)
-    except MlflowException:
-        champ = None
-    L = new_model.unwrap_python_model().window_length
-    flights, note = sorted(set(map(str, test_flights))), ""
-    if champ is None or str(champ.version) == version:
-        return None, None, L, flights, note
-    same = bool(model_sha256) and champ.tags.get(MODEL_SHA_TAG) == model_sha256
-    champ_model = None if same else mlflow.pyfunc.load_model(f"models:/{model_name}@{alias}")
-    if champ_model is not None:
-        L = max(L, champ_model.unwrap_python_model().window_length)
-    old = champion_test_flights(client, champ.run_id)
-    if old is None:
-        note = "champion run has no test flight list: challenger's test flights only"
-    else:
-        flights = sorted(set(flights) | set(old))
-    return champ, champ_model, L, flights, note
-
-
-def _gate(new_model, champ, champ_model, W, L, flights, windows_of, soak_windows_of, n_classes, alarm, gate,
-          latency_p50_ms):
-    """Both models' scores on the same windows (and soak windows), and the gate's decision. A
-    champion without its model (``champ_model`` None) is the challenger's own model: its scores
-    are the challenger's."""
-    new_scores = gate_scores(new_model, W, n_classes, alarm)
-    new_scores["latency_p50_ms"] = latency_p50_ms
-    if soak_windows_of is not None:
-        new_scores.update(soak_scores(new_model, soak_windows_of(L, new_model.unwrap_python_model().context), alarm))
-    if champ is not None and champ_model is None:
-        same = {k: v for k, v in new_scores.items() if k != "latency_p50_ms"}
-        promote, reason = champion_gate(new_scores, same, gate)
-        return new_scores, same, promote, reason
-    new_classes = list(new_model.unwrap_python_model().detector.classes_)
-    champ_classes = None if champ_model is None else list(champ_model.unwrap_python_model().detector.classes_)
-    if champ_model is not None and champ_classes != new_classes:
-        # another airframe (motor count): the two cannot be scored on the same windows
-        return new_scores, None, False, (f"not promoted: the champion v{champ.version} classifies {champ_classes}, "
-                                         f"this model {new_classes} (another airframe); register it under its own "
-                                         f"track.model_name")
-    champ_scores = None if champ_model is None else gate_scores(
-        champ_model, windows_of(L, flights, champ_model.unwrap_python_model().context), n_classes, alarm)
-    if champ_scores is not None and soak_windows_of is not None:
-        champ_scores.update(soak_scores(champ_model, soak_windows_of(L, champ_model.unwrap_python_model().context),
-                                        alarm))
-    promote, reason = champion_gate(new_scores, champ_scores, gate)
-    return new_scores, champ_scores, promote, reason
-
-
-def _gate_tags(new_scores, champ_scores, champ, gate, latency_p50_ms, promote, reason, flights, W, note) -> dict:
-    """The gate's comparison as the new model version's tags (``gate.*``)."""
-    def fmt(x):
-        return "" if x is None else (f"{x:.6f}" if isinstance(x, float) else str(x))
-    champ_get = lambda key: None if champ_scores is None else champ_scores.get(key)
-    return {"gate.challenger_balanced_accuracy": fmt(new_scores["balanced_accuracy"]),
-            "gate.challenger_false_alarms_per_hour": fmt(new_scores["false_alarms_per_hour"]),
-            "gate.challenger_latency_p50_ms": fmt(latency_p50_ms),
-            "gate.champion_balanced_accuracy": fmt(champ_get("balanced_accuracy")),
-            "gate.champion_false_alarms_per_hour": fmt(champ_get("false_alarms_per_hour")),
-            "gate.challenger_soak_false_alarms_per_hour": fmt(new_scores.get("soak_false_alarms_per_hour")),
-            "gate.champion_soak_false_alarms_per_hour": fmt(champ_get("soak_false_alarms_per_hour")),
-            "gate.champion_version": "" if champ is None else str(champ.version),
-            "gate.margin": f"{gate.balanced_accuracy_margin:g}",
-            "gate.latency_budget_ms": fmt(gate.latency_budget_ms),
-            "gate.promoted": str(promote).lower(), "gate.reason": reason[:5000],
-            "gate.test_flights": str(len(flights)), "gate.test_windows": str(len(W.y)),
-            "gate.note": note}

@@ -15,7 +15,8 @@ from pipeline.closedloop.metrics import recovery_metrics
 from pipeline.common.io import read_json, run_stage, stage_timer, write_json
 from pipeline.common.params import block, check_keys, load_params, repo_root, require, require_all
 from pipeline.evaluation.alarm import alarm_block
-from pipeline.ops.tracking import GATE_KEYS, GateConfig, artifacts_sha256, track_run
+from pipeline.ops.gate import GATE_KEYS, GateConfig, GateInputs
+from pipeline.ops.tracking import ModelInputs, RunInputs, artifacts_sha256, track_run
 from pipeline.prep.windowing import make_windows
 
 OUT = "reports/mlflow.json"
@@ -77,13 +78,14 @@ def main() -> int:
         metrics = {"eval": read_json("reports/metrics.json"), "pretrain": read_json("reports/pretrain.json"),
                    "recovery": recovery_metrics(read_json(RECOVERY))}
         n_classes = int(np.load("data/processed/windows.npz")["n_classes"])
-        res = track_run(root=root, params=params, metrics=metrics, curves=curves, reports_dir="reports",
-                        log_detector=log_detector, windows_of=_windows_of, soak_windows_of=_soak_windows_of,
-                        test_flights=_test_flights(),
-                        n_classes=n_classes, experiment=require(p, "experiment", "track"), model_name=name,
-                        alias=require(p, "champion_alias", "track"), gate=gate, alarm=alarm,
-                        latency_p50_ms=_latency_p50_ms(), headline=read_json(HEADLINE),
-                        model_sha256=artifacts_sha256(artifacts))
+        run = RunInputs(root=root, experiment=require(p, "experiment", "track"), params=params, metrics=metrics,
+                        curves=curves, reports_dir="reports", headline=read_json(HEADLINE))
+        model = ModelInputs(log_detector=log_detector, model_name=name, alias=require(p, "champion_alias", "track"),
+                            model_sha256=artifacts_sha256(artifacts))
+        gate_inputs = GateInputs(windows_of=_windows_of, test_flights=_test_flights(), n_classes=n_classes,
+                                 config=gate, alarm=alarm, latency_p50_ms=_latency_p50_ms(),
+                                 soak_windows_of=_soak_windows_of)
+        res = track_run(run, model, gate_inputs)
         write_json(OUT, res)
         print(f"track: run {res['run_name']} ({res['run_id']}), {name} v{res['model_version']}, "
               f"champion v{res['champion_version']} ({res['reason']})", file=sys.stderr)

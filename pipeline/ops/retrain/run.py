@@ -30,7 +30,7 @@ next run instead of leaving files half-moved):
    unlink, or copy + fsync + link + unlink across file systems), never deleted; the incoming
    labels.csv is kept in the quarantine folder of the run.
 5. ``dvc add`` the real-flight folder (and the quarantine), then ``dvc repro``: the pipeline
-   retrains and its track stage applies the champion gate (:func:`pipeline.ops.tracking.champion_gate`).
+   retrains and its track stage applies the champion gate (:func:`pipeline.ops.gate.champion_gate`).
    A DVC or git command that fails ends the run with that command's own output in the message; a
    failed ``dvc add`` puts the git index back as it was before.
 6. **Summary** (printed, ``data/retrain/last.json`` and ``data/retrain/history/<run id>.json``):
