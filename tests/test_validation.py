@@ -254,6 +254,7 @@ def test_other_label_and_meta_rules(cfg):
     add("onset_past_end", _flight("p", seed=8), motor=3, onset=10.0)  # fine: the flight ends before the onset
     add("label_7_hexa", _flight("h7", motor=7, seed=9), motor=7, onset=ONSET)                 # 7 > 6 motors
     add("label_7_unknown_n", _flight("u7", motor=7, seed=10), motor=7, onset=ONSET, n_motors=np.nan)  # fine
+    add("motor_7_hexa_no_onset", _flight("m7", seed=15).assign(label=np.int8(-1)), motor=7, onset=np.nan)  # 7 > 6
     g = _flight("two", motor=3, seed=11)
     g.loc[120:, "label"] = 4
     add("two_motors", g, motor=3, onset=ONSET)                        # a second motor
@@ -270,7 +271,8 @@ def test_other_label_and_meta_rules(cfg):
         "mix": {"label_unknown_mix"},
         "late_labels": {"fault_onset"},
         "no_fault_rows": {"fault_onset"},
-        "label_7_hexa": {"label_n_motors"},
+        "label_7_hexa": {"label_n_motors", "flight_motor"},
+        "motor_7_hexa_no_onset": {"flight_motor"},                    # unknown rows, but no such motor
         "two_motors": {"label_sequence", "label_fault_motor"},
         "wrong_motor": {"label_fault_motor"},
         "inf_rate": {"range:yaw_rate"},
@@ -281,7 +283,7 @@ def test_other_label_and_meta_rules(cfg):
     assert res.valid_ids == ["all_unknown", "label_7_unknown_n", "onset_past_end"]
     onset = {f["expectation"]: f for f in res.failed["late_labels"]}["fault_onset"]
     assert onset["rows"] == [pytest.approx(2.5)]
-    assert res.report["n_flights"] == 12 and res.report["flights"]["no_meta"]["file"] is None
+    assert res.report["n_flights"] == 13 and res.report["flights"]["no_meta"]["file"] is None
     json.dumps(res.report, allow_nan=False)
 
 

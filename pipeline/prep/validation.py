@@ -33,6 +33,7 @@ fault_onset        ExpectColumnValuesToBeBetween               first faulty row 
 flight_rows        ExpectColumnValuesToBeBetween               flights, a meta flight has rows
 flight_meta        ExpectColumnValuesToBeBetween               flights, exactly one meta row
 flight_duration    ExpectColumnValuesToBeBetween               flights, t_max - t_min (s)
+flight_motor       ExpectColumnPairValuesAToBeGreaterThanB     flights, meta fault_motor <= n_motors
 =================  ==========================================  ============================
 
 Great Expectations is imported inside :func:`validate_flights` only (it takes seconds).
@@ -319,11 +320,15 @@ def _derive(table: pd.DataFrame, meta: pd.DataFrame, cfg: ValidationConfig
     duration = {}
     if t_min is not None:
         duration = dict(zip(code_ids, (t_max - t_min).tolist()))
+    motors = np.array([n_motors.get(f, np.nan) for f in all_ids], dtype=float)
     flights = pd.DataFrame({
         "flight_id": pd.array(all_ids, dtype="string"),
         _d("n_rows"): np.array([rows_of.get(f, 0) for f in all_ids], dtype=np.int64),
         _d("n_meta_rows"): np.array([meta_count.get(f, 0) for f in all_ids], dtype=np.int64),
         _d("duration_s"): np.array([duration.get(f, np.nan) for f in all_ids], dtype=float),
+        # the motor meta says failed (NaN: unknown) and the highest motor number the flight has
+        _d("fault_motor"): np.array([fault_motor.get(f, np.nan) for f in all_ids], dtype=float),
+        _d("max_motor"): np.where(np.isfinite(motors), motors, float(MAX_MOTORS)),
     })
     return rows, codes, code_ids, flights
 
@@ -411,6 +416,14 @@ def _checks(rows: pd.DataFrame, cfg: ValidationConfig, table_columns: list[str])
         _Check("flight_duration", "flights", "t", "duration (t_max - t_min) {v} s < %g s" % cfg.min_duration_s,
                _d("duration_s")),
         batch="flights", column=_d("duration_s"), min_value=cfg.min_duration_s)
+    # a fault_motor the airframe does not have (a labels.csv row naming motor 9 on a hexa) fails
+    # here even when the rows carry no fault label (unknown onset: every row -1)
+    add(gxe.ExpectColumnPairValuesAToBeGreaterThanB,
+        _Check("flight_motor", "flights", None,
+               "meta fault_motor {v} is not a motor of the flight (above its n_motors, %d when unknown)" % MAX_MOTORS,
+               _d("fault_motor")),
+        batch="flights", column_A=_d("max_motor"), column_B=_d("fault_motor"), or_equal=True,
+        ignore_row_if="either_value_is_missing")
     return exps, checks
 
 

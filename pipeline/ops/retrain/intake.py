@@ -57,7 +57,8 @@ def known_hashes(real_dir: Path) -> dict[str, Path]:
 
 def check_file(path: Path, label_rows: pd.DataFrame | None, params: dict) -> tuple[list[str], str]:
     """Ingest one file and run the validation suite, as ``hexfdi ingest`` does
-    (:func:`pipeline.prep.ingest.ingest_checked`): (valid flight ids, reason when there are none)."""
+    (:func:`pipeline.prep.ingest.ingest_checked`): (valid flight ids, reason when there are none).
+    The reason names the file, and each failing flight with the suite's reason."""
     from pipeline.prep.ingest import ingest_checked
 
     res = ingest_checked([path], params.get("ingest"), label_rows, validate=params.get("validate"))
@@ -65,22 +66,33 @@ def check_file(path: Path, label_rows: pd.DataFrame | None, params: dict) -> tup
         return sorted(res.meta["flight_id"].astype(str)), ""
     failed = [q for q in res.quarantine if q.get("stage") == "validate"]
     if failed:
-        return [], "validation: " + " | ".join(f"{q['flight_id']}: {q['reason']}" for q in failed)
-    return [], "ingest: " + ("; ".join(q["reason"] for q in res.quarantine) or "no flight could be read")
+        return [], f"validation of {path.name}: " + " | ".join(f"flight {q['flight_id']}: {q['reason']}"
+                                                             for q in failed)
+    return [], f"ingest of {path.name}: " + ("; ".join(q["reason"] for q in res.quarantine)
+                                             or "no flight could be read")
+
+
+def read_incoming_labels(labels_path: Path | None) -> tuple[pd.DataFrame | None, str]:
+    """The incoming labels.csv's rows (None: no file, or one that cannot be used) and, for one
+    that cannot be used, the problem (naming the file)."""
+    from pipeline.sources.csv_flights import read_labels
+
+    if labels_path is None:
+        return None, ""
+    try:
+        return read_labels(labels_path), ""
+    except ValueError as exc:
+        return None, str(exc)
 
 
 def plan(incoming: Path, layout: Layout, params: dict, run_id: str) -> tuple[list[Item], list[str]]:
-    """What to do with every incoming file (nothing moves yet). Returns (items, notes)."""
-    from pipeline.sources.csv_flights import read_labels
+    """What to do with every incoming file (nothing moves yet). Returns (items, notes).
 
+    A labels.csv that cannot be used is quarantined itself (its reason names the file and the
+    problem); the flights are then checked without labels, and a note says so."""
     files, labels_path, other = incoming_files(incoming)
     notes = [f"{p}: not a flight log (.ulg / .csv), left in place" for p in other]
-    labels = None
-    if labels_path is not None:
-        try:
-            labels = read_labels(labels_path)
-        except ValueError as exc:
-            notes.append(f"{labels_path}: {exc}; the files are checked without labels")
+    labels, labels_problem = read_incoming_labels(labels_path)
     rows = {} if labels is None else {Path(str(r["file"])).name: r for r in labels.to_dict("records")}
     known = known_hashes(layout.real_dir)
     taken = {p.name for p in layout.real_dir.glob("*")} if layout.real_dir.is_dir() else set()
@@ -88,6 +100,13 @@ def plan(incoming: Path, layout: Layout, params: dict, run_id: str) -> tuple[lis
     # names in the run's quarantine folder: what is there already, and the incoming labels' copy
     q_taken = {INCOMING_LABELS} | ({p.name for p in qdir.iterdir()} if qdir.is_dir() else set())
     items: list[Item] = []
+    if labels_problem:
+        digest = sha256_file(labels_path)
+        items.append(Item(str(labels_path), str(qdir / unique_name(labels_path.name, q_taken, digest)), digest,
+                          "quarantine", f"labels: {labels_problem}"))
+        if files:
+            notes.append(f"{labels_path}: not used ({labels_problem}); the flight files are checked and added "
+                         f"without label rows")
     # of two files with the same content, the one with a label row is the one added
     for p in sorted(files, key=lambda f: (f.name not in rows, str(f))):
         digest = sha256_file(p)

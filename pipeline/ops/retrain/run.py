@@ -123,13 +123,15 @@ def _recover(repo: Path, layout: Layout, journal: dict, incoming: Path, run: Run
 
 def _new_journal(repo: Path, layout: Layout, params: dict, incoming: Path, run_id: str) -> dict:
     """The journal of a run that takes ``incoming`` in: its plan, the metrics before, and where the
-    incoming labels.csv is kept (when anything is taken in)."""
+    incoming labels.csv is kept (when anything is taken in; one that cannot be used is an item of
+    the plan, quarantined with its reason)."""
     items, notes = plan(incoming, layout, params, run_id)
     journal = {"run_id": run_id, "incoming": str(incoming), "phase": "planned",
                "items": [it.to_dict() for it in items], "notes": notes, "before": snapshot(repo),
                "started": time.time(), "recovered": False}
     _, labels_path, _ = incoming_files(incoming)
-    if labels_path is not None and items:
+    quarantined_itself = any(it.src == str(labels_path) for it in items)   # a labels.csv that cannot be used
+    if labels_path is not None and items and not quarantined_itself:
         journal["incoming_labels"] = {"src": str(labels_path), "sha256": sha256_file(labels_path),
                                       "dst": str(layout.quarantine_root / run_id / INCOMING_LABELS)}
     return journal
