@@ -730,6 +730,7 @@ stages:
       - pipeline/models/hybrid.py
       - pipeline/models/lstm.py
       - pipeline/models/pyfunc.py
+      - pipeline/ops/gate.py
       - pipeline/ops/tracking.py
       - pipeline/prep/windowing.py
       - pipeline/sim/config.py
