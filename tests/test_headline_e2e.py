@@ -87,7 +87,7 @@ def test_the_study_runs_each_variant_as_a_dvc_experiment(pipeline_repo, tmp_path
     assert set(rows) == {"default", "alarm_k_plus_1"} and not study["errors"]
     assert rows["default"]["k"] == k and rows["alarm_k_plus_1"]["k"] == k + 1
     headline = json.loads((repo.path / "reports/headline.json").read_text())
-    assert rows["default"]["bal_acc_test"] == headline["bal_acc_test"]   # the default experiment is the workspace's run
+    assert rows["default"]["bacc_test"] == headline["bacc_test"]   # the default experiment is the workspace's run
     assert "| alarm_k_plus_1 | alarm.k=" in (repo.path / "reports/study.md").read_text()
 
     # the experiments are DVC's (dvc exp show) and MLflow's (a run named after the one that trained;

@@ -88,7 +88,7 @@ def test_dvc_repro_end_to_end(pipeline_repo):
     # the headline (DVC's metrics file) under headline.*; the run named after the commit, -dirty
     # because the NaN flight's labels row is an uncommitted change of a git-tracked input
     headline = json.loads((project / "reports/headline.json").read_text())
-    assert run.data.metrics["headline.bal_acc_test"] == pytest.approx(metrics["balanced_accuracy"], abs=5e-5)
+    assert run.data.metrics["headline.bacc_test"] == pytest.approx(metrics["balanced_accuracy"], abs=5e-5)
     assert {k: run.data.metrics[f"headline.{k}"] for k, v in headline.items() if v is not None} == \
         pytest.approx({k: v for k, v in headline.items() if v is not None})
     assert run.info.run_name == f"repro-{run.data.tags['git_commit'][:7]}-dirty"

@@ -43,7 +43,7 @@ def test_exp_run_arguments_name_the_experiment_and_set_each_param():
 
 
 def test_a_row_comes_from_the_experiments_reports():
-    head = {"bal_acc_test": 0.96, "bal_acc_fresh": 0.94, "bal_acc_ood": 0.97, "right_motor": 1.0, "delay_ms": 190.0,
+    head = {"bacc_test": 0.96, "bacc_fresh": 0.94, "bacc_ood": 0.97, "right_motor": 1.0, "delay_ms": 190.0,
             "fa_per_h": 0.0, "real_fa": 0, "soak_fa": 1, "soak_h": 10.2, "p50_us": 22.0}
     gen = {"ood": {"a": {"models": {"lstm_rf": {"balanced_accuracy": 0.95}}},
                    "b": {"models": {"lstm_rf": {"balanced_accuracy": 0.99}, "svm": {"balanced_accuracy": 0.1}}}}}

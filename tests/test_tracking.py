@@ -149,11 +149,11 @@ def test_run_name_says_what_ran(tmp_path):
 
 
 def test_headline_metrics_and_view():
-    assert headline_metrics({"bal_acc_test": 0.97, "npz_bytes": 90366, "real_fa": None, "flag": True,
-                             "fa_per_h": float("nan")}) == {"headline.bal_acc_test": 0.97,
+    assert headline_metrics({"bacc_test": 0.97, "npz_bytes": 90366, "real_fa": None, "flag": True,
+                             "fa_per_h": float("nan")}) == {"headline.bacc_test": 0.97,
                                                             "headline.npz_bytes": 90366.0}
-    view = headline_view_state(["npz_bytes", "bal_acc_test"])
-    assert view["selectedColumns"][:2] == ["metrics.`headline.bal_acc_test`", "metrics.`headline.npz_bytes`"]
+    view = headline_view_state(["npz_bytes", "bacc_test"])
+    assert view["selectedColumns"][:2] == ["metrics.`headline.bacc_test`", "metrics.`headline.npz_bytes`"]
     assert "tags.`champion_version`" in view["selectedColumns"] and view["columnOrder"] == view["selectedColumns"]
     assert set(view["columnWidths"]) == set(view["selectedColumns"]) - {"attributes.`Models`"}
     assert ui_path("7") == f"#/experiments/7/runs?viewStateShareKey={HEADLINE_VIEW}&workflowType=machine_learning"
@@ -195,7 +195,7 @@ def _track(repo: Path, headline: dict, model_name: str = "det", model_sha256: st
     import mlflow
 
     return track_run(root=repo, params={"fit": {"n_estimators": 5}, "window": {"P": 3}},
-                     metrics={"eval": {"lstm_rf": {"balanced_accuracy": headline["bal_acc_test"]}}},
+                     metrics={"eval": {"lstm_rf": {"balanced_accuracy": headline["bacc_test"]}}},
                      curves={"pretrain.val_loss": [(0, 1.0), (1, 0.5)]}, reports_dir=repo / "reports",
                      log_detector=lambda: mlflow.pyfunc.log_model(name="detector", python_model=EchoDetector(),
                                                                   registered_model_name=model_name,
@@ -215,7 +215,7 @@ def test_track_run_names_tags_and_headline_in_mlflow(tmp_path, monkeypatch):
     uri = f"sqlite:///{repo / 'mlflow.db'}"
     client = MlflowClient(tracking_uri=uri, registry_uri=uri)
     exp_id = client.create_experiment("hexfdi")          # an existing experiment without the tags
-    head = {"bal_acc_test": 0.9743, "fa_per_h": 0.0, "npz_bytes": 90366, "real_fa": None}
+    head = {"bacc_test": 0.9743, "fa_per_h": 0.0, "npz_bytes": 90366, "real_fa": None}
 
     first = _track(repo, head)
     exp = client.get_experiment(exp_id)
@@ -229,7 +229,7 @@ def test_track_run_names_tags_and_headline_in_mlflow(tmp_path, monkeypatch):
     run = client.get_run(first["run_id"])
     assert run.info.run_name == first["run_name"] == f"repro-{_short(repo)}"
     m = run.data.metrics
-    assert {k for k in m if k.startswith("headline.")} == {"headline.bal_acc_test", "headline.fa_per_h",
+    assert {k for k in m if k.startswith("headline.")} == {"headline.bacc_test", "headline.fa_per_h",
                                                            "headline.npz_bytes"}   # the None is left out
     assert m["headline.npz_bytes"] == 90366 and m["eval.lstm_rf.balanced_accuracy"] == 0.9743
     assert [p.value for p in client.get_metric_history(run.info.run_id, "pretrain.val_loss")] == [1.0, 0.5]
@@ -242,7 +242,7 @@ def test_track_run_names_tags_and_headline_in_mlflow(tmp_path, monkeypatch):
     # An uncommitted code change: a -dirty run; the same detector on the same windows is promoted
     # (a tie), and the run says so.
     (repo / "pipeline/stage.py").write_text("x = 2\n")
-    second = _track(repo, {**head, "bal_acc_test": 0.95})
+    second = _track(repo, {**head, "bacc_test": 0.95})
     run2 = client.get_run(second["run_id"])
     assert run2.info.run_name == f"repro-{_short(repo)}-dirty"
     t2 = run2.data.tags
@@ -250,10 +250,10 @@ def test_track_run_names_tags_and_headline_in_mlflow(tmp_path, monkeypatch):
     assert (t2["model_version"], t2["gate.champion_version"]) == ("2", "1")
     assert t2["champion_version"] == str(client.get_model_version_by_alias("det", "champion").version)
     assert t2["gate.promoted"] == str(second["promoted"]).lower() and t2["gate.reason"] == second["reason"]
-    assert run2.data.metrics["headline.bal_acc_test"] == 0.95
+    assert run2.data.metrics["headline.bacc_test"] == 0.95
     # the experiment's tags are not rewritten when they are already right
     assert client.get_experiment(exp_id).tags == exp.tags
-    runs = client.search_runs([exp_id], order_by=["metrics.`headline.bal_acc_test` DESC"])
+    runs = client.search_runs([exp_id], order_by=["metrics.`headline.bacc_test` DESC"])
     assert [r.info.run_name for r in runs] == [run.info.run_name, run2.info.run_name]
 
 
@@ -281,7 +281,7 @@ def test_a_champion_with_the_same_artifacts_is_not_scored_again(tmp_path, monkey
     repo = _git_repo(tmp_path / "repo")
     uri = f"sqlite:///{repo / 'mlflow.db'}"
     client = MlflowClient(tracking_uri=uri, registry_uri=uri)
-    head = {"bal_acc_test": 0.97}
+    head = {"bacc_test": 0.97}
     first = _track(repo, head, model_sha256="a" * 64)
     assert client.get_model_version("det", "1").tags["model_sha256"] == "a" * 64
     same = _track(repo, head, model_sha256="a" * 64)

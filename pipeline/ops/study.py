@@ -121,9 +121,9 @@ def study_row(headline: Mapping[str, Any], generalization: Mapping[str, Any] | N
     windows naming one motor (reports/soak.json), the margin to the alarm rule's k."""
     ood = [nested_get(s, "models", model, "balanced_accuracy") for s in (nested_get(generalization, "ood") or {}).values()]
     ood = [x for x in ood if x is not None]
-    test, mean = headline.get("bal_acc_test"), headline.get("bal_acc_ood")
-    return {**{k: headline.get(k) for k in ("bal_acc_test", "bal_acc_fresh", "bal_acc_ood", "right_motor", "delay_ms",
-                                            "fa_per_h", "real_fa", "soak_fa", "soak_h", "p50_us")},
+    test, mean = headline.get("bacc_test"), headline.get("bacc_ood")
+    return {**{k: headline.get(k) for k in ("bacc_test", "bacc_fresh", "bacc_ood", "right_motor", "delay_ms",
+                                         "fa_per_h", "real_fa", "soak_fa", "soak_h", "p50_us")},
             "drop": None if test is None or mean is None else test - mean,
             "ood_worst": min(ood) if ood else None,
             "soak_longest_run": nested_get(soak, "models", model, "all", "longest_run"),
@@ -141,7 +141,7 @@ def table_md(rows: Mapping[str, Mapping[str, Any]], variants: Mapping[str, list]
         change = ", ".join(f"{k}={_value(v)}" for k, v in variants.get(name, [])) or "(the default)"
         soak = "n/a" if r["soak_fa"] is None else f"{r['soak_fa']} ({f(r['soak_h'], 2)} h)"
         run = "n/a" if r["soak_longest_run"] is None else f"{r['soak_longest_run']} ({r['k']})"
-        lines.append(f"| {name} | {change} | {f(r['bal_acc_test'])} | {f(r['bal_acc_fresh'])} | {f(r['bal_acc_ood'])} | "
+        lines.append(f"| {name} | {change} | {f(r['bacc_test'])} | {f(r['bacc_fresh'])} | {f(r['bacc_ood'])} | "
                      f"{f(r['drop'])} | {f(r['ood_worst'])} | {f(r['right_motor'], 2)} | {f(r['delay_ms'], 0)} | "
                      f"{'n/a' if r['real_fa'] is None else r['real_fa']} | {soak} | {run} |")
     if errors:

@@ -93,13 +93,13 @@ def experiment_note(experiment_id: str) -> str:
 
 - **Run name**: the DVC experiment's name, else `repro-<short commit>`, with `-dirty` when the
   pipeline's inputs (code, params, data; not what `dvc repro` writes) had uncommitted changes.
-- **Metrics** `headline.*`: the detector's headline (reports/headline.json): `bal_acc_test`,
-  `bal_acc_fresh`, `bal_acc_ood` (balanced accuracy on the test flights, fresh flights, mean of
+- **Metrics** `headline.*`: the detector's headline (reports/headline.json): `bacc_test`,
+  `bacc_fresh`, `bacc_ood` (balanced accuracy on the test flights, fresh flights, mean of
   the ood sets), `right_motor` (faulty flights whose alarm names the failed motor), `fa_per_h`
   (false alarms per flight hour), `delay_ms` (median alarm delay), `real_fa` (false alarms on
   the real healthy logs), `soak_fa` / `soak_h` (false alarms in the soak's hours of healthy
   flight / those hours, reports/soak.md), `p50_us` (streaming latency),
-  `speedup_x` (over the reference path), `npz_bytes` (detector file); the closed loop's
+  `npz_bytes` (detector file); the closed loop's
   `surv_hexfdi`, `surv_none`, `surv_oracle0` (survival of the hexa's complete stops with the
   runtime's alarm telling the controller, with nobody telling it, with the 0 ms oracle:
   reports/recovery.md). The detail: `eval.<model>.*`

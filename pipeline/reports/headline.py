@@ -1,32 +1,24 @@
 """The headline numbers of a pipeline result: ``reports/headline.json``, DVC's one metrics file.
 
-Fifteen flat numbers: twelve of the detector (``lstm_rf``), read from the detailed reports, and three
+Fourteen flat numbers: eleven of the detector (``lstm_rf``), read from the detailed reports, and three
 of the closed loop (reports/recovery.json: survival on the hexa's complete stops with hexfdi in the
 loop, with nobody telling the controller, and with the 0 ms oracle). The units are in
 the key names (``_ms``, ``_us``, ``_per_h``, ``_h`` hours, ``_bytes``); rates and accuracies are fractions in
-[0, 1]; ``fa`` is false alarms. A number its report does not have (no ood sets, say) is None
-(JSON null, which DVC leaves out of its tables). The detector's keys are short so that ``dvc exp show``
-with them and the changed params fits a 200-column terminal (the three ``surv_*`` keys would not fit:
-``make exps`` drops them; ``dvc metrics show`` and MLflow's ``headline.*`` show all fifteen):
+[0, 1]; ``bacc`` is balanced accuracy, ``fa`` false alarms. A number its report does not have (no ood
+sets, say) is None (JSON null, which DVC leaves out of its tables).
 
-    dvc exp show --no-pager --only-changed --keep '^(?!hexfdi_runtime$|surv_)[^./]*_[^./]*$' --drop '.*/|hexfdi_runtime|Created|surv_'
-
-(tests/test_headline_e2e.py measures it on two experiments with one changed param; each more
-changed param adds its name's width). The default ``dvc exp show`` cannot fit: DVC
-always shows every param of params.yaml (about 180) and the hash of every stage dependency,
-several thousand characters wide, and collapses what does not fit into "…".
-``--only-changed`` leaves the params and metrics that differ between the experiments shown;
-``--keep`` protects the detector's headline columns, the only ones whose names have an underscore
-and neither a dot (params: ``fit.n_estimators``) nor a slash (dependencies: ``models/detector``),
-save the dependency ``hexfdi_runtime`` (the runtime package, a folder at the top) and the closed
-loop's ``surv_*``; ``--drop`` removes the dependency hashes (paths with a slash, and
-``hexfdi_runtime``), the creation time and ``surv_*``.
+The keys are short so that ``dvc metrics show`` (one row: the path, then one column per key, each as
+wide as the wider of its key plus 2 and its value; :func:`metrics_show_width`) fits a 200-column
+terminal (196 on the default run). The streaming runtime's speed-up over the reference path is not a
+headline number: it is ``p50_us`` against the reference's p50 (reports/latency.json keeps both).
+``make exps`` (:mod:`pipeline.reports.exps`) shows the DVC experiments side by side on these numbers
+and the params that differ, one row per number.
 
 | key | what | from |
 |---|---|---|
-| ``bal_acc_test`` | balanced accuracy on the test flights of the split | metrics.json |
-| ``bal_acc_fresh`` | balanced accuracy on fresh flights of the training settings | generalization.json |
-| ``bal_acc_ood`` | balanced accuracy, mean over the out-of-distribution sets | generalization.json |
+| ``bacc_test`` | balanced accuracy on the test flights of the split | metrics.json |
+| ``bacc_fresh`` | balanced accuracy on fresh flights of the training settings | generalization.json |
+| ``bacc_ood`` | balanced accuracy, mean over the out-of-distribution sets | generalization.json |
 | ``right_motor`` | fraction of faulty test flights whose alarm names the failed motor (alarm rule) | metrics.json |
 | ``fa_per_h`` | alarm-rule false alarms per healthy flight hour, test flights | metrics.json |
 | ``delay_ms`` | alarm-rule detection delay after the onset, median over detected flights, ms | metrics.json |
@@ -34,7 +26,6 @@ loop's ``surv_*``; ``--drop`` removes the dependency hashes (paths with a slash,
 | ``soak_fa`` | the runtime's alarm events on every soak condition (healthy flight: each one false) | soak.json |
 | ``soak_h`` | the soak's healthy flight hours, every condition | soak.json |
 | ``p50_us`` | streaming runtime latency per 50 Hz step, median, microseconds | latency.json |
-| ``speedup_x`` | the reference path's (torch + sklearn) p50 over the streaming runtime's p50, times | latency.json |
 | ``npz_bytes`` | size of ``models/detector.npz``, bytes | export.json |
 | ``surv_hexfdi`` | closed loop, hexa complete stops: survival rate with the runtime's alarm telling the controller | recovery.json |
 | ``surv_none`` | the same flights with nobody telling the controller | recovery.json |
@@ -48,17 +39,41 @@ from typing import Any, Mapping
 MODEL = "lstm_rf"
 """The detector's name in the reports."""
 
-DETECTOR_KEYS = ("bal_acc_test", "bal_acc_fresh", "bal_acc_ood", "right_motor", "fa_per_h", "delay_ms", "real_fa",
-                 "soak_fa", "soak_h", "p50_us", "speedup_x", "npz_bytes")
-"""The detector's keys: the columns ``make exps`` shows (:data:`EXP_SHOW_ARGS`)."""
+DETECTOR_KEYS = ("bacc_test", "bacc_fresh", "bacc_ood", "right_motor", "fa_per_h", "delay_ms", "real_fa", "soak_fa",
+                 "soak_h", "p50_us", "npz_bytes")
+"""The detector's keys."""
 CLOSED_LOOP_KEYS = ("surv_hexfdi", "surv_none", "surv_oracle0")
-"""The closed loop's keys (reports/recovery.json), left out of ``make exps`` (200 columns)."""
+"""The closed loop's keys (reports/recovery.json)."""
 HEADLINE_KEYS = DETECTOR_KEYS + CLOSED_LOOP_KEYS
 """Every key of the headline, always present (None when its report lacks the number)."""
 
+DECIMALS: dict[str, int | None] = {
+    "bacc_test": 4, "bacc_fresh": 4, "bacc_ood": 4, "right_motor": 4, "fa_per_h": 2, "delay_ms": 1, "real_fa": None,
+    "soak_fa": None, "soak_h": 2, "p50_us": 2, "npz_bytes": None, "surv_hexfdi": 4, "surv_none": 4, "surv_oracle0": 4}
+"""Each key's decimals in reports/headline.json (None: a count, an int); the exact values stay in the reports."""
+
 EXP_SHOW_ARGS = ("--no-pager", "--only-changed", "--keep", "^(?!hexfdi_runtime$|surv_)[^./]*_[^./]*$",
                  "--drop", ".*/|hexfdi_runtime|Created|surv_")
-"""The arguments of ``dvc exp show`` that fit the experiments into 200 columns (module docstring)."""
+"""The arguments of ``dvc exp show`` that keep the detector's keys and the changed params."""
+
+METRICS_FILE = "reports/headline.json"
+"""The headline's path, the first column of ``dvc metrics show``."""
+METRICS_SHOW_COLUMNS = 200
+"""The terminal width ``dvc metrics show`` must fit (characters)."""
+
+
+def metrics_show_width(values: Mapping[str, Any], path: str = METRICS_FILE) -> int:
+    """The width in characters of the widest line ``dvc metrics show`` (DVC 3.67) prints for one
+    metrics file holding ``values``: tabulate's plain table of a ``Path`` column and one column per
+    key (sorted), each column as wide as its widest cell with the header counted 2 wider, columns
+    joined by 2 spaces, lines without trailing blanks; a float is printed rounded to 5 decimals,
+    a None is left out. Pure."""
+    shown = {k: v for k, v in values.items() if v is not None}
+    header = ["Path", *sorted(shown)]
+    row = [path, *(str(round(shown[k], 5) if isinstance(shown[k], float) else shown[k]) for k in sorted(shown))]
+    widths = [max(len(h) + 2, len(c)) for h, c in zip(header, row)]
+    line = lambda cells: "  ".join(c.ljust(w) for c, w in zip(cells, widths)).rstrip()
+    return max(len(line(header)), len(line(row)))
 
 
 def nested_get(d: Any, *path: str) -> Any:
@@ -86,30 +101,29 @@ def headline(metrics: Mapping[str, Any], generalization: Mapping[str, Any] | Non
              model: str = MODEL, soak: Mapping[str, Any] | None = None,
              recovery: Mapping[str, Any] | None = None) -> dict[str, float | int | None]:
     """The headline of one result from reports/metrics.json, generalization.json, latency.json,
-    export.json, soak.json and recovery.json (as loaded; a missing report is None). Rounded for reading: accuracies and rates
-    to 4 decimals, ``fa_per_h``, ``p50_us`` and ``speedup_x`` to 2, ``delay_ms`` to 1 (the exact
-    values stay in the reports). Pure: reads nothing, writes nothing."""
+    export.json, soak.json and recovery.json (as loaded; a missing report is None), rounded for reading
+    to :data:`DECIMALS`. Pure: reads nothing, writes nothing."""
     gen, lat, exp = generalization or {}, latency or {}, export or {}
     rule = nested_get(metrics, model, "alarm_rule") or {}
     faulty, correct = _num(rule.get("faulty_flights")), _num(rule.get("correct_flights"))
     real = nested_get(gen, "real_logs")
     p50_ms = _num(nested_get(lat, "models", "runtime_streaming", "p50_ms"))
     out = {
-        "bal_acc_test": _num(nested_get(metrics, model, "balanced_accuracy"), 4),
-        "bal_acc_fresh": _num(nested_get(gen, "in_distribution_fresh", model, "balanced_accuracy"), 4),
-        "bal_acc_ood": _num(nested_get(gen, "ood_mean", model, "balanced_accuracy"), 4),
-        "right_motor": None if not faulty or correct is None else round(correct / faulty, 4),
-        "fa_per_h": _num(rule.get("false_alarms_per_hour"), 2),
-        "delay_ms": _num(rule.get("detection_delay_ms_median"), 1),
-        "real_fa": _num(nested_get(real, "false_alarm_flights")),
-        "soak_fa": _num(nested_get(soak, "models", model, "all", "false_alarms")),
-        "soak_h": _num(nested_get(soak, "models", model, "all", "hours"), 2),
-        "p50_us": None if p50_ms is None else round(p50_ms * 1000.0, 2),
-        "speedup_x": _num(nested_get(lat, "speedup_p50_reference_over_runtime_streaming"), 2),
-        "npz_bytes": _num(nested_get(exp, "bytes")),
-        "surv_hexfdi": _num(nested_get(recovery, "headline", "survival_hexfdi"), 4),
-        "surv_none": _num(nested_get(recovery, "headline", "survival_none"), 4),
-        "surv_oracle0": _num(nested_get(recovery, "headline", "survival_oracle_0"), 4),
+        "bacc_test": nested_get(metrics, model, "balanced_accuracy"),
+        "bacc_fresh": nested_get(gen, "in_distribution_fresh", model, "balanced_accuracy"),
+        "bacc_ood": nested_get(gen, "ood_mean", model, "balanced_accuracy"),
+        "right_motor": None if not faulty or correct is None else correct / faulty,
+        "fa_per_h": rule.get("false_alarms_per_hour"),
+        "delay_ms": rule.get("detection_delay_ms_median"),
+        "real_fa": nested_get(real, "false_alarm_flights"),
+        "soak_fa": nested_get(soak, "models", model, "all", "false_alarms"),
+        "soak_h": nested_get(soak, "models", model, "all", "hours"),
+        "p50_us": None if p50_ms is None else p50_ms * 1000.0,
+        "npz_bytes": nested_get(exp, "bytes"),
+        "surv_hexfdi": nested_get(recovery, "headline", "survival_hexfdi"),
+        "surv_none": nested_get(recovery, "headline", "survival_none"),
+        "surv_oracle0": nested_get(recovery, "headline", "survival_oracle_0"),
     }
+    out = {k: _num(v, DECIMALS[k]) for k, v in out.items()}
     assert tuple(out) == HEADLINE_KEYS
     return out

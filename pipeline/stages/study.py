@@ -83,7 +83,7 @@ def main() -> int:
             continue
         rows[name] = study_row(reports["headline"], reports["generalization"], reports["soak"])
         r = rows[name]
-        print(f"study: {name}: test {r['bal_acc_test']}, ood mean {r['bal_acc_ood']}, soak {r['soak_fa']} false "
+        print(f"study: {name}: test {r['bacc_test']}, ood mean {r['bacc_ood']}, soak {r['soak_fa']} false "
               f"alarms ({time.perf_counter() - t0:.0f} s)", file=sys.stderr)
     write_json(REPORT, {"variants": {n: [[k, v] for k, v in leaves] for n, leaves in variants.items()},
                         "rows": rows, "errors": errors})
