@@ -7,6 +7,7 @@ export PATH := $(CURDIR)/$(VENV)/bin:$(PATH)
 export DVC_NO_ANALYTICS := 1
 export MLFLOW_DISABLE_TELEMETRY := true
 PYTEST_ARGS ?=
+EXPS_ARGS ?=
 
 .PHONY: setup run test bench ui exps study wheel clean
 
@@ -35,10 +36,10 @@ ui: setup
 	@$(VENV)/bin/python -c 'import json; print("runs with the headline columns: http://127.0.0.1:5000/" + json.load(open("reports/mlflow.json"))["ui_path"])' 2>/dev/null || true
 	$(VENV)/bin/mlflow ui --host 127.0.0.1 --port 5000 --backend-store-uri "sqlite:///$(CURDIR)/mlflow.db"
 
-# The DVC experiments side by side: the headline metrics and the params that differ (fits 200 columns;
-# the arguments and why: pipeline/reports/headline.py).
+# The DVC experiments side by side: the headline numbers and the params that differ as rows, the experiments as
+# columns, in blocks as wide as the terminal (pipeline/reports/exps.py; EXPS_ARGS go to `dvc exp show`, e.g. -A).
 exps: setup
-	$(VENV)/bin/python -c 'import subprocess, sys; from pipeline.reports.headline import EXP_SHOW_ARGS; sys.exit(subprocess.call(["dvc", "exp", "show", *EXP_SHOW_ARGS]))'
+	$(VENV)/bin/python -m pipeline.reports.exps $(EXPS_ARGS)
 
 # The robustness study: each params `study.variants` entry as the DVC experiment study-<variant> (after `make run`
 # and a commit: an experiment's baseline is the commit) -> reports/study.md.

@@ -1,6 +1,6 @@
 """Results a person can read, on the tiny-params pipeline: `dvc metrics show` is the headline;
-two experiments side by side fit a 200-column terminal with the documented `dvc exp show`
-command; the experiment's MLflow run is named after it."""
+two experiments side by side (`make exps`: python -m pipeline.reports.exps) fit an 80- and a
+120-column terminal; the experiment's MLflow run is named after it."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import sys
 import pytest
 import yaml
 
-from pipeline.reports.headline import DETECTOR_KEYS, EXP_SHOW_ARGS, HEADLINE_KEYS
+from pipeline.reports.headline import HEADLINE_KEYS, metrics_show_width
 
 
 @pytest.mark.slow
@@ -32,30 +32,34 @@ def test_metrics_and_experiments_fit_a_terminal(pipeline_repo, tmp_path):
     out = repo.run("dvc", "exp", "run", "-S", f"fit.n_estimators={n + 1}")
     assert "Running stage 'track'" in out
 
-    # The default table shows every param and dependency (why a command is documented) ...
+    # The default table shows every param and dependency (why make exps has its own table) ...
     exps = json.loads(repo.run("dvc", "exp", "show", "--json"))
     data = exps[0]["data"]
     assert len(data["metrics"]) == 1 and len(data["params"]["params.yaml"]["data"]) > 10
-    # ... the documented one fits 200 columns, nothing collapsed, the headline and the changed param.
-    table = subprocess.run(["dvc", "exp", "show", *EXP_SHOW_ARGS], cwd=repo.path, capture_output=True, text=True,
-                           env={**repo.env, "COLUMNS": "200"}, check=True).stdout
-    lines = table.splitlines()
-    assert max(len(line.rstrip()) for line in lines) <= 200, table
-    assert "…" not in table, table
-    header = next(line for line in lines if "Experiment" in line).split()
-    assert {k for k in DETECTOR_KEYS if headline[k] is not None} <= set(header), header
-    assert "fit.n_estimators" in header and not any("/" in h for h in header), header
-    assert sum(1 for line in lines if "[" in line and "]" in line) == 1        # the experiment's row
+    # ... make exps' table fits an 80- and a 120-column terminal, nothing cut: every headline number and
+    # the changed param a row, no dependency; the workspace, the baseline and the experiment the columns.
+    name = json.loads((repo.path / "reports/mlflow.json").read_text())["run_name"]
+    for columns in (80, 120):
+        table = subprocess.run([sys.executable, "-m", "pipeline.reports.exps"], cwd=repo.path, capture_output=True,
+                               text=True, env={**repo.env, "COLUMNS": str(columns)}, check=True).stdout
+        lines = table.splitlines()
+        assert max(len(line) for line in lines) <= columns, table
+        assert "…" not in table and "not shown" not in table, table
+        labels = {line.split()[0] for line in lines if line.strip() and not line.startswith("-")}
+        assert {k for k in HEADLINE_KEYS if headline[k] is not None} <= labels, labels
+        assert "fit.n_estimators" in labels and not any("/" in label for label in labels), labels
+        names = [n for line in lines if line.startswith("Experiment ") for n in line.split()[1:]]
+        assert len(names) == 3 and names[0] == "workspace" and names.count(name) == 1, table
+    assert metrics_show_width(headline) <= 200
 
     # Its MLflow run carries the experiment's name.
     from mlflow.tracking import MlflowClient
 
-    name = json.loads((repo.path / "reports/mlflow.json").read_text())["run_name"]
     uri = f"sqlite:///{repo.path / 'mlflow.db'}"
     client = MlflowClient(tracking_uri=uri, registry_uri=uri)
     exp = client.get_experiment_by_name("hexfdi")
     latest = client.search_runs([exp.experiment_id], order_by=["attributes.start_time DESC"])[0]
-    assert latest.info.run_name == name == latest.data.tags["dvc_exp_name"] and f"[{name}]" in table
+    assert latest.info.run_name == name == latest.data.tags["dvc_exp_name"]
 
 
 @pytest.mark.slow

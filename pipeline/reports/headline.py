@@ -52,10 +52,6 @@ DECIMALS: dict[str, int | None] = {
     "soak_fa": None, "soak_h": 2, "p50_us": 2, "npz_bytes": None, "surv_hexfdi": 4, "surv_none": 4, "surv_oracle0": 4}
 """Each key's decimals in reports/headline.json (None: a count, an int); the exact values stay in the reports."""
 
-EXP_SHOW_ARGS = ("--no-pager", "--only-changed", "--keep", "^(?!hexfdi_runtime$|surv_)[^./]*_[^./]*$",
-                 "--drop", ".*/|hexfdi_runtime|Created|surv_")
-"""The arguments of ``dvc exp show`` that keep the detector's keys and the changed params."""
-
 METRICS_FILE = "reports/headline.json"
 """The headline's path, the first column of ``dvc metrics show``."""
 METRICS_SHOW_COLUMNS = 200
