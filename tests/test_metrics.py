@@ -45,8 +45,8 @@ def test_detection_delay_counts_steps_from_onset_to_first_right_window():
     assert m["missed_flights"] == 1 and m["faulty_flights"] == 2
 
 
-def test_false_alarms_count_events_per_healthy_hour():
-    # 180000 healthy windows = 1 hour at 50 Hz; two alarm runs -> 2 alarms per hour
+def test_false_alarms_count_misclassified_healthy_runs_per_healthy_hour():
+    # 180000 healthy windows = 1 hour at 50 Hz; two runs called faulty -> 2 runs per hour
     n = 180000
     y = np.zeros(n, int)
     p = np.zeros(n, int)
@@ -54,7 +54,7 @@ def test_false_alarms_count_events_per_healthy_hour():
     p[5000] = 1  # a second event
     fa = false_alarms(y, p, np.array(["h"] * n), np.arange(n))
     assert fa["false_alarm_events"] == 2
-    assert fa["false_alarms_per_hour"] == pytest.approx(2.0)
+    assert fa["misclassified_healthy_runs_per_hour"] == pytest.approx(2.0) and "false_alarms_per_hour" not in fa
     # pre-onset parts of faulty flights count as healthy time; post-onset predictions do not alarm
     y2 = np.array([0, 0, 0, 5, 5]); p2 = np.array([0, 2, 0, 5, 5])
     fa2 = false_alarms(y2, p2, np.array(["f"] * 5), np.arange(5))

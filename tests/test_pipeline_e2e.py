@@ -31,9 +31,11 @@ def test_dvc_repro_end_to_end(pipeline_repo):
 
     metrics = json.loads((project / "reports/metrics.json").read_text())["lstm_rf"]
     for key in ("balanced_accuracy", "precision", "recall", "f1", "per_class_accuracy", "confusion_matrix",
-                "detection_delay_steps_median", "false_alarms_per_hour"):
+                "detection_delay_steps_median", "misclassified_healthy_runs_per_hour"):
         assert key in metrics, key
     assert len(metrics["per_class_accuracy"]) == 7
+    # the per-window verdict's runs are not named false alarms; the alarm rule's are
+    assert "false_alarms_per_hour" not in metrics and "false_alarms_per_hour" in metrics["alarm_rule"]
     assert 0.0 <= metrics["balanced_accuracy"] <= 1.0
     # The detector reads the flight context of params (window.context) in the exported file too.
     from hexfdi_runtime import Detector

@@ -35,6 +35,15 @@ def test_tables_follow_metrics():
     assert "| lstm_rf | 0.123 |" in md2 and md2 != md
 
 
+def test_misclassified_healthy_runs_are_not_called_false_alarms():
+    m = _metrics()
+    m["lstm_rf"]["misclassified_healthy_runs_per_hour"] = 590.877
+    md = build_tables(m)
+    section = md.split("## Misclassified healthy windows (per-window verdict, no alarm rule)")[1].split("##")[0]
+    assert "| model | misclassified healthy runs / healthy hour | runs |" in section
+    assert "| lstm_rf | 590.9 |" in section and "false alarm" not in section.lower()
+
+
 def test_failed_model_is_reported_and_others_still_shown():
     md = build_tables(_metrics())
     assert "## Models that failed" in md and "| mlp | RuntimeError: out of memory |" in md

@@ -65,7 +65,10 @@ def detection_delays(y_true: np.ndarray, y_pred: np.ndarray, flight: np.ndarray,
 
 def false_alarms(y_true: np.ndarray, y_pred: np.ndarray, flight: np.ndarray, step: np.ndarray,
                  rate_hz: float = SAMPLE_RATE_HZ) -> dict:
-    """Alarm events on healthy windows (healthy flights and pre-onset parts), per flight hour."""
+    """Runs of healthy windows (healthy flights and pre-onset parts) that the per-window verdict calls
+    faulty, with no alarm rule: ``false_alarm_events`` runs, ``healthy_hours`` of healthy windows
+    (h) and ``misclassified_healthy_runs_per_hour`` (runs per healthy hour; None without healthy
+    windows). The alarm rule's false alarms are :func:`alarm_rule_metrics`'."""
     y_true, y_pred, flight, step = map(np.asarray, (y_true, y_pred, flight, step))
     events, windows = 0, 0
     for fid in np.unique(flight):
@@ -82,7 +85,7 @@ def false_alarms(y_true: np.ndarray, y_pred: np.ndarray, flight: np.ndarray, ste
         windows += int(m.sum())
     hours = windows / rate_hz / 3600.0
     return {"false_alarm_events": events, "healthy_hours": hours,
-            "false_alarms_per_hour": float(events / hours) if hours > 0 else None}
+            "misclassified_healthy_runs_per_hour": float(events / hours) if hours > 0 else None}
 
 
 def classification_metrics(y_true: np.ndarray, y_pred: np.ndarray, flight: np.ndarray, step: np.ndarray,
@@ -119,7 +122,7 @@ def classification_metrics(y_true: np.ndarray, y_pred: np.ndarray, flight: np.nd
         "detection_delay_steps_per_motor": per_motor,
         "faulty_flights": len(delays),
         "missed_flights": sum(1 for x in delays if x["delay_steps"] is None),
-        "false_alarms_per_hour": fa["false_alarms_per_hour"],
+        "misclassified_healthy_runs_per_hour": fa["misclassified_healthy_runs_per_hour"],
         "false_alarm_events": fa["false_alarm_events"],
         "healthy_hours": fa["healthy_hours"],
         "n_windows": int(len(y_true)),

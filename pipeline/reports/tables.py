@@ -80,12 +80,13 @@ def build_tables(metrics: Mapping[str, Any], title: str = "") -> str:
     if len(motors) == len(THESIS_3_7):
         out.append(_row(["lstm_rf (thesis)", *(str(x) for x in THESIS_3_7), "-"]))
 
-    out += ["", "## False alarms (per-window verdict, no alarm rule)", "",
-            _row(["model", "false alarms / flight hour", "alarm events", "healthy hours", "missed faulty flights"]),
+    out += ["", "## Misclassified healthy windows (per-window verdict, no alarm rule)", "",
+            _row(["model", "misclassified healthy runs / healthy hour", "runs", "healthy hours",
+                  "missed faulty flights"]),
             _row(["---"] * 5)]
     for m in ok:
         mm = metrics[m]
-        out.append(_row([m, _f(mm["false_alarms_per_hour"], 1), str(mm["false_alarm_events"]),
+        out.append(_row([m, _f(mm["misclassified_healthy_runs_per_hour"], 1), str(mm["false_alarm_events"]),
                          _f(mm["healthy_hours"], 4), f"{mm['missed_flights']} / {mm['faulty_flights']}"]))
 
     out += ["", "## Cost: training and prediction on this machine", "",
