@@ -41,7 +41,7 @@ def test_the_study_runs_each_variant_as_a_dvc_experiment(pipeline_repo, tmp_path
     assert set(rows) == {"default", "alarm_k_plus_1"} and not study["errors"]
     assert rows["default"]["k"] == k and rows["alarm_k_plus_1"]["k"] == k + 1
     headline = json.loads((repo.path / "reports/headline.json").read_text())
-    assert rows["default"]["bal_acc_test"] == headline["bal_acc_test"]   # the default experiment is the workspace's run
+    assert rows["default"]["bacc_test"] == headline["bacc_test"]   # the default experiment is the workspace's run
     assert "| alarm_k_plus_1 | alarm.k=" in (repo.path / "reports/study.md").read_text()
 
     # the experiments are DVC's (dvc exp show) and MLflow's (a run named after the one that trained;
@@ -64,7 +64,7 @@ def test_the_study_runs_each_variant_as_a_dvc_experiment(pipeline_repo, tmp_path
     assert "1 of 1 variants" in out, out[-3000:]
     study = json.loads((repo.path / "reports/study.json").read_text())
     assert set(study["rows"]) == {"default"} and not study["errors"]
-    assert study["rows"]["default"]["bal_acc_test"] == headline["bal_acc_test"]
+    assert study["rows"]["default"]["bacc_test"] == headline["bacc_test"]
     revs = [e["name"] for base in json.loads(repo.run("dvc", "exp", "show", "--json"))
             for exp in (base.get("experiments") or []) for e in exp.get("revs", [])]
     assert revs.count("study-default") == 1 and "study-alarm_k_plus_1" in revs, revs   # the other one is kept

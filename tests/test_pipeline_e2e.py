@@ -3,19 +3,20 @@
 The user's day: the first repro (with a bad flight dropped into the raw data; the shared repo's,
 read here), then on a copy a second repro that does nothing, `dvc metrics show` as the headline,
 and a forest change as a DVC experiment that reruns fit and later stages only, named in MLflow
-after the experiment and side by side with the baseline in `dvc exp show`.
+after the experiment and side by side with the baseline in `make exps`.
 """
 
 from __future__ import annotations
 
 import json
 import subprocess
+import sys
 
 import numpy as np
 import pytest
 import yaml
 
-from pipeline.reports.headline import DETECTOR_KEYS, EXP_SHOW_ARGS, HEADLINE_KEYS
+from pipeline.reports.headline import HEADLINE_KEYS, metrics_show_width
 from pipeline.soak.scoring import poisson_upper
 
 STAGES = ("simulate", "ingest", "validate", "window", "weights", "augment", "pretrain", "fit", "baselines", "evaluate",
@@ -40,7 +41,7 @@ def test_dvc_repro_end_to_end(pipeline_repo):
 
     metrics = json.loads((project / "reports/metrics.json").read_text())["lstm_rf"]
     for key in ("balanced_accuracy", "precision", "recall", "f1", "per_class_accuracy", "confusion_matrix",
-                "detection_delay_steps_median", "false_alarms_per_hour"):
+                "detection_delay_steps_median", "misclassified_healthy_runs_per_hour"):
         assert key in metrics, key
     assert len(metrics["per_class_accuracy"]) == 7
     cm = np.array(metrics["confusion_matrix"])
@@ -48,6 +49,8 @@ def test_dvc_repro_end_to_end(pipeline_repo):
     assert metrics["per_class_accuracy"] == pytest.approx((np.diag(cm) / cm.sum(axis=1)).tolist())
     assert metrics["balanced_accuracy"] == pytest.approx(np.mean(metrics["per_class_accuracy"]))
     assert metrics["balanced_accuracy"] > 1 / 7                        # better than chance, even this tiny
+    # the per-window verdict's runs are not named false alarms; the alarm rule's are
+    assert "false_alarms_per_hour" not in metrics and "false_alarms_per_hour" in metrics["alarm_rule"]
     # The detector reads the flight context of params (window.context) in the exported file too.
     from hexfdi_runtime import Detector
 
@@ -98,7 +101,7 @@ def test_dvc_repro_end_to_end(pipeline_repo):
     # the headline (DVC's metrics file) under headline.*; the run named after the commit, -dirty
     # because the NaN flight's labels row is an uncommitted change of a git-tracked input
     headline = json.loads((project / "reports/headline.json").read_text())
-    assert run.data.metrics["headline.bal_acc_test"] == pytest.approx(metrics["balanced_accuracy"], abs=5e-5)
+    assert run.data.metrics["headline.bacc_test"] == pytest.approx(metrics["balanced_accuracy"], abs=5e-5)
     assert {k: run.data.metrics[f"headline.{k}"] for k, v in headline.items() if v is not None} == \
         pytest.approx({k: v for k, v in headline.items() if v is not None})
     assert run.info.run_name == f"repro-{run.data.tags['git_commit'][:7]}-dirty"
@@ -119,8 +122,9 @@ def test_dvc_repro_end_to_end(pipeline_repo):
 def test_second_repro_does_nothing_and_a_forest_experiment_reruns_fit_on(pipeline_repo, tmp_path):
     """On a copy: `dvc repro` again does nothing; `dvc metrics show` is the headline; a forest
     change as `dvc exp run` reruns fit and later stages (not pretrain), registers a second model
-    version behind the gate, names its MLflow run after the experiment, and the documented
-    `dvc exp show` fits 200 columns with the headline and the changed param."""
+    version behind the gate, names its MLflow run after the experiment, and `make exps`' table
+    (python -m pipeline.reports.exps) fits an 80- and a 120-column terminal with the headline and the
+    changed param; `dvc metrics show` fits 200."""
     repo = pipeline_repo.copy(tmp_path / "hexfdi")
     git = lambda *a: subprocess.run(["git", *a], cwd=repo.path, check=True, capture_output=True)
     out2 = repo.run("dvc", "repro")
@@ -157,21 +161,25 @@ def test_second_repro_does_nothing_and_a_forest_experiment_reruns_fit_on(pipelin
     assert latest.data.tags["champion_version"] == now and latest.data.tags["gate.promoted"] == str(promoted).lower()
     assert latest.data.params["fit.n_estimators"] == str(n + 1) and "params.yaml" in latest.data.tags["git_changed"]
 
-    # The default table shows every param and dependency (why a command is documented) ...
+    # The default table shows every param and dependency (why make exps has its own table) ...
     exps = json.loads(repo.run("dvc", "exp", "show", "--json"))
     data = exps[0]["data"]
     assert len(data["metrics"]) == 1 and len(data["params"]["params.yaml"]["data"]) > 10
-    # ... the documented one fits 200 columns, nothing collapsed, the headline and the changed param.
-    table = subprocess.run(["dvc", "exp", "show", *EXP_SHOW_ARGS], cwd=repo.path, capture_output=True, text=True,
-                           env={**repo.env, "COLUMNS": "200"}, check=True).stdout
-    lines = table.splitlines()
-    assert max(len(line.rstrip()) for line in lines) <= 200, table
-    assert "…" not in table, table
-    header = next(line for line in lines if "Experiment" in line).split()
-    assert {k for k in DETECTOR_KEYS if headline[k] is not None} <= set(header), header
-    assert "fit.n_estimators" in header and not any("/" in h for h in header), header
-    assert sum(1 for line in lines if "[" in line and "]" in line) == 1        # the experiment's row
+    # ... make exps' table fits an 80- and a 120-column terminal, nothing cut: every headline number and
+    # the changed param a row, no dependency; the workspace, the baseline and the experiment the columns.
+    name = json.loads((repo.path / "reports/mlflow.json").read_text())["run_name"]
+    for columns in (80, 120):
+        table = subprocess.run([sys.executable, "-m", "pipeline.reports.exps"], cwd=repo.path, capture_output=True,
+                               text=True, env={**repo.env, "COLUMNS": str(columns)}, check=True).stdout
+        lines = table.splitlines()
+        assert max(len(line) for line in lines) <= columns, table
+        assert "…" not in table and "not shown" not in table, table
+        labels = {line.split()[0] for line in lines if line.strip() and not line.startswith("-")}
+        assert {k for k in HEADLINE_KEYS if headline[k] is not None} <= labels, labels
+        assert "fit.n_estimators" in labels and not any("/" in label for label in labels), labels
+        names = [n for line in lines if line.startswith("Experiment ") for n in line.split()[1:]]
+        assert len(names) == 3 and names[0] == "workspace" and names.count(name) == 1, table
+    assert metrics_show_width(headline) <= 200
 
     # Its MLflow run carries the experiment's name.
-    name = json.loads((repo.path / "reports/mlflow.json").read_text())["run_name"]
-    assert latest.info.run_name == name == latest.data.tags["dvc_exp_name"] and f"[{name}]" in table
+    assert latest.info.run_name == name == latest.data.tags["dvc_exp_name"]
