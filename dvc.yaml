@@ -395,10 +395,19 @@ stages:
       - pipeline/common/io.py
       - pipeline/common/params.py
       - pipeline/evaluation/profiling.py
+      - pipeline/models/baselines/__init__.py
+      - pipeline/models/baselines/base.py
+      - pipeline/models/baselines/forests.py
+      - pipeline/models/baselines/logistic.py
+      - pipeline/models/baselines/registry.py
+      - pipeline/models/baselines/residual.py
+      - pipeline/models/baselines/svm.py
+      - pipeline/models/baselines/torch_nets.py
       - pipeline/models/hybrid.py
       - pipeline/models/lstm.py
       - pipeline/prep/windowing.py
       - pipeline/reports/figures.py
+      - pipeline/sim/airframes.py
       - pipeline/sources/table.py
       - pipeline/stages/profile.py
     params:
@@ -475,6 +484,16 @@ stages:
       - pipeline/evaluation/generalization.py
       - pipeline/evaluation/generalization_scores.py
       - pipeline/evaluation/metrics.py
+      - pipeline/models/baselines/__init__.py
+      - pipeline/models/baselines/base.py
+      - pipeline/models/baselines/forests.py
+      - pipeline/models/baselines/logistic.py
+      - pipeline/models/baselines/registry.py
+      - pipeline/models/baselines/residual.py
+      - pipeline/models/baselines/svm.py
+      - pipeline/models/baselines/torch_nets.py
+      - pipeline/models/hybrid.py
+      - pipeline/models/lstm.py
       - pipeline/prep/ingest.py
       - pipeline/prep/validation.py
       - pipeline/prep/windowing.py
@@ -572,6 +591,16 @@ stages:
       - pipeline/evaluation/alarm.py
       - pipeline/evaluation/generalization.py
       - pipeline/evaluation/metrics.py
+      - pipeline/models/baselines/__init__.py
+      - pipeline/models/baselines/base.py
+      - pipeline/models/baselines/forests.py
+      - pipeline/models/baselines/logistic.py
+      - pipeline/models/baselines/registry.py
+      - pipeline/models/baselines/residual.py
+      - pipeline/models/baselines/svm.py
+      - pipeline/models/baselines/torch_nets.py
+      - pipeline/models/hybrid.py
+      - pipeline/models/lstm.py
       - pipeline/prep/ingest.py
       - pipeline/prep/validation.py
       - pipeline/prep/windowing.py

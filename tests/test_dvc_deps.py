@@ -83,6 +83,8 @@ def test_the_closure_sees_lazy_and_transitive_imports():
     for stage in ("simulate", "simulate_tests", "simulate_soak"):       # the simulated data: no detector code
         deps = dvc_deps.code_deps(f"pipeline.stages.{stage}")
         assert not [f for f in deps if f.startswith(("hexfdi_runtime", "pipeline/closedloop", "pipeline/models"))], deps
+    for stage in ("soak", "generalize", "profile"):      # they unpickle the saved baselines: their code counts
+        assert "pipeline/models/baselines/svm.py" in dvc_deps.code_deps(f"pipeline.stages.{stage}"), stage
     sim = dvc_deps.code_deps("pipeline.stages.simulate")
     assert "pipeline/sim/flyability_study.py" not in sim     # a module of the folder the stage never imports
     assert not covered("pipeline/common/io.py", {"pipeline/stages/fit.py"}) and covered("pipeline/sim/x.py", {"pipeline/sim"})

@@ -16,7 +16,6 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-import joblib
 import numpy as np
 
 from pipeline.common.io import read_json, run_stage, stage_timer, write_json
@@ -24,6 +23,7 @@ from pipeline.common.params import block, check_keys, load_params, require
 from pipeline.evaluation.alarm import alarm_block
 from pipeline.evaluation.generalization import FRESH, GENERALIZE_KEYS, load_test_sets
 from pipeline.evaluation.generalization_scores import evaluate_windows, ood_mean, real_log_false_alarms
+from pipeline.models.baselines import load_saved
 from pipeline.prep.windowing import Context, Normalizer, Windows, make_windows
 
 WINDOWS, NORM, BASELINES = "data/processed/windows.npz", "data/processed/norm.json", "models/baselines"
@@ -103,7 +103,7 @@ def main() -> int:
         norm_info = read_json(NORM)
         norm, P, n_classes = Normalizer.from_dict(norm_info), int(norm_info["P"]), int(norm_info["n_classes"])
         ctx = Context.of_norm(norm_info)
-        baselines = {p.stem: joblib.load(p) for p in sorted(Path(BASELINES).glob("*.joblib"))}
+        baselines = {p.stem: load_saved(p) for p in sorted(Path(BASELINES).glob("*.joblib"))}
         d = np.load(WINDOWS)
         report: dict = {"alarm": alarm, "P": P, "ood": {}}
         report[IN_DIST] = _score_models(det, baselines, norm.inverse(d["test_X"]), Windows.from_npz(d, "test").C, norm,

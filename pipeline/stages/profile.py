@@ -9,13 +9,13 @@ from pipeline.evaluation.profiling import single_thread
 
 single_thread()  # before numpy/torch spin up their thread pools
 
-import joblib  # noqa: E402
 import numpy as np  # noqa: E402
 
 from hexfdi_runtime import Detector  # noqa: E402
 from pipeline.common.io import read_json, run_stage, stage_timer, write_json  # noqa: E402
 from pipeline.common.params import block, check_keys, load_params, require  # noqa: E402
 from pipeline.evaluation.profiling import latency_table, profile  # noqa: E402
+from pipeline.models.baselines import load_saved
 from pipeline.prep.windowing import Normalizer  # noqa: E402
 
 MODEL, SAMPLE, NORM = "models/detector.npz", "models/profile_windows.npz", "data/processed/norm.json"
@@ -53,7 +53,7 @@ def main() -> int:
         one_thread(ref.forest_)
         others = {"reference": lambda w, c=None: ref.predict_proba(norm.transform(w), c)}
         for path in sorted(Path("models/baselines").glob("*.joblib")) if require(p, "baselines", "profile") else []:
-            model = one_thread(joblib.load(path))
+            model = one_thread(load_saved(path))
             others[path.stem] = (lambda m: (lambda w, c=None: m.predict_proba(norm.transform(w))))(model)
         nb = int(require(p, "baseline_windows", "profile"))
         report = profile(det, windows, labels, others, context=context,

@@ -15,13 +15,13 @@ import sys
 import time
 from pathlib import Path
 
-import joblib
 import pandas as pd
 
 from pipeline.common.io import read_json, run_stage, stage_timer, write_json
 from pipeline.common.params import block, check_keys, load_params, require
 from pipeline.evaluation.alarm import alarm_block
 from pipeline.evaluation.generalization import GENERALIZE_KEYS, load_test_sets
+from pipeline.models.baselines import load_saved
 from pipeline.prep.windowing import Context, Normalizer
 from pipeline.reports.figures import soak_figure
 from pipeline.soak.flights import SOAK_KEYS
@@ -51,7 +51,7 @@ def main() -> int:
 
         det = Detector.load(DETECTOR)
         norm_info = read_json(NORM)
-        baselines = {p.stem: joblib.load(p) for p in sorted(Path(BASELINES).glob("*.joblib"))}
+        baselines = {p.stem: load_saved(p) for p in sorted(Path(BASELINES).glob("*.joblib"))}
         test_sets = load_test_sets(TEST_SETS)
         real = None
         if require(s, "real_logs", "soak") and real_dir:

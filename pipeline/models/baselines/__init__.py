@@ -40,12 +40,13 @@ training loop), ``residual`` (rate residual), ``registry`` (names -> classes, bu
 from pipeline.models.baselines.base import N_CHANNELS, as_windows, flatten_windows, stratified_subsample
 from pipeline.models.baselines.forests import RandomForestBaseline, RotationForestBaseline
 from pipeline.models.baselines.logistic import LogisticRegressionBaseline
-from pipeline.models.baselines.registry import BASELINES, baseline_settings, make_baseline
+from pipeline.models.baselines.registry import BASELINES, baseline_settings, load_saved, make_baseline
 from pipeline.models.baselines.residual import RateResidualBaseline, motor_signatures
 from pipeline.models.baselines.svm import SvmBaseline
 from pipeline.models.baselines.torch_nets import LstmClassifierBaseline, MlpBaseline, MlpNet
 
 __all__ = [
+    "load_saved",
     "BASELINES",
     "N_CHANNELS",
     "LogisticRegressionBaseline",

@@ -82,3 +82,12 @@ def make_baseline(name: str, settings: Mapping[str, Any] | None = None, *, forec
         model = BASELINES[name](**kwargs)
     model.check_params()
     return model
+
+
+def load_saved(path) -> _Baseline:
+    """A fitted baseline saved by the baselines stage (joblib, ``models/baselines/<name>.joblib``).
+    Unpickling runs this package's classes, so a stage that loads one imports it through here
+    (and its DVC deps, made from the import graph, hold the baselines' code)."""
+    import joblib
+
+    return joblib.load(path)
