@@ -39,6 +39,7 @@ TINY = {
     ],
 }
 OOD_SETS = ("heavy", "slow_motors", "noisy_gyro")   # three of the ood sets are enough here
+RECOVERY_SCENARIOS = ("hexa_hover_stop", "hexa_cruise8_stop", "quad_hover_partial")   # a hexa stop, cruise, a quad
 
 
 def merged(*blocks: dict) -> dict:
@@ -98,6 +99,7 @@ def build(folder: Path) -> None:
             shutil.copy2(src, dst / f)
     params = merged(yaml.safe_load((dst / "params.yaml").read_text()), TINY)
     params["generalize"]["sets"] = {k: params["generalize"]["sets"][k] for k in OOD_SETS}  # a merge cannot drop keys
+    params["recovery"]["scenarios"] = {k: params["recovery"]["scenarios"][k] for k in RECOVERY_SCENARIOS}
     (dst / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     git = lambda *a: subprocess.run(["git", *a], cwd=dst, check=True, capture_output=True)
     git("init", "-q")

@@ -81,7 +81,16 @@ def test_dvc_repro_end_to_end(pipeline_repo):
     assert set(soak["models"]) == set(json.loads((project / "reports/metrics.json").read_text()))
     assert "| lstm_rf |" in (project / "reports/soak.md").read_text()
     assert (project / "reports/soak_worst.png").stat().st_size > 1000
+    # The closed loop: each scenario of the tiny params flown under each policy, the headline's survival
+    # rates the report's, the one healthy flight never reallocated.
+    rec = json.loads((project / "reports/recovery.json").read_text())
+    scenarios = yaml.safe_load((project / "params.yaml").read_text())["recovery"]["scenarios"]
+    assert set(scenarios) <= set(rec["survival"]) and rec["faulty_flights"] == len(scenarios)
+    assert set(rec["survival"]["hexa_hover_stop"]) == {"none", "hexfdi", "oracle_0", "oracle_200"}
+    assert rec["healthy"]["flights"] == 1 and rec["healthy"]["reallocated"] == 0
     head = json.loads((project / "reports/headline.json").read_text())
+    assert head["surv_hexfdi"] == pytest.approx(rec["headline"]["survival_hexfdi"], abs=5e-5)
+    assert head["surv_oracle0"] == pytest.approx(rec["headline"]["survival_oracle_0"], abs=5e-5)
     assert head["soak_h"] == pytest.approx(soak["models"]["lstm_rf"]["all"]["hours"], abs=0.01)
 
     # The MLflow store of the repo: one run with params, metrics, artifacts; champion alias.

@@ -102,13 +102,17 @@ def test_the_wheel_holds_the_runtime_and_the_monitor_with_numpy_its_only_depende
 
 
 def test_without_the_monitor_extra_the_monitor_says_how_to_install_it(vehicle):
-    r = run([vehicle["command"], "monitor", "--model", vehicle["root"] / "none.npz"], timeout=120, env=vehicle["env"],
-            cwd=vehicle["root"])
+    monitor = vehicle["py"].parent / "hexfdi-monitor"
+    r = run([monitor, "--model", vehicle["root"] / "none.npz"], timeout=120, env=vehicle["env"], cwd=vehicle["root"])
     assert r.returncode == 1 and "none.npz" in r.stderr               # the detector file is checked first
     write_npz(vehicle["root"] / "toy.npz", toy_arrays())
-    r = run([vehicle["command"], "monitor", "--model", vehicle["root"] / "toy.npz", "--duration", "0.1"], timeout=120,
-            env=vehicle["env"], cwd=vehicle["root"])
+    r = run([monitor, "--model", vehicle["root"] / "toy.npz", "--duration", "0.1"], timeout=120, env=vehicle["env"],
+            cwd=vehicle["root"])
     assert r.returncode == 1 and "[monitor]" in r.stderr and "pymavlink" in r.stderr, r.stderr
+    # one command per job: the runtime's command has no monitor of its own
+    r = run([vehicle["command"], "monitor", "--model", vehicle["root"] / "toy.npz"], timeout=120, env=vehicle["env"],
+            cwd=vehicle["root"])
+    assert r.returncode == 2 and "invalid choice: 'monitor'" in r.stderr, r.stderr
 
 
 def test_only_numpy_and_the_runtime_are_importable_in_the_venv(vehicle):

@@ -182,16 +182,18 @@ def _short_block(mission_weights: dict) -> dict:
 def test_a_flight_is_the_same_in_any_batch_of_two_or_more():
     """Flights of different lengths (the batch drops each at its end, down to two rows) with the
     default domain randomisation, drift, latencies and faults: each flight's every logged array is
-    the same as in a batch with one other, longer flight (where nothing is dropped before it ends)."""
+    the same as in a batch of two (where nothing is ever dropped). The pairs are neighbours in
+    length, the last flight paired with the first."""
     sim = _short_block({"manual_acro": 1.0, "manual_stabilized": 1.0, "waypoints": 1.0, "hover": 1.0})
     cfg = sim_config_from_params(sim)
     specs = [draw_spec(41, i, i % 3, AF.n_motors, cfg) for i in range(7)]
-    longest = max(specs, key=lambda s: s.end_s)
-    together = simulate_flights(specs, AF, cfg, progress=False)
-    for s, r in zip(specs, together):
-        partner = longest if s is not longest else min(specs, key=lambda x: x.end_s)
-        pair = simulate_flights([s, partner], AF, cfg, progress=False)[0]
-        _assert_same_flight(r, pair)
+    assert len({round(s.end_s, 6) for s in specs}) == 7                  # lengths differ: flights are dropped
+    together = dict(zip((s.flight_id for s in specs), simulate_flights(specs, AF, cfg, progress=False)))
+    by_length = sorted(specs, key=lambda s: s.end_s)
+    pairs = [by_length[i:i + 2] for i in range(0, 6, 2)] + [[by_length[6], by_length[0]]]
+    for pair in pairs:
+        for s, r in zip(pair, simulate_flights(pair, AF, cfg, progress=False)):
+            _assert_same_flight(together[s.flight_id], r)
 
 
 def test_the_split_into_batches_does_not_change_a_flight():
