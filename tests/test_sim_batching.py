@@ -201,3 +201,42 @@ def test_the_split_into_batches_does_not_change_a_flight():
     for other in runs[1:]:
         for a, b in zip(runs[0], other):
             _assert_same_flight(a, b)
+
+
+def test_dropping_flights_keeps_the_first_rows_of_every_per_flight_array():
+    """_BatchState.keep_first on a batch with domain draws, drift, latencies, manual pilots and
+    faults: every array it holds (directly, in its log dict, or inside the body, controller state,
+    physics, controller, drift and manual pilots) that had the batch's B flights along its flight
+    axis keeps exactly its first n rows."""
+    import dataclasses
+
+    from pipeline.sim.simulator import _start_batch
+
+    sim = _short_block({"manual_acro": 1.0, "manual_stabilized": 1.0, "waypoints": 1.0})
+    cfg = sim_config_from_params(sim)
+    specs = sorted([draw_spec(41, i, i % 3, AF.n_motors, cfg) for i in range(7)], key=lambda s: -s.end_s)
+    B, n = len(specs), 3
+    state = _start_batch(specs, AF, cfg, None).state
+    assert state.drift is not None and state.manual is not None
+
+    def arrays(state) -> dict:
+        """path -> (array, flight axis) of every array the state holds, and one level inside its objects."""
+        out = {}
+        for f in dataclasses.fields(state):
+            value, axis = getattr(state, f.name), f.metadata.get("flight_axis", 0)
+            if isinstance(value, np.ndarray):
+                out[f.name] = value, axis
+            elif isinstance(value, dict):
+                out.update({f"{f.name}[{k}]": (v, axis) for k, v in value.items()})
+            elif value is not None:
+                out.update({f"{f.name}.{k}": (v, 0) for k, v in vars(value).items() if isinstance(v, np.ndarray)})
+        return out
+
+    before = {p: (a, ax) for p, (a, ax) in arrays(state).items() if a.ndim > ax and a.shape[ax] == B}
+    assert len(before) > 30
+    state.keep_first(n)
+    after = arrays(state)
+    for path, (a, ax) in before.items():
+        kept, want = after[path][0], a[(slice(None),) * ax + (slice(n),)]
+        assert kept.shape == want.shape and np.array_equal(kept, want), path
+    assert state.n == n

@@ -9,7 +9,7 @@ PX4's vehicle_angular_velocity), the logged setpoint the attitude loop's output.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from functools import partial
 from typing import Iterable, Sequence
 
@@ -21,9 +21,9 @@ from pipeline.common.parallel import ParallelConfig, map_tasks
 from pipeline.sim import pilot
 from pipeline.sim import quaternion as Q
 from pipeline.sim.airframes import Airframe
-from pipeline.sim.config import SimConfig
-from pipeline.sim.control import Px4LikeController
-from pipeline.sim.dynamics import Physics
+from pipeline.sim.config import ControlGains, SimConfig
+from pipeline.sim.control import ControllerState, Px4LikeController
+from pipeline.sim.dynamics import BodyState, Physics
 from pipeline.sim.manual import DEFAULT_PARAMS
 from pipeline.sim.response_hooks import BatchStart
 from pipeline.sim.scenario import FlightSpec, flight_rng, make_tracks
@@ -211,13 +211,142 @@ def _integrate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
     loop calls the :class:`pipeline.sim.response_hooks.LoopResponse` hooks it begins, and each
     result's ``response`` records what it returns (with ``keep_samples`` also the samples it was fed).
     Without them nothing of it runs."""
+    batch = _start_batch(specs, af, cfg, track_cfgs)
+    plan, state, log = batch.plan, batch.state, batch.log
+    resp = None
+    if responses is not None:
+        resp = closed_loop.begin(BatchStart(specs, list(responses), af, state.ctrl, batch.drifts, plan.n_log,
+                                            cfg.timing.log_hz, cfg.mission.log_start_fraction, keep_samples))
+    steps = tqdm(range(plan.n_ctrl), desc=f"simulate {len(specs)} flights", unit="step",
+                 disable=None if progress is None else not progress, leave=False)
+    live_until, n_min = plan.live_until, plan.n_min
+    for k in steps:
+        t = k * plan.dt_c
+        if state.n > n_min and t > live_until[state.n - 1]:           # one flight or more has ended
+            state.keep_first(max(int(np.searchsorted(-live_until, -t, side="right")), n_min))  # t <= live_until
+        _step(k, t, state, plan, log, resp)
+    return [_flight_result(b, s, batch, af, cfg, resp) for b, s in enumerate(specs)]
+
+
+@dataclass(frozen=True)
+class _LoopPlan:
+    """What stays fixed through a batch's loop: the rate-loop step ``dt_c`` (s), ``n_ctrl`` steps,
+    ``n_sub`` physics sub-steps per step, a log row every ``log_every`` steps (``n_log`` rows at
+    ``log_hz``), ``hist_len`` rows of latency history, the idle thrust until ``idle_until`` (s),
+    no motor failed before ``first_onset`` (s); each flight (B,) in the loop while t <= ``live_until``
+    (s, not increasing), never fewer than ``n_min`` flights; the controller's gains ``control``."""
+
+    dt_c: float
+    n_ctrl: int
+    n_sub: int
+    log_every: int
+    n_log: int
+    log_hz: float
+    hist_len: int
+    idle_until: float
+    first_onset: float
+    live_until: np.ndarray
+    n_min: int
+    control: ControlGains
+
+
+@dataclass
+class _BatchLog:
+    """The whole batch's log: ``rows`` name -> (n_log, B, d) (rate, rate_sp, pos, pos_sp, vel, euler,
+    w, u), ``on_ground`` (n_log, B) bool, and each flight's impact and lift-off times (B,) s (inf:
+    none)."""
+
+    rows: dict
+    on_ground: np.ndarray
+    impact_s: np.ndarray
+    liftoff_s: np.ndarray
+
+
+_FLIGHT_AXIS_1 = {"flight_axis": 1}
+
+
+@dataclass
+class _BatchState:
+    """Everything of the loop that is per flight, for the first n flights still flying (the others
+    have ended): their setpoint series (:class:`_Blocks`), gyro turn-on bias (n, 3) rad/s, the
+    latency histories of motor speed commands (hist_len, n, N) rad/s and filtered rates (hist_len,
+    n, 3) rad/s, their column indices ``cols`` (n,), control and log latencies (n,) in rate-loop steps,
+    the controller's state and the body's, the filtered rate ``rate_f`` (n, 3) rad/s, fault onsets
+    and planned ends (n,) s, failed motors (n,) (0: none) and fault gains (n, N), the physics and
+    the controller (their per-flight constants), the slow changes and manual pilots (None: none), and
+    views of the batch's log: ``log`` name -> (n_log, n, d), ``log_ground`` (n_log, n), impact and
+    lift-off times (n,) s."""
+
+    setpoints: _Blocks
+    bias: np.ndarray
+    w_hist: np.ndarray = field(metadata=_FLIGHT_AXIS_1)
+    r_hist: np.ndarray = field(metadata=_FLIGHT_AXIS_1)
+    cols: np.ndarray
+    delay_c: np.ndarray
+    delay_l: np.ndarray
+    st: ControllerState
+    body: BodyState
+    rate_f: np.ndarray
+    onset: np.ndarray
+    end: np.ndarray
+    fm: np.ndarray
+    fault_gain: np.ndarray
+    phys: Physics
+    ctrl: Px4LikeController
+    drift: _BatchDrift | None
+    manual: _BatchManual | None
+    log: dict = field(metadata=_FLIGHT_AXIS_1)
+    log_ground: np.ndarray = field(metadata=_FLIGHT_AXIS_1)
+    impact_s: np.ndarray
+    liftoff_s: np.ndarray
+
+    @property
+    def n(self) -> int:
+        """The flights still in the loop."""
+        return len(self.cols)
+
+    def keep_first(self, n: int) -> None:
+        """Keep the first n flights of every field: arrays (and dicts of arrays) as views of their
+        first n rows along the field's flight axis (``metadata["flight_axis"]``, default 0), objects
+        through their own ``keep_first`` (those that keep them in place return None)."""
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if value is None:
+                continue
+            cut = (slice(None),) * f.metadata.get("flight_axis", 0) + (slice(n),)
+            if isinstance(value, np.ndarray):
+                kept = value[cut]
+            elif isinstance(value, dict):
+                kept = {key: v[cut] for key, v in value.items()}
+            elif hasattr(value, "keep_first"):
+                kept = value.keep_first(n)
+            else:
+                raise TypeError(f"_BatchState.{f.name}: {type(value).__name__} has no first rows to keep")
+            if kept is not None:
+                setattr(self, f.name, kept)
+
+
+@dataclass
+class _Batch:
+    """A batch ready to fly: its loop's plan, its state, its log, and what the results read after
+    the loop (each flight's tracks and slow changes, None: none)."""
+
+    plan: _LoopPlan
+    state: _BatchState
+    log: _BatchLog
+    tracks: list
+    drifts: list
+
+
+def _start_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
+                 track_cfgs: Sequence[SimConfig] | None) -> _Batch:
+    """The batch's tracks, vehicles (domain draws applied), controller, initial states and empty
+    log; ``track_cfgs[b]`` (default ``cfg``) makes flight b's tracks."""
     B, N = len(specs), af.n_motors
     tm = cfg.timing
     dt_c = 1.0 / tm.rate_loop_hz
-    n_sub = int(round(tm.physics_hz / tm.rate_loop_hz))
     log_every = int(round(tm.rate_loop_hz / tm.log_hz))
-    t_end = max(s.end_s for s in specs)
-    n_ctrl = int(math.ceil(t_end / dt_c)) + 1
+    n_ctrl = int(math.ceil(max(s.end_s for s in specs) / dt_c)) + 1
     # each flight's tracks to its own end (its draws never depend on the other flights of the batch),
     # held at their last values after it (a flight is frozen after its end); the loop reads them
     # stacked a block of steps at a time
@@ -240,12 +369,6 @@ def _integrate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
     delay_c = np.array([d.control_latency_steps for d in dom])      # rate-loop steps
     delay_l = np.array([d.log_latency_steps for d in dom])
     hist_len = int(max(delay_c.max(), delay_l.max())) + 1
-    w_hist = np.zeros((hist_len, B, N))                            # recent motor speed commands
-    r_hist = np.zeros((hist_len, B, 3))                            # recent filtered rates
-    cols = np.arange(B)
-    st = ctrl.init_state(B)
-    body = phys.initial_state(B, N, setpoints.rows(0)[2])
-    rate_f = np.zeros((B, 3))
 
     onset = np.array([s.onset_s for s in specs])
     end = np.array([s.end_s for s in specs])
@@ -254,155 +377,151 @@ def _integrate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
     for b, s in enumerate(specs):
         if s.fault_motor > 0:
             fault_gain[b, s.fault_motor - 1] = math.sqrt(s.severity)  # thrust ~ w^2
-    idle_until = cfg.mission.arm_idle_s
 
     n_log = (n_ctrl - 1) // log_every + 1
-    L = {k: np.zeros((n_log, B, d)) for k, d in
-         (("rate", 3), ("rate_sp", 3), ("pos", 3), ("pos_sp", 3), ("vel", 3), ("euler", 3), ("w", N), ("u", N))}
-    L_ground = np.zeros((n_log, B), bool)
-    impact_t = np.full(B, np.inf)
-    liftoff_t = np.full(B, np.inf)
-
-    steps = tqdm(range(n_ctrl), desc=f"simulate {B} flights", unit="step", disable=None if progress is None else not progress,
-                 leave=False)
-    # the loop works on the first n_live flights (views of the batch's arrays); the log and the
-    # impact / lift-off times are written through views of the whole batch's arrays
-    n_live = B
+    log = _BatchLog({k: np.zeros((n_log, B, d)) for k, d in (("rate", 3), ("rate_sp", 3), ("pos", 3), ("pos_sp", 3),
+                                                              ("vel", 3), ("euler", 3), ("w", N), ("u", N))},
+                    np.zeros((n_log, B), bool), np.full(B, np.inf), np.full(B, np.inf))
     # never fewer than 2 rows: numpy's matmul of a single row takes another path (a dot product instead
     # of gemv) whose sums can differ in the last bit; from 2 rows on, no row depends on the others
-    n_min = min(B, 2)
-    live_until = end + _DONE_MARGIN_S                                # (B,) s, not increasing
-    Lv, L_ground_v, impact_v, liftoff_v = L, L_ground, impact_t, liftoff_t
-    any_fault = bool((fm > 0).any())
-    first_onset = float(onset[fm > 0].min()) if any_fault else math.inf
-    resp = None
-    if responses is not None:
-        resp = closed_loop.begin(BatchStart(specs, list(responses), af, ctrl, drifts, n_log, tm.log_hz,
-                                            cfg.mission.log_start_fraction, keep_samples))
-    for k in steps:
-        t = k * dt_c
-        if n_live > n_min and t > live_until[n_live - 1]:            # one flight or more has ended
-            n_live = max(int(np.searchsorted(-live_until, -t, side="right")), n_min)  # those with t <= live_until
-            n = n_live
-            setpoints.keep_first(n)
-            bias = bias[:n]
-            w_hist, r_hist, cols, delay_c, delay_l = w_hist[:, :n], r_hist[:, :n], cols[:n], delay_c[:n], delay_l[:n]
-            st, body, rate_f = st.keep_first(n), body.keep_first(n), rate_f[:n]
-            onset, end, fm, fault_gain = onset[:n], end[:n], fm[:n], fault_gain[:n]
-            phys.keep_first(n)
-            ctrl.keep_first(n)
-            if drift is not None:
-                drift = drift.keep_first(n)
-            if manual is not None:
-                manual = manual.keep_first(n)
-            Lv = {key: v[:, :n] for key, v in L.items()}
-            L_ground_v, impact_v, liftoff_v = L_ground[:, :n], impact_t[:n], liftoff_t[:n]
-        pos_sp, vel_ff, yaw_sp, yawrate_ff, wind, noise = setpoints.rows(k)      # (n_live, ...) each
-        told = None
-        if resp is not None:
-            resp.tell_due(t, n_live, body)
-            pos_sp, vel_ff, yaw_sp, yawrate_ff = resp.setpoints(t, n_live, pos_sp, vel_ff, yaw_sp, yawrate_ff)
-            told = resp.told_mask(n_live)
-        gyro = body.omega + bias + noise
-        rate_f = ctrl.filter_gyro(st, gyro, rate_f)
-        on_ground = body.on_ground & ~body.airborne_once
-        q_sp, thrust = ctrl.position(st, body.pos, body.vel, pos_sp, vel_ff, yaw_sp, on_ground)
-        if manual is not None:
-            q_auto, thrust_auto = q_sp, thrust
-            q_sp, thrust = manual.attitude(k, t, q_sp, thrust, body.q, yaw_sp, cfg.control)
-            if told is not None:                                     # a told flight lands, the pilot lets go
-                q_sp, thrust = np.where(told[:, None], q_auto, q_sp), np.where(told, thrust_auto, thrust)
-        if t < idle_until:
-            thrust = np.full(n_live, cfg.control.thr_min)
-        rate_sp = ctrl.attitude(body.q, q_sp, yawrate_ff)
-        if manual is not None:
-            rate_auto = rate_sp
-            rate_sp = manual.rates(k, t, rate_sp, body.q)
-            if told is not None:
-                rate_sp = np.where(told[:, None], rate_auto, rate_sp)
-        torque = ctrl.rate(st, rate_f, rate_sp, on_ground)
-        u = ctrl.allocate(torque, thrust) if resp is None else ctrl.allocate(torque, thrust, resp.mix_t(n_live))
-        w_ref = phys.rotor_ref(u)
-        if t >= first_onset:                                         # no motor has failed before
-            faulted = (fm > 0) & (t >= onset)
-            w_ref = np.where(faulted[:, None], w_ref * fault_gain, w_ref)
-        if hist_len > 1:  # control and logging latency: use the command / rate of d steps ago
-            w_hist[k % hist_len], r_hist[k % hist_len] = w_ref, rate_f
-            w_ref = w_hist[np.maximum(k - delay_c, 0) % hist_len, cols]
-            rate_log = r_hist[np.maximum(k - delay_l, 0) % hist_len, cols]
-        else:
-            rate_log = rate_f
-        if k % log_every == 0:
-            i = k // log_every
-            Lv["rate"][i], Lv["rate_sp"][i] = rate_log, rate_sp
-            Lv["pos"][i], Lv["vel"][i], Lv["euler"][i] = body.pos, body.vel, Q.to_euler(body.q)
-            Lv["w"][i], Lv["u"][i], Lv["pos_sp"][i] = body.rotor_w, u, pos_sp
-            L_ground_v[i] = body.on_ground
-            if resp is not None:
-                resp.stream(i, t, n_live, L, ctrl.hover_u, impact_v, end, body)
-        frozen = body.impact | (t > end)
-        if drift is not None:
-            drift.apply(k, phys)
-        # the step's impacts and lift-offs, at the step's time t whichever sub-step they happen in
-        # (phys.step replaces the flags by new arrays, so these keep the values before it)
-        was_impact, was_air = body.impact, body.airborne_once
-        for _ in range(n_sub):
-            if resp is None:
-                phys.step(body, w_ref, wind, frozen)
-            else:                                                    # the touchdown's vertical speed
-                vz, before = body.vel[:, 2], body.impact
-                phys.step(body, w_ref, wind, frozen)
-                resp.record_impacts(body.impact > before, vz, n_live)
-        impact_v[body.impact > was_impact] = t                       # True > False: newly set
-        liftoff_v[body.airborne_once > was_air] = t
+    plan = _LoopPlan(dt_c=dt_c, n_ctrl=n_ctrl, n_sub=int(round(tm.physics_hz / tm.rate_loop_hz)), log_every=log_every,
+                     n_log=n_log, log_hz=tm.log_hz, hist_len=hist_len, idle_until=cfg.mission.arm_idle_s,
+                     first_onset=float(onset[fm > 0].min()) if (fm > 0).any() else math.inf,
+                     live_until=end + _DONE_MARGIN_S, n_min=min(B, 2), control=cfg.control)
+    # the loop works on the first n flights (views of the batch's arrays); the log and the impact /
+    # lift-off times are written through views of the whole batch's arrays
+    state = _BatchState(
+        setpoints=setpoints, bias=bias, w_hist=np.zeros((hist_len, B, N)), r_hist=np.zeros((hist_len, B, 3)),
+        cols=np.arange(B), delay_c=delay_c, delay_l=delay_l, st=ctrl.init_state(B),
+        body=phys.initial_state(B, N, setpoints.rows(0)[2]), rate_f=np.zeros((B, 3)), onset=onset, end=end, fm=fm,
+        fault_gain=fault_gain, phys=phys, ctrl=ctrl, drift=drift, manual=manual, log=dict(log.rows),
+        log_ground=log.on_ground, impact_s=log.impact_s, liftoff_s=log.liftoff_s)
+    return _Batch(plan, state, log, tracks, drifts)
 
-    results = []
-    t_log = np.arange(n_log) / tm.log_hz
-    for b, s in enumerate(specs):
-        stop = min(s.end_s, impact_t[b])
-        n = int(np.searchsorted(t_log, stop + 1e-9, side="right"))
-        n = max(n, 1)
-        tt = t_log[:n]
-        label = np.where((s.fault_motor > 0) & (tt >= s.onset_s - 1e-9), s.fault_motor, 0).astype(np.int8)
-        rate, rate_sp = L["rate"][:n, b], L["rate_sp"][:n, b]
-        if s.domain.log_noise_rad_s:
-            noise = flight_rng(s.seed, s.index, 3).normal(0.0, s.domain.log_noise_rad_s, rate.shape)
-            if drifts[b] is not None and drifts[b].vibration_exponent > 0:   # vibration grows with thrust
-                thrust_rel = L["u"][:n, b].mean(axis=1) / ctrl.hover_u
-                noise *= (np.maximum(thrust_rel, 0.0) ** drifts[b].vibration_exponent)[:, None]
-            rate = rate + noise
-        if s.domain.topic_rate_hz:
-            rate = topic_hold(rate, tm.log_hz, s.domain.topic_rate_hz, s.domain.topic_phase[0])
-            rate_sp = topic_hold(rate_sp, tm.log_hz, s.domain.topic_rate_hz, s.domain.topic_phase[1])
-        first = _log_start(s, cfg, float(liftoff_t[b]), tt)
-        if first:
-            tt, label, rate, rate_sp = tt[first:], label[first:], rate[first:], rate_sp[first:]
-        land_s = tracks[b].land_s
-        landed = np.isfinite(land_s) and np.isfinite(impact_t[b]) and impact_t[b] >= land_s
-        extra = {}
-        if tracks[b].manoeuvres:
-            flown = [mv for mv in tracks[b].manoeuvres if not (np.isfinite(land_s) and mv.start_s >= land_s)]
-            extra["manoeuvres"] = pilot.plan_json(flown)
-        if drifts[b] is not None:
-            extra.update(drifts[b].row, drift_rotor_wear_motor=drifts[b].wear_motor(N) + 1
-                         if drifts[b].rotor_wear is not None else 0)
-        if np.isfinite(land_s):
-            extra["land_s"] = round(land_s, 6)
-        if cfg.mission.log_start_fraction > 0:
-            extra["log_start_s"] = round(float(tt[0]), 6)
-        keep = slice(first, n)
-        results.append(FlightResult(
-            spec=s, airframe=af.name, n_motors=N, t_s=tt,
-            rates_rad_s=rate.astype(np.float32), rates_sp_rad_s=rate_sp.astype(np.float32),
-            label=label, pos_m=L["pos"][keep, b], vel_ms=L["vel"][keep, b], euler_rad=L["euler"][keep, b],
-            rotor_w_rad_s=L["w"][keep, b], u=L["u"][keep, b], pos_sp_m=L["pos_sp"][keep, b],
-            on_ground=L_ground[keep, b],
-            end_reason="landed" if landed else
-            "impact" if np.isfinite(impact_t[b]) and impact_t[b] <= s.end_s else "post_fault_elapsed",
-            end_s=float(tt[-1]), liftoff_s=float(liftoff_t[b]), extra=extra,
-            response=None if resp is None else resp.result(b),
-        ))
-    return results
+
+def _step(k: int, t: float, s: _BatchState, plan: _LoopPlan, log: _BatchLog, resp) -> None:
+    """Rate-loop step k at time t (s) of the state's flights: setpoints (the response's hooks first),
+    gyro, position, attitude and rate control, allocation, the failed motors, latencies, the log row
+    (every ``plan.log_every`` steps) and the physics sub-steps with their impacts and lift-offs."""
+    n, ctrl, body, manual, gains = s.n, s.ctrl, s.body, s.manual, plan.control
+    pos_sp, vel_ff, yaw_sp, yawrate_ff, wind, noise = s.setpoints.rows(k)      # (n, ...) each
+    told = None
+    if resp is not None:
+        resp.tell_due(t, n, body)
+        pos_sp, vel_ff, yaw_sp, yawrate_ff = resp.setpoints(t, n, pos_sp, vel_ff, yaw_sp, yawrate_ff)
+        told = resp.told_mask(n)
+    gyro = body.omega + s.bias + noise
+    s.rate_f = rate_f = ctrl.filter_gyro(s.st, gyro, s.rate_f)
+    on_ground = body.on_ground & ~body.airborne_once
+    q_sp, thrust = ctrl.position(s.st, body.pos, body.vel, pos_sp, vel_ff, yaw_sp, on_ground)
+    if manual is not None:
+        q_auto, thrust_auto = q_sp, thrust
+        q_sp, thrust = manual.attitude(k, t, q_sp, thrust, body.q, yaw_sp, gains)
+        if told is not None:                                         # a told flight lands, the pilot lets go
+            q_sp, thrust = np.where(told[:, None], q_auto, q_sp), np.where(told, thrust_auto, thrust)
+    if t < plan.idle_until:
+        thrust = np.full(n, gains.thr_min)
+    rate_sp = ctrl.attitude(body.q, q_sp, yawrate_ff)
+    if manual is not None:
+        rate_auto = rate_sp
+        rate_sp = manual.rates(k, t, rate_sp, body.q)
+        if told is not None:
+            rate_sp = np.where(told[:, None], rate_auto, rate_sp)
+    torque = ctrl.rate(s.st, rate_f, rate_sp, on_ground)
+    u = ctrl.allocate(torque, thrust) if resp is None else ctrl.allocate(torque, thrust, resp.mix_t(n))
+    w_ref = s.phys.rotor_ref(u)
+    if t >= plan.first_onset:                                        # no motor has failed before
+        faulted = (s.fm > 0) & (t >= s.onset)
+        w_ref = np.where(faulted[:, None], w_ref * s.fault_gain, w_ref)
+    hist_len = plan.hist_len
+    if hist_len > 1:  # control and logging latency: use the command / rate of d steps ago
+        s.w_hist[k % hist_len], s.r_hist[k % hist_len] = w_ref, rate_f
+        w_ref = s.w_hist[np.maximum(k - s.delay_c, 0) % hist_len, s.cols]
+        rate_log = s.r_hist[np.maximum(k - s.delay_l, 0) % hist_len, s.cols]
+    else:
+        rate_log = rate_f
+    if k % plan.log_every == 0:
+        i = k // plan.log_every
+        Lv = s.log
+        Lv["rate"][i], Lv["rate_sp"][i] = rate_log, rate_sp
+        Lv["pos"][i], Lv["vel"][i], Lv["euler"][i] = body.pos, body.vel, Q.to_euler(body.q)
+        Lv["w"][i], Lv["u"][i], Lv["pos_sp"][i] = body.rotor_w, u, pos_sp
+        s.log_ground[i] = body.on_ground
+        if resp is not None:
+            resp.stream(i, t, n, log.rows, ctrl.hover_u, s.impact_s, s.end, body)
+    _physics(k, t, s, plan, w_ref, wind, resp)
+
+
+def _physics(k: int, t: float, s: _BatchState, plan: _LoopPlan, w_ref: np.ndarray, wind: np.ndarray, resp) -> None:
+    """Step k's slow changes and ``plan.n_sub`` physics sub-steps under the motor speed commands
+    ``w_ref`` (n, N) rad/s and ``wind`` (n, 3) m/s (flights that have crashed or ended stay frozen);
+    the impacts and lift-offs of the step are dated t (s), whichever sub-step they happen in."""
+    body, phys = s.body, s.phys
+    frozen = body.impact | (t > s.end)
+    if s.drift is not None:
+        s.drift.apply(k, phys)
+    # phys.step replaces the flags by new arrays, so these keep the values before it
+    was_impact, was_air = body.impact, body.airborne_once
+    for _ in range(plan.n_sub):
+        if resp is None:
+            phys.step(body, w_ref, wind, frozen)
+        else:                                                        # the touchdown's vertical speed
+            vz, before = body.vel[:, 2], body.impact
+            phys.step(body, w_ref, wind, frozen)
+            resp.record_impacts(body.impact > before, vz, s.n)
+    s.impact_s[body.impact > was_impact] = t                         # True > False: newly set
+    s.liftoff_s[body.airborne_once > was_air] = t
+
+
+def _flight_result(b: int, s: FlightSpec, batch: _Batch, af: Airframe, cfg: SimConfig, resp) -> FlightResult:
+    """Flight b's result from the batch's log after the loop: its rows up to its end or impact, the
+    log quirks of its domain draw (noise, vibration, topic rate), its log start, and its end reason."""
+    log, tracks, drifts, N = batch.log, batch.tracks, batch.drifts, af.n_motors
+    L, impact_s, liftoff_s = log.rows, log.impact_s[b], float(log.liftoff_s[b])
+    t_log = np.arange(batch.plan.n_log) / cfg.timing.log_hz
+    stop = min(s.end_s, impact_s)
+    n = int(np.searchsorted(t_log, stop + 1e-9, side="right"))
+    n = max(n, 1)
+    tt = t_log[:n]
+    label = np.where((s.fault_motor > 0) & (tt >= s.onset_s - 1e-9), s.fault_motor, 0).astype(np.int8)
+    rate, rate_sp = L["rate"][:n, b], L["rate_sp"][:n, b]
+    if s.domain.log_noise_rad_s:
+        noise = flight_rng(s.seed, s.index, 3).normal(0.0, s.domain.log_noise_rad_s, rate.shape)
+        if drifts[b] is not None and drifts[b].vibration_exponent > 0:   # vibration grows with thrust
+            thrust_rel = L["u"][:n, b].mean(axis=1) / batch.state.ctrl.hover_u
+            noise *= (np.maximum(thrust_rel, 0.0) ** drifts[b].vibration_exponent)[:, None]
+        rate = rate + noise
+    if s.domain.topic_rate_hz:
+        rate = topic_hold(rate, cfg.timing.log_hz, s.domain.topic_rate_hz, s.domain.topic_phase[0])
+        rate_sp = topic_hold(rate_sp, cfg.timing.log_hz, s.domain.topic_rate_hz, s.domain.topic_phase[1])
+    first = _log_start(s, cfg, liftoff_s, tt)
+    if first:
+        tt, label, rate, rate_sp = tt[first:], label[first:], rate[first:], rate_sp[first:]
+    land_s = tracks[b].land_s
+    landed = np.isfinite(land_s) and np.isfinite(impact_s) and impact_s >= land_s
+    extra = {}
+    if tracks[b].manoeuvres:
+        flown = [mv for mv in tracks[b].manoeuvres if not (np.isfinite(land_s) and mv.start_s >= land_s)]
+        extra["manoeuvres"] = pilot.plan_json(flown)
+    if drifts[b] is not None:
+        extra.update(drifts[b].row, drift_rotor_wear_motor=drifts[b].wear_motor(N) + 1
+                     if drifts[b].rotor_wear is not None else 0)
+    if np.isfinite(land_s):
+        extra["land_s"] = round(land_s, 6)
+    if cfg.mission.log_start_fraction > 0:
+        extra["log_start_s"] = round(float(tt[0]), 6)
+    keep = slice(first, n)
+    return FlightResult(
+        spec=s, airframe=af.name, n_motors=N, t_s=tt,
+        rates_rad_s=rate.astype(np.float32), rates_sp_rad_s=rate_sp.astype(np.float32),
+        label=label, pos_m=L["pos"][keep, b], vel_ms=L["vel"][keep, b], euler_rad=L["euler"][keep, b],
+        rotor_w_rad_s=L["w"][keep, b], u=L["u"][keep, b], pos_sp_m=L["pos_sp"][keep, b],
+        on_ground=log.on_ground[keep, b],
+        end_reason="landed" if landed else
+        "impact" if np.isfinite(impact_s) and impact_s <= s.end_s else "post_fault_elapsed",
+        end_s=float(tt[-1]), liftoff_s=liftoff_s, extra=extra,
+        response=None if resp is None else resp.result(b),
+    )
 
 
 def _log_start(spec: FlightSpec, cfg: SimConfig, liftoff_s: float, t_s) -> int:
