@@ -623,9 +623,14 @@ stages:
       - hexfdi_runtime/profiling.py
       - hexfdi_runtime/scan.py
       - pipeline/__init__.py
+      - pipeline/closedloop/checks.py
       - pipeline/closedloop/metrics.py
-      - pipeline/closedloop/recovery.py
+      - pipeline/closedloop/outcomes.py
+      - pipeline/closedloop/policies.py
+      - pipeline/closedloop/report.py
       - pipeline/closedloop/response.py
+      - pipeline/closedloop/scenarios.py
+      - pipeline/closedloop/study.py
       - pipeline/common/errors.py
       - pipeline/common/grid.py
       - pipeline/common/io.py

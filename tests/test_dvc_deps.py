@@ -111,7 +111,7 @@ def test_bytecode_leaves_dvc_status_clean(pipeline_repo, tmp_path):
     subprocess.run(["git", "checkout", "pipeline/sim/airframes.py"], cwd=repo.path, check=True)
 
     # an edit to the runtime or to the closed loop changes no simulated data: no simulate stage reruns
-    for edited in ("hexfdi_runtime/detector.py", "pipeline/closedloop/recovery.py", "pipeline/closedloop/response.py"):
+    for edited in ("hexfdi_runtime/detector.py", "pipeline/closedloop/study.py", "pipeline/closedloop/response.py"):
         with open(repo.path / edited, "a") as f:
             f.write("\n# an edit\n")
     status = subprocess.run([sys.executable, "-m", "dvc", "status"], cwd=repo.path, env=env, capture_output=True,

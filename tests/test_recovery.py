@@ -1,6 +1,7 @@
-"""The closed loop (pipeline/closedloop/response.py, pipeline/closedloop/recovery.py): reallocation around a removed
-motor, the wrong-motor case, the policies on the same flights, the hexfdi policy's streamed samples
-against the written flight, determinism by seed, the params checks. Tiny sizes throughout."""
+"""The closed loop (pipeline/closedloop/: response.py, and the study's scenarios.py, policies.py,
+outcomes.py, study.py, report.py): reallocation around a removed motor, the wrong-motor case, the
+policies on the same flights, the hexfdi policy's streamed samples against the written flight,
+determinism by seed, the params checks. Tiny sizes throughout."""
 
 from __future__ import annotations
 
@@ -11,17 +12,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline.closedloop.recovery import (
-    Limits,
-    build_report,
-    outcome,
-    policy_names,
-    report_md,
-    run_study,
-    scenario,
-    scenario_specs,
-    tilt_rad,
-)
+from pipeline.closedloop.outcomes import Limits, outcome, path_distance_m, tilt_rad
+from pipeline.closedloop.policies import policy_names
+from pipeline.closedloop.report import build_report, report_md
+from pipeline.closedloop.scenarios import scenario, scenario_specs
+from pipeline.closedloop.study import run_study
 from pipeline.closedloop.response import ClosedLoop, FlightResponse
 from pipeline.common.errors import ParamError
 from pipeline.common.params import load_params
@@ -219,7 +214,6 @@ def test_the_box_is_around_the_missions_path_not_its_moving_setpoint():
     path is the reference."""
     from types import SimpleNamespace
 
-    from pipeline.closedloop.recovery import path_distance_m
     from pipeline.sim.scenario import FlightSpec
 
     spec = FlightSpec("f", 1, 0, "survey", 1, 1.0, 0.0, 3.0, 0.0, 5.0, 0.5)

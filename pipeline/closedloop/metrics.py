@@ -1,4 +1,4 @@
-"""The closed loop's numbers beyond its report (reports/recovery.json, :mod:`pipeline.closedloop.recovery`):
+"""The closed loop's numbers beyond its report (reports/recovery.json, :mod:`pipeline.closedloop.report`):
 the headline's three (:mod:`pipeline.reports.headline` reads them from the report's ``headline``) and what
 MLflow logs as ``recovery.*`` (the track stage). Plain functions of the report dict, no imports."""
 

@@ -1,5 +1,5 @@
 """DVC stage ``recovery``: the closed loop -- detection, reallocation, landing -- and how many
-vehicles it saves (:mod:`pipeline.closedloop.recovery`, params ``recovery``).
+vehicles it saves (:mod:`pipeline.closedloop.study`, params ``recovery``).
 
 The same faulty flights fly once per policy (none, hexfdi with the exported runtime in the loop,
 the oracle at each delay); healthy flights (a soak sample) fly with hexfdi in the loop. Writes
@@ -16,7 +16,8 @@ import sys
 import time
 from pathlib import Path
 
-from pipeline.closedloop.recovery import build_report, report_md, run_study
+from pipeline.closedloop.report import build_report, report_md
+from pipeline.closedloop.study import run_study
 from pipeline.common.errors import ParamError
 from pipeline.common.io import run_stage, stage_timer, write_json
 from pipeline.common.parallel import ParallelConfig
