@@ -231,8 +231,8 @@ def _integrate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
 @dataclass(frozen=True)
 class _LoopPlan:
     """What stays fixed through a batch's loop: the rate-loop step ``dt_c`` (s), ``n_ctrl`` steps,
-    ``n_sub`` physics sub-steps per step, a log row every ``log_every`` steps (``n_log`` rows at
-    ``log_hz``), ``hist_len`` rows of latency history, the idle thrust until ``idle_until`` (s),
+    ``n_sub`` physics sub-steps per step, a log row every ``log_every`` steps (``n_log`` rows),
+    ``hist_len`` rows of latency history, the idle thrust until ``idle_until`` (s),
     no motor failed before ``first_onset`` (s); each flight (B,) in the loop while t <= ``live_until``
     (s, not increasing), never fewer than ``n_min`` flights; the controller's gains ``control``."""
 
@@ -241,7 +241,6 @@ class _LoopPlan:
     n_sub: int
     log_every: int
     n_log: int
-    log_hz: float
     hist_len: int
     idle_until: float
     first_onset: float
@@ -385,7 +384,7 @@ def _start_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
     # never fewer than 2 rows: numpy's matmul of a single row takes another path (a dot product instead
     # of gemv) whose sums can differ in the last bit; from 2 rows on, no row depends on the others
     plan = _LoopPlan(dt_c=dt_c, n_ctrl=n_ctrl, n_sub=int(round(tm.physics_hz / tm.rate_loop_hz)), log_every=log_every,
-                     n_log=n_log, log_hz=tm.log_hz, hist_len=hist_len, idle_until=cfg.mission.arm_idle_s,
+                     n_log=n_log, hist_len=hist_len, idle_until=cfg.mission.arm_idle_s,
                      first_onset=float(onset[fm > 0].min()) if (fm > 0).any() else math.inf,
                      live_until=end + _DONE_MARGIN_S, n_min=min(B, 2), control=cfg.control)
     # the loop works on the first n flights (views of the batch's arrays); the log and the impact /
