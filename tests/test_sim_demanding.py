@@ -40,13 +40,51 @@ def _fly(sim: dict, n: int = 1, seed: int = 11):
     return simulate_flights(specs, AF, cfg, progress=False), cfg
 
 
+def _with_drift(sim: dict, **drift) -> dict:
+    sim = copy.deepcopy(sim)
+    sim["drift"] = drift
+    return sim
+
+
+def _flights() -> dict[str, dict]:
+    """The single demanding flights the tests below read, by name, each its own simulate block."""
+    hover = _sim_block("hover", onset_s=[20.0, 20.0])
+    vibration = _sim_block("manual_position", manoeuvre_weights={"climb": 1.0, "hover": 1.0},
+                           stick_amplitude=[1.0, 1.0])
+    vibration["domain"] = {"log_noise_rad_s": [0.3, 0.3]}
+    vibration["drift"] = {"vibration_exponent": [3.0, 3.0]}
+    return {
+        "yaw_spin": _sim_block("manual_position", manoeuvre_weights={"yaw_spin": 1.0}, stick_amplitude=[1.0, 1.0]),
+        "stabilized_roll": _sim_block("manual_stabilized", manoeuvre_weights={"roll_snap": 1.0},
+                                      stick_amplitude=[1.0, 1.0]),
+        "acro_roll": _sim_block("manual_acro", manoeuvre_weights={"roll_snap": 1.0}, stick_amplitude=[1.0, 1.0]),
+        "calm": _with_drift(hover, battery_sag=[0.0, 0.0]),
+        # 20 % sag from a 30 % charge, empty in 15 s
+        "sag": _with_drift(hover, battery_sag=[0.2, 0.2], start_charge=[0.3, 0.3], endurance_s=[15.0, 15.0]),
+        "payload": _with_drift(hover, payload_event_probability=1.0, payload_event_kg=[0.4, 0.4]),
+        "wear": _with_drift(hover, rotor_wear_probability=1.0, rotor_wear=[0.05, 0.05], rotor_wear_ramp_s=[1.0, 1.0]),
+        "vibration": vibration,
+    }
+
+
+@pytest.fixture(scope="module")
+def flown() -> dict:
+    """:func:`_flights` (seed 11, flight 0 of each block) flown together in one batch: each flight's
+    tracks from its own block, the loop's settings the default's (a batch of several flights costs
+    about what its longest flight costs alone)."""
+    cfgs = {name: sim_config_from_params(sim) for name, sim in _flights().items()}
+    specs = [draw_spec(11, 0, 0, AF.n_motors, cfg) for cfg in cfgs.values()]
+    loop = sim_config_from_params(_sim_block("hover"))
+    res = simulate_flights(specs, AF, loop, progress=False, batch_sizes=[len(specs)], track_cfgs=list(cfgs.values()))
+    return dict(zip(cfgs, res))
+
+
 def _mission_rows(r):
     return r.t_s >= r.spec.mission_start_s + 0.5
 
 
-def test_position_mode_yaw_spin_holds_the_yaw_rate_limit():
-    sim = _sim_block("manual_position", manoeuvre_weights={"yaw_spin": 1.0}, stick_amplitude=[1.0, 1.0])
-    (r,), _ = _fly(sim)
+def test_position_mode_yaw_spin_holds_the_yaw_rate_limit(flown):
+    r = flown["yaw_spin"]
     yaw = r.rates_rad_s[_mission_rows(r), 2]
     held = M.held_yaw_rate_rad_s()                      # min(MPC_MAN_Y_MAX, MC_YAWRATE_MAX) = 150 deg/s
     assert held == pytest.approx(math.radians(150.0))
@@ -56,17 +94,15 @@ def test_position_mode_yaw_spin_holds_the_yaw_rate_limit():
     assert plan and all(k == "yaw_spin" for _, k, _ in plan)
 
 
-def test_stabilized_full_roll_stick_tilts_to_the_manual_tilt_limit():
-    sim = _sim_block("manual_stabilized", manoeuvre_weights={"roll_snap": 1.0}, stick_amplitude=[1.0, 1.0])
-    (r,), _ = _fly(sim)
+def test_stabilized_full_roll_stick_tilts_to_the_manual_tilt_limit(flown):
+    r = flown["stabilized_roll"]
     roll = r.euler_rad[_mission_rows(r), 0]
     assert np.max(np.abs(roll)) == pytest.approx(math.radians(35.0), abs=math.radians(4.0))   # MPC_MAN_TILT_MAX
     assert np.min(-r.pos_m[_mission_rows(r), 2]) > 1.0                   # the pilot holds the altitude
 
 
-def test_acro_roll_snap_commands_the_acro_rate_and_the_pilot_levels():
-    sim = _sim_block("manual_acro", manoeuvre_weights={"roll_snap": 1.0}, stick_amplitude=[1.0, 1.0])
-    (r,), _ = _fly(sim)
+def test_acro_roll_snap_commands_the_acro_rate_and_the_pilot_levels(flown):
+    r = flown["acro_roll"]
     rows = _mission_rows(r)
     p = np.abs(r.rates_sp_rad_s[rows, 0])
     # full stick gives MC_ACRO_R_MAX (100 deg/s); the pilot's levelling takes a little off
@@ -114,26 +150,17 @@ def test_landing_ends_on_the_ground_and_logs_can_start_in_flight():
     assert row["land_s"] < r.t_s[-1]
 
 
-def _hover_u(sim, **drift):
-    sim = copy.deepcopy(sim)
-    sim["drift"] = drift
-    (r,), _ = _fly(sim)
-    return r
-
-
-def test_battery_sag_payload_and_rotor_wear_show_in_the_motor_commands():
-    base = _sim_block("hover", onset_s=[20.0, 20.0])
-    calm = dict(battery_sag=[0.0, 0.0])
-    r0 = _hover_u(base, **calm)
+def test_battery_sag_payload_and_rotor_wear_show_in_the_motor_commands(flown):
+    r0 = flown["calm"]
     rows = lambda r, a, b: (r.t_s > a) & (r.t_s < b)
     # battery: 20 % sag from a 30 % charge, empty in 15 s -> thrust constant 0.86 -> 0.8
-    sag = _hover_u(base, battery_sag=[0.2, 0.2], start_charge=[0.3, 0.3], endurance_s=[15.0, 15.0])
+    sag = flown["sag"]
     w = lambda r, sel: r.rotor_w_rad_s[sel].mean()
     late = rows(sag, 20.0, 24.0)
     assert w(sag, late) / w(r0, late) == pytest.approx(1 / math.sqrt(0.8), rel=0.02)   # F = kT w^2
     assert sag.manifest_row()["drift_battery_sag"] == 0.2
     # payload: 0.4 kg picked up during the mission part
-    pay = _hover_u(base, payload_event_probability=1.0, payload_event_kg=[0.4, 0.4])
+    pay = flown["payload"]
     row = pay.manifest_row()
     t_pay, kg = row["drift_payload_s"], row["drift_payload_kg"]
     assert abs(kg) == pytest.approx(0.4)
@@ -143,7 +170,7 @@ def test_battery_sag_payload_and_rotor_wear_show_in_the_motor_commands():
     if after.any() and before.any():
         assert w(pay, after) / w(pay, before) == pytest.approx(ratio, rel=0.02)
     # rotor wear: the worn rotor is commanded faster than its twin across the hexa
-    wear = _hover_u(base, rotor_wear_probability=1.0, rotor_wear=[0.05, 0.05], rotor_wear_ramp_s=[1.0, 1.0])
+    wear = flown["wear"]
     row = wear.manifest_row()
     i = row["drift_rotor_wear_motor"] - 1
     sel = rows(wear, row["drift_rotor_wear_s"] + 2.0, wear.t_s[-1])
@@ -154,12 +181,8 @@ def test_battery_sag_payload_and_rotor_wear_show_in_the_motor_commands():
     assert (wear.label == 0).all()
 
 
-def test_vibration_noise_grows_with_thrust():
-    sim = _sim_block("manual_position", manoeuvre_weights={"climb": 1.0, "hover": 1.0}, stick_amplitude=[1.0, 1.0])
-    sim["domain"] = {"log_noise_rad_s": [0.3, 0.3]}
-    sim["flyability"] = {"enabled": False}
-    sim["drift"] = {"vibration_exponent": [3.0, 3.0]}
-    (r,), _ = _fly(sim)
+def test_vibration_noise_grows_with_thrust(flown):
+    r = flown["vibration"]
     thrust = r.u.mean(axis=1)
     noisy = np.abs(np.diff(r.rates_rad_s[:, 0]))
     hi, lo = thrust[1:] > np.quantile(thrust, 0.9), thrust[1:] < np.quantile(thrust, 0.3)
@@ -186,7 +209,7 @@ def test_bad_demanding_params_are_refused_by_name(key, value):
 def test_length_sorted_batches_keep_flight_order_and_are_deterministic():
     from pipeline.sim.dataset import simulate_dataset
 
-    sim = _sim_block("hover", onset_s=[2.0, 12.0], post_fault_s=0.5)
+    sim = _sim_block("hover", onset_s=[2.0, 6.0], post_fault_s=0.5)
     a = simulate_dataset(sim, PARAMS["airframes"], flights=5, seed=9, fault_motor=0, progress=False, batches=2)
     b = simulate_dataset(sim, PARAMS["airframes"], flights=5, seed=9, fault_motor=0, progress=False, batches=2)
     assert [r.spec.flight_id for r in a] == [f"sim-9-{i}" for i in range(5)]
@@ -212,7 +235,7 @@ def test_a_flight_does_not_depend_on_the_flights_of_its_batch():
     sim = _sim_block("manual_position", onset_s=[4.0, 4.0])
     cfg = sim_config_from_params(sim)
     short = draw_spec(21, 0, 0, AF.n_motors, cfg)
-    cfg_long = sim_config_from_params({**sim, "mission": {**sim["mission"], "onset_s": [14.0, 14.0]}})
+    cfg_long = sim_config_from_params({**sim, "mission": {**sim["mission"], "onset_s": [8.0, 8.0]}})
     long = draw_spec(21, 1, 0, AF.n_motors, cfg_long)
     alone = simulate_flights([short], AF, cfg, progress=False)[0]
     together = simulate_flights([short, long], AF, cfg, progress=False)[0]

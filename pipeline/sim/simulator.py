@@ -102,21 +102,28 @@ class FlightResult:
 
 def simulate_flights(specs: Sequence[FlightSpec], airframe: Airframe, cfg: SimConfig,
                      progress: bool | None = None, parallel: ParallelConfig | None = None,
-                     batch_sizes: Sequence[int] | None = None) -> list[FlightResult]:
+                     batch_sizes: Sequence[int] | None = None,
+                     track_cfgs: Sequence[SimConfig] | None = None) -> list[FlightResult]:
     """Simulate the flights in batches of ``cfg.batch_size`` (or of ``batch_sizes``, consecutive
     flights each, summing to ``len(specs)``); results in the order of ``specs``.
 
     Each batch (its flights integrated together as arrays) is one task, run where ``parallel``
     says (None: here, one after the other). The batches do not depend on ``parallel``, so
     neither do the results. ``progress`` None shows a tqdm bar only on a terminal; tasks in
-    worker processes show none.
+    worker processes show none. ``track_cfgs[j]`` (default ``cfg``) makes flight j's tracks (its
+    mission, wind, gyro noise and slow changes), so flights of different missions share a batch;
+    the loop's settings (timing, control, sensors, arming, the pilot's levelling, the log's start)
+    are ``cfg``'s.
     """
     if batch_sizes is None:
         batch_sizes = [min(cfg.batch_size, len(specs) - i) for i in range(0, len(specs), cfg.batch_size)]
     if sum(batch_sizes) != len(specs) or any(int(n) < 1 for n in batch_sizes):
         raise ValueError(f"batch_sizes {list(batch_sizes)} must be >= 1 each and sum to {len(specs)} flights")
+    if track_cfgs is not None and len(track_cfgs) != len(specs):
+        raise ValueError(f"{len(track_cfgs)} track settings for {len(specs)} flights")
     starts = np.cumsum([0] + [int(n) for n in batch_sizes])
-    batches = [list(specs[a:b]) for a, b in zip(starts[:-1], starts[1:])]
+    batches = [(list(specs[a:b]), None if track_cfgs is None else list(track_cfgs[a:b]))
+               for a, b in zip(starts[:-1], starts[1:])]
     here = parallel is None or parallel.runs_here(len(batches))
     task = partial(_simulate_batch, af=airframe, cfg=cfg, progress=progress if here else False)
     return [r for batch in map_tasks(task, batches, parallel) for r in batch]
@@ -183,9 +190,10 @@ end (s): it is frozen from its end on and its log rows after it are not kept (th
 end + 1e-9 s), so nothing of it is computed any more."""
 
 
-def _simulate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
+def _simulate_batch(item: tuple[list[FlightSpec], list[SimConfig] | None], af: Airframe, cfg: SimConfig,
                     progress: bool | None) -> list[FlightResult]:
-    """The flights of one batch integrated together; results in the order of ``specs``.
+    """The flights of one batch (``item``: the specs and their track settings, None: ``cfg``)
+    integrated together; results in the order of the specs.
 
     The batch runs longest flight first, so that the flights still flying are always the first
     ones: each flight's rows leave every per-flight array (as views of its first rows) once it has
@@ -193,8 +201,10 @@ def _simulate_batch(specs: list[FlightSpec], af: Airframe, cfg: SimConfig,
     it goes. In a batch of two flights or more a flight's numbers do not depend on the others
     (every operation is per flight; a single row takes another numpy path), so neither the order
     nor the shrinking changes them."""
+    specs, track_cfgs = item
     order = sorted(range(len(specs)), key=lambda b: (-specs[b].end_s, b))
-    res = _integrate_batch([specs[b] for b in order], af, cfg, progress)
+    res = _integrate_batch([specs[b] for b in order], af, cfg, progress,
+                           track_cfgs=None if track_cfgs is None else [track_cfgs[b] for b in order])
     out: list = [None] * len(specs)
     for b, r in zip(order, res):
         out[b] = r
