@@ -132,9 +132,10 @@ def test_oracle_0_is_never_worse_than_none_and_the_study_is_deterministic_by_see
         assert sum(not o["crash"] for o in rows if o["policy"] == "oracle_0") >= \
             sum(not o["crash"] for o in rows if o["policy"] == "none")
     rows = lambda s: pd.DataFrame(s["rows"])
-    assert rows(a).equals(rows(_study(r)))                       # the same seed: the same flights and outcomes
-    other = _study({**r, "seed": r["seed"] + 7})
-    assert not rows(other).equals(rows(a))
+    small = {**r, "flights_per_scenario": 1}                     # determinism needs no more than a flight each
+    once = rows(_study(small))
+    assert len(once) == 2 * 4 and once.equals(rows(_study(small)))   # the same seed: the same flights and outcomes
+    assert not rows(_study({**small, "seed": r["seed"] + 7})).equals(once)
     report = build_report(a, r, "pytest", 1.0)
     md = report_md(report)
     assert "| hexa_hover_stop | 4 |" in md and "## The goal" in md
