@@ -19,13 +19,12 @@ import numpy as np
 import pytest
 import yaml
 
-pytest.importorskip("pymavlink")
-from pymavlink import mavutil  # noqa: E402
+from pymavlink import mavutil
 
-from pipeline.autopilot import Autopilot, AutopilotConfig, SimFlight  # noqa: E402
-from pipeline.autopilot import streams as S  # noqa: E402
-from pipeline.autopilot.sources import sim_telemetry, tlog_telemetry, ulog_telemetry  # noqa: E402
-from tests.conftest import CALM, QUICK_SIM, free_udp_port, merged  # noqa: E402
+from pipeline.autopilot import Autopilot, AutopilotConfig, SimFlight
+from pipeline.autopilot import streams as S
+from pipeline.autopilot.sources import sim_telemetry, tlog_damage, tlog_telemetry, ulog_telemetry
+from tests.conftest import CALM, QUICK_SIM, free_udp_port, merged
 
 ROOT = Path(__file__).resolve().parents[1]
 QUAD_ULOG = ROOT / "tests" / "data" / "ulog" / "px4-ulog-rs_quadrotor_local.ulg"
@@ -463,3 +462,163 @@ def test_a_stream_goes_out_at_its_interval_only_with_new_samples():
     s = S.Stream(S.MSG_ATTITUDE, "rates", 100.0)
     sent = [t for t in range(0, 1_000_000, 1000) if s.due(t, t // 40000)]            # a 25 Hz topic
     assert len(sent) == 25                                                           # never above it
+
+
+# ------------------------------------------------------------------------------------- bad inputs
+
+
+def autopilot_cli(*args, timeout: float = 60) -> subprocess.CompletedProcess:
+    """``hexfdi autopilot ARGS`` as a process (sending, if it gets that far, to a free port on 127.0.0.1)."""
+    connect = [] if any(str(a).startswith("--connect") for a in args) else \
+        ["--connect", f"udpout:127.0.0.1:{free_udp_port()}"]
+    return subprocess.run([sys.executable, "-m", "pipeline.cli", "autopilot", *map(str, args), *connect], cwd=ROOT,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def assert_refused(r: subprocess.CompletedProcess, *said: str) -> None:
+    """Exit 2, one error line saying all of ``said``, no traceback, nothing served."""
+    assert r.returncode == 2, r.stderr
+    assert "Traceback" not in r.stderr and "serving" not in r.stderr, r.stderr
+    errors = [line for line in r.stderr.splitlines() if line.startswith("hexfdi autopilot: error: ")]
+    assert len(errors) == 1, r.stderr
+    for s in said:
+        assert s in errors[0], errors[0]
+
+
+@pytest.mark.parametrize("args, said", [
+    (["bogus"], ["source must be sim, ulog:FILE or tlog:FILE", "'bogus'"]),
+    (["ulog:"], ["source must be sim, ulog:FILE or tlog:FILE", "'ulog:'"]),
+    (["sim:x"], ["source must be sim, ulog:FILE or tlog:FILE", "'sim:x'"]),
+    (["--connect", "nonsense"], ["connect 'nonsense'", "neither KIND:HOST:PORT", "nor an existing serial device"]),
+    (["--connect", "udpout:127.0.0.1:99999"], ["'udpout:127.0.0.1:99999'", "port must be a number 1..65535",
+                                               "'99999'"]),
+    (["--connect", "udpout:127.0.0.1:port"], ["'udpout:127.0.0.1:port'", "port must be a number", "'port'"]),
+    (["--connect", "udpout:127.0.0.1:0"], ["port must be a number 1..65535, got '0'"]),
+    (["--connect", "udpin:127.0.0.1"], ["connect 'udpin:127.0.0.1': expected udpin:HOST:PORT"]),
+    (["--connect", "udpout:no-such-host.invalid:14540"], ["cannot resolve host 'no-such-host.invalid'"]),
+    (["--speed", "0"], ["speed must be > 0, got 0.0"]),
+    (["--speed", "-2"], ["speed must be > 0, got -2.0"]),
+    (["--speed", "nan"], ["speed must be a finite number, got nan"]),
+    (["--speed", "inf"], ["speed must be a finite number, got inf"]),
+    (["--reboot-at", "nan"], ["reboot_at_s must be a finite number, got nan"]),
+    (["--onset-s", "nan"], ["flight.onset_s must be a finite number, got nan"]),
+    (["--garbage-rate", "-1"], ["garbage_rate_hz must be >= 0"]),
+    (["--garbage-rate", "5", "--garbage-seed", "-1"], ["garbage_seed must be >= 0, got -1"]),
+    (["--pid-mask", "9"], ["pid_mask must be 0..7", "got 9"]),
+    (["--airframe", "nope"], ["unknown airframe 'nope'", "quad_x", "typhoon_h480"]),
+    (["--mission", "nope"], ["unknown mission 'nope'", "hover"]),
+])
+def test_bad_arguments_are_refused_with_the_reason(args, said):
+    assert_refused(autopilot_cli(*args), *said)
+
+
+def test_a_rate_that_is_not_a_number_is_an_argparse_error():
+    r = autopilot_cli("--speed", "fast")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "argument --speed: invalid float value: 'fast'" in r.stderr
+
+
+def test_a_refused_tcp_port_is_an_error_naming_it(good_tlog):
+    with socket_port_nobody_listens_on() as port:
+        r = autopilot_cli(f"tlog:{good_tlog}", "--connect", f"tcp:127.0.0.1:{port}")
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert f"hexfdi autopilot: error: cannot open tcp:127.0.0.1:{port}: Connection refused" in r.stderr
+
+
+@contextmanager
+def socket_port_nobody_listens_on():
+    """A TCP port on 127.0.0.1 held bound (not listening) for the block: connecting is refused."""
+    import socket
+
+    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    s.bind(("127.0.0.1", 0))
+    try:
+        yield s.getsockname()[1]
+    finally:
+        s.close()
+
+
+@pytest.fixture(scope="module")
+def good_tlog(tmp_path_factory) -> Path:
+    """A whole 3 s tlog, for the tests whose trouble is elsewhere."""
+    path = tmp_path_factory.mktemp("tlog") / "good.tlog"
+    write_tlog(path)
+    return path
+
+
+@pytest.fixture
+def bad_logs(tmp_path) -> dict:
+    """Broken copies of a ULog and a tlog: missing, a folder, empty, garbage bytes, cut after a few
+    bytes (inside a message), and cut in the middle of the data (what is before the cut is whole)."""
+    rng = np.random.default_rng(5)
+    garbage = rng.integers(0, 256, 4096, dtype=np.uint8).tobytes()
+    garbage = bytes([0x00]) + garbage[1:]                 # no ULog magic, no tlog frame at byte 8
+    garbage = garbage[:8] + bytes([0x11]) + garbage[9:]
+    ulog = QUAD_ULOG.read_bytes()
+    write_tlog(tmp_path / "good.tlog")
+    tlog = (tmp_path / "good.tlog").read_bytes()
+    files = {"ulog": {"empty": b"", "garbage": garbage, "head": ulog[:5000], "half": ulog[:len(ulog) // 2 + 3]},
+             "tlog": {"empty": b"", "garbage": garbage, "head": tlog[:30], "half": tlog[:len(tlog) // 2 + 7]}}
+    out = {}
+    for kind, cases in files.items():
+        for name, data in cases.items():
+            path = tmp_path / f"{name}.{kind[0]}log"
+            path.write_bytes(data)
+            out[kind, name] = path
+        out[kind, "missing"] = tmp_path / f"missing.{kind[0]}log"
+        out[kind, "folder"] = tmp_path
+    return out
+
+
+@pytest.mark.parametrize("kind", ["ulog", "tlog"])
+@pytest.mark.parametrize("case, said", [
+    ("missing", ["cannot read file: No such file or directory"]),
+    ("folder", ["cannot read file: Is a directory"]),
+    ("empty", ["empty file"]),
+    ("garbage", []),
+    ("head", ["truncated log"]),
+])
+def test_a_bad_log_is_refused_naming_the_file_and_the_problem(bad_logs, kind, case, said):
+    path = bad_logs[kind, case]
+    r = autopilot_cli(f"{kind}:{path}")
+    garbage_said = {"ulog": "not a ULog file (no ULog header", "tlog": "not a MAVLink tlog (no MAVLink frame after "
+                    "the first 8-byte timestamp"}[kind]
+    assert_refused(r, f"error: {path}: ", *(said or [garbage_said]))
+
+
+@pytest.mark.parametrize("kind", ["ulog", "tlog"])
+def test_a_log_cut_in_the_middle_serves_what_is_whole_and_warns(bad_logs, kind, tmp_path):
+    """A log cut short (a power loss ends most crash logs so) is still served up to the cut, with a
+    warning naming the file and the cut; the summary carries the note."""
+    path = bad_logs[kind, "half"]
+    summary = tmp_path / "summary.json"
+    r = autopilot_cli(f"{kind}:{path}", "--speed", "20", "--end", "1", "--summary", summary)
+    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
+    warnings = [line for line in r.stderr.splitlines() if line.startswith("hexfdi autopilot: warning: ")]
+    assert len(warnings) == 1 and str(path) in warnings[0] and "truncated log" in warnings[0], r.stderr
+    s = json.loads(summary.read_text())
+    assert s["status"] == "finished" and s["sent"]["ATTITUDE"]["count"] > 10
+    assert any("truncated log" in n for n in s["source"]["notes"])
+
+
+def test_an_unwritable_summary_is_an_error_naming_it(tmp_path, good_tlog):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    r = autopilot_cli(f"tlog:{good_tlog}", "--speed", "20", "--summary", blocker / "summary.json")
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert f"hexfdi autopilot: error: summary {blocker / 'summary.json'}: cannot write it: " in r.stderr
+
+
+def test_tlog_damage_finds_the_cut_and_the_break(tmp_path):
+    write_tlog(tmp_path / "f.tlog")
+    raw = (tmp_path / "f.tlog").read_bytes()
+    assert tlog_damage(raw) == []
+    for cut in (len(raw) - 1, len(raw) - 20, 9, 12):
+        (note,) = tlog_damage(raw[:cut])
+        assert note.endswith("(truncated log)") and f"of {cut}" in note
+    first = 8 + 10 + raw[9] + 2                                       # the first record: a HEARTBEAT
+    (note,) = tlog_damage(raw[:first] + b"\x00" * 40 + raw[first:])
+    assert f"no MAVLink frame at byte {first + 8} of {len(raw) + 40}" in note
+    assert "no MAVLink frame at byte" in note and "skips" in note
+    with pytest.raises(ValueError, match="not a MAVLink tlog"):
+        tlog_damage(b"\x00" * 64)

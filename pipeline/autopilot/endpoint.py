@@ -18,8 +18,10 @@ was computed before it was served. Anything else is MAV_RESULT_UNSUPPORTED.
 from __future__ import annotations
 
 import math
+import socket
 import struct
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -109,16 +111,56 @@ def command_result(who: Identity, command: int, params: tuple, target_system: in
     return S.MAV_RESULT_UNSUPPORTED, "not simulated"
 
 
+NETWORK_KINDS = {"udpin": "listen", "udp": "listen", "tcpin": "listen", "udpout": "send", "udpbcast": "send",
+                 "tcp": "send"}
+"""pymavlink's network connection kinds (``KIND:HOST:PORT``): those that bind a local port and
+those that send to a peer (the host must resolve, the port must be 1..65535)."""
+
+
+def check_connect(connect: str) -> None:
+    """Raise ValueError saying what is wrong with a connection string before anything is opened:
+    ``KIND:HOST:PORT`` for :data:`NETWORK_KINDS` (a port 0..65535, 0 only to listen on any free
+    one; a host that resolves), else a serial device (``DEVICE`` or ``DEVICE,BAUD``) that exists."""
+    kind, sep, rest = connect.partition(":")
+    if sep and kind in NETWORK_KINDS:
+        host, sep, port = rest.rpartition(":")
+        if not sep or not host or not port:
+            raise ValueError(f"connect {connect!r}: expected {kind}:HOST:PORT")
+        if not port.isdigit() or int(port) > 65535 or (int(port) == 0 and NETWORK_KINDS[kind] == "send"):
+            lowest = 0 if NETWORK_KINDS[kind] == "listen" else 1
+            raise ValueError(f"connect {connect!r}: port must be a number {lowest}..65535, got {port!r}")
+        try:
+            socket.getaddrinfo(host, int(port))
+        except (socket.gaierror, UnicodeError) as exc:
+            raise ValueError(f"connect {connect!r}: cannot resolve host {host!r} ({exc})") from None
+        return
+    device = connect.split(",")[0]
+    if not device or not Path(device).exists():
+        raise ValueError(f"connect {connect!r}: neither KIND:HOST:PORT (KIND one of "
+                         f"{', '.join(sorted(NETWORK_KINDS))}) nor an existing serial device")
+
+
 class Link:
-    """A MAVLink 2 endpoint on a pymavlink connection string (see the module docstring)."""
+    """A MAVLink 2 endpoint on a pymavlink connection string (see the module docstring); a string
+    that cannot be opened raises ConnectionError naming it and why."""
 
     def __init__(self, connect: str, who: Identity):
         from pymavlink import mavutil
         from pymavlink.dialects.v20 import ardupilotmega as mav
 
         self.connect, self.who, self.dialect = connect, who, mav
-        self.transport = mavutil.mavlink_connection(connect, source_system=who.sysid, source_component=who.compid,
-                                                    dialect="ardupilotmega")
+        try:
+            self.transport = mavutil.mavlink_connection(connect, source_system=who.sysid,
+                                                        source_component=who.compid, dialect="ardupilotmega")
+        except ImportError as exc:          # pymavlink imports pyserial only for a serial device
+            raise ConnectionError(f"cannot open {connect}: pymavlink needs the {exc.name or exc} module for it, "
+                                  "which is not installed") from exc
+        except (OSError, ValueError, OverflowError) as exc:
+            said = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
+            raise ConnectionError(f"cannot open {connect}: {said}") from exc
+        if getattr(self.transport, "port", None) is None or not hasattr(self.transport.port, "fileno"):
+            self.transport.close()
+            raise ConnectionError(f"cannot serve on {connect}: not a link (a log file or an unsupported kind)")
         self.mav = mav.MAVLink(self.transport, srcSystem=who.sysid, srcComponent=who.compid)
         self.mav.robust_parsing = True
 

@@ -96,6 +96,8 @@ def run_from_args(args: argparse.Namespace) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     tel = ap.prepare()
+    for note in tel.source.get("notes", []):
+        print(f"hexfdi autopilot: warning: {tel.source.get('file', '')}: {note}", file=sys.stderr, flush=True)
     truth = ap.truth
     said = (f"fault motor {truth['fault_motor']} at {truth['onset_s']:.3f} s (time_boot_ms "
             f"{truth['onset_time_boot_ms']})" if truth and truth["fault_motor"] else "no fault")

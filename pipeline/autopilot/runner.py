@@ -32,6 +32,7 @@ from pipeline.autopilot import endpoint as E
 from pipeline.autopilot import streams as S
 from pipeline.autopilot.sources import SimFlight, telemetry_from_source
 from pipeline.autopilot.telemetry import Telemetry
+from pipeline.common.errors import HexfdiError
 
 DEFAULT_CONNECT = "udpout:127.0.0.1:14540"
 """PX4 SITL's onboard (offboard API) port; the monitor listens there with ``udpin``."""
@@ -79,6 +80,14 @@ class AutopilotConfig:
 
     def check(self) -> None:
         """Raise ValueError naming the first bad option."""
+        numbers = {"speed": self.speed, "start_s": self.start_s, "end_s": self.end_s, "reboot_at_s": self.reboot_at_s,
+                   "reboot_silence_s": self.reboot_silence_s, "garbage_rate_hz": self.garbage_rate_hz,
+                   "extra1_hz": self.extra1_hz, "ext_stat_hz": self.ext_stat_hz,
+                   "flight.onset_s": self.flight.onset_s, "flight.severity": self.flight.severity,
+                   "flight.duration_s": self.flight.duration_s}
+        for name, value in numbers.items():
+            if value is not None and not math.isfinite(value):
+                raise ValueError(f"{name} must be a finite number, got {value}")
         if self.flavour not in ("px4", "ardupilot"):
             raise ValueError(f"flavour must be px4 or ardupilot, got {self.flavour!r}")
         if self.mode not in S.MODES:
@@ -91,6 +100,11 @@ class AutopilotConfig:
             raise ValueError("reboot_silence_s and garbage_rate_hz must be >= 0")
         if self.extra1_hz < 0 or self.ext_stat_hz < 0:
             raise ValueError("extra1_hz and ext_stat_hz must be >= 0")
+        if not 0 <= self.pid_mask <= 7:
+            raise ValueError(f"pid_mask must be 0..7 (bit 0 roll, 1 pitch, 2 yaw), got {self.pid_mask}")
+        if self.garbage_seed < 0:
+            raise ValueError(f"garbage_seed must be >= 0, got {self.garbage_seed}")
+        E.check_connect(self.connect)
 
 
 class _Tally:
@@ -199,10 +213,13 @@ class Autopilot:
         if not path:
             return
         p = Path(path)
-        p.parent.mkdir(parents=True, exist_ok=True)
         tmp = p.with_name(p.name + ".tmp")
-        tmp.write_text(json.dumps(self.summary(), indent=2, default=_jsonable) + "\n")
-        os.replace(tmp, p)
+        try:
+            p.parent.mkdir(parents=True, exist_ok=True)
+            tmp.write_text(json.dumps(self.summary(), indent=2, default=_jsonable) + "\n")
+            os.replace(tmp, p)
+        except OSError as exc:
+            raise HexfdiError(f"summary {p}: cannot write it: {exc.strerror or exc}") from None
 
     def start(self) -> threading.Thread:
         """:meth:`run` in a daemon thread (after :meth:`prepare` here, so ``truth`` is known and a
@@ -240,7 +257,10 @@ class Autopilot:
             self._status = "running"
             self._tallies.append(_Tally(0, tel.start_us))
             self.write_summary()
-            link = E.Link(self.config.connect, self._who)
+            try:
+                link = E.Link(self.config.connect, self._who)
+            except ConnectionError as exc:
+                raise HexfdiError(str(exc)) from None
             if self.config.garbage_rate_hz > 0:
                 self._garbage = E.Garbage(link, self.config.garbage_seed)
             self._serve(tel, link, stop)

@@ -150,7 +150,7 @@ def ulog_telemetry(path: str | Path, start_s: float | None = None, end_s: float 
     notes: list[str] = list(damage)
 
     def fail(reason: str):
-        raise InputFileError(p, reason)
+        raise InputFileError(p, "; ".join([reason, *damage]))
 
     rates_topic, tr, vr, ts, vs = U._signals(ulog, fail, notes)
     origin = int(ulog.start_timestamp)
@@ -198,13 +198,57 @@ MAV_TYPE_GCS = 6
 MAV_AUTOPILOT_INVALID = 8
 
 
+TLOG_STAMP_BYTES = 8
+MAVLINK_V1_MAGIC, MAVLINK_V2_MAGIC = 0xFE, 0xFD
+MAVLINK_SIGNATURE_BYTES = 13
+
+
+def tlog_damage(raw: bytes) -> list[str]:
+    """What is wrong with a tlog's framing (8-byte timestamp, then a MAVLink 1 or 2 frame, again
+    and again): empty list for a whole file. Raises :class:`ValueError` when the first record is
+    not a timestamped MAVLink frame (not a tlog at all); otherwise notes where the framing breaks
+    (bytes pymavlink's robust parser skips) and a last frame cut short (a truncated log)."""
+    if len(raw) <= TLOG_STAMP_BYTES or raw[TLOG_STAMP_BYTES] not in (MAVLINK_V1_MAGIC, MAVLINK_V2_MAGIC):
+        head = raw[:TLOG_STAMP_BYTES + 4]
+        raise ValueError(f"not a MAVLink tlog (no MAVLink frame after the first 8-byte timestamp; "
+                         f"{len(raw)} bytes, starts with {head!r})")
+    notes, at = [], 0
+    while at < len(raw):
+        frame = at + TLOG_STAMP_BYTES
+        if frame >= len(raw):
+            notes.append(f"the file ends inside a record at byte {at} of {len(raw)} (truncated log)")
+            break
+        magic = raw[frame]
+        if magic not in (MAVLINK_V1_MAGIC, MAVLINK_V2_MAGIC):
+            notes.append(f"no MAVLink frame at byte {frame} of {len(raw)}: the parser skips bytes from there")
+            break
+        if frame + 3 > len(raw):
+            notes.append(f"the file ends inside a message at byte {frame} of {len(raw)} (truncated log)")
+            break
+        size = (6 + raw[frame + 1] + 2 if magic == MAVLINK_V1_MAGIC else
+                10 + raw[frame + 1] + 2 + (MAVLINK_SIGNATURE_BYTES if raw[frame + 2] & 1 else 0))
+        if frame + size > len(raw):
+            notes.append(f"the file ends inside a message at byte {frame} of {len(raw)} (truncated log)")
+            break
+        at = frame + size
+    return notes
+
+
 def tlog_telemetry(path: str | Path, start_s: float | None = None, end_s: float | None = None) -> Telemetry:
     """A MAVLink tlog's rates, setpoints, arming and landed state (see the module docstring)."""
     from pymavlink import mavutil
 
     p = Path(path)
-    if not p.is_file():
-        raise InputFileError(p, "no such file")
+    try:
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise InputFileError(p, f"cannot read file: {exc.strerror or exc}") from None
+    if not raw:
+        raise InputFileError(p, "empty file")
+    try:
+        damage = tlog_damage(raw)
+    except ValueError as exc:
+        raise InputFileError(p, str(exc)) from None
     log = mavutil.mavlink_connection(str(p), dialect="ardupilotmega", robust_parsing=True)
     rows: dict[str, list] = {k: [] for k in ("att", "tgt", "pid", "hb", "ext")}
     pid = {1: (0.0, 0.0), 2: (0.0, 0.0), 3: (0.0, 0.0)}
@@ -240,10 +284,11 @@ def tlog_telemetry(path: str | Path, start_s: float | None = None, end_s: float 
     finally:
         log.close()
     if not rows["att"]:
-        raise InputFileError(p, "no ATTITUDE messages from the vehicle: no body rates to replay")
+        raise InputFileError(p, "; ".join(["no ATTITUDE messages from the vehicle: no body rates to replay", *damage]))
     sp = rows["tgt"] or rows["pid"]
     if not sp:
-        raise InputFileError(p, "no ATTITUDE_TARGET or PID_TUNING messages: no rate setpoints to replay")
+        raise InputFileError(p, "; ".join(["no ATTITUDE_TARGET or PID_TUNING messages: no rate setpoints to replay",
+                                           *damage]))
     att = np.array(rows["att"], dtype=np.float64)
     # recorded time (s) -> us since boot: the first ATTITUDE's time_boot_ms at its recorded time
     boot0_us = int(round(att[0, 1] * 1000 - (att[0, 0] - first_ts) * US))
@@ -274,7 +319,8 @@ def tlog_telemetry(path: str | Path, start_s: float | None = None, end_s: float 
         start_us=start, end_us=end, mav_type=mav_type,
         source={"kind": "tlog", "file": str(p), "vehicle": list(vehicle) if vehicle else None,
                 "setpoints_from": "ATTITUDE_TARGET" if rows["tgt"] else "PID_TUNING",
-                "rates_hz": round(float(rates.rate_hz()), 3), "setpoints_hz": round(float(sps.rate_hz()), 3)},
+                "rates_hz": round(float(rates.rate_hz()), 3), "setpoints_hz": round(float(sps.rate_hz()), 3),
+                "notes": damage},
         origin_us=boot0_us)
 
 
