@@ -115,6 +115,8 @@ class Detector:
         Raises FileNotFoundError for a missing file and :class:`DetectorFileError` (a ValueError)
         naming the file and the problem for a corrupt, truncated, foreign or wrong-version file."""
         p = Path(path)
+        if p.is_dir():
+            raise FileNotFoundError(f"{p}: a folder, not a detector file")
         if not p.is_file():
             raise FileNotFoundError(f"{p}: no such detector file")
         arrays = read_npz(p)

@@ -211,3 +211,120 @@ def test_score_takes_labels_from_the_label_column_without_metadata(setup, tmp_pa
     (r,) = json.loads(out.read_text())["flights"]
     assert r["status"] == "scored" and r["true_motor"] == 5 and r["outcome"] != "unlabelled"
     assert r["onset_s"] == pytest.approx(f.loc[f["label"] > 0, "t"].iloc[0])
+
+
+# ------------------------------------------------------------- the committed detector, bad inputs
+
+DETECTOR = Path(__file__).resolve().parent / "data" / "monitor" / "detector.npz"
+
+
+@pytest.fixture(scope="module")
+def unlabelled(tmp_path_factory) -> tuple[Path, pd.DataFrame]:
+    """Three quick calm flights (healthy, motor 1, motor 2) as lone CSVs: no manifest, no label
+    column, so only a labels.csv can say what happened; (their folder, the simulator's manifest)."""
+    root = tmp_path_factory.mktemp("unlabelled")
+    man = write_dataset(simulate_dataset(merged(QUICK_SIM, CALM), flights=3, seed=2, progress=False), root / "sim")
+    (root / "lone").mkdir()
+    for f in man["file"]:
+        pd.read_csv(root / "sim" / f).drop(columns=["label"]).to_csv(root / "lone" / f, index=False)
+    return root / "lone", man
+
+
+def _refused(capsys, argv: list[str], out: Path) -> str:
+    """Run ``hexfdi score argv``: exit 2, no report written, one error line; that line."""
+    assert main(argv) == 2
+    assert not out.exists()
+    err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("hexfdi score: error: ")]
+    assert len(err) == 1, err
+    return err[0]
+
+
+@pytest.mark.parametrize("case, said", [
+    ("missing", "no such detector file"),
+    ("folder", "a folder, not a detector file"),
+    ("garbage", "not an .npz archive (no zip header)"),
+    ("first_100_bytes", "not a readable .npz archive, truncated or corrupt?"),
+    ("half", "not a readable .npz archive, truncated or corrupt?"),
+    ("all_but_10_bytes", "not a readable .npz archive, truncated or corrupt?"),
+    ("foreign_npz", "not a hexfdi detector file"),
+])
+def test_a_missing_or_corrupt_model_is_refused_naming_it(unlabelled, tmp_path, capsys, case, said):
+    folder, _ = unlabelled
+    good = DETECTOR.read_bytes()
+    model = tmp_path / "detector.npz"
+    if case == "folder":
+        model = tmp_path / "models"
+        model.mkdir()
+    elif case == "garbage":
+        model.write_bytes(np.random.default_rng(0).integers(0, 256, len(good), dtype=np.uint8).tobytes())
+    elif case == "first_100_bytes":
+        model.write_bytes(good[:100])
+    elif case == "half":
+        model.write_bytes(good[:len(good) // 2])
+    elif case == "all_but_10_bytes":
+        model.write_bytes(good[:-10])
+    elif case == "foreign_npz":
+        np.savez(model, weights=np.zeros(3))
+    out = tmp_path / "report.json"
+    line = _refused(capsys, ["score", "--model", str(model), "--out", str(out), str(folder)], out)
+    assert line.startswith(f"hexfdi score: error: --model: {model}: ") and said in line, line
+
+
+def test_labels_give_the_delay_and_the_outcome_per_flight(unlabelled, tmp_path):
+    """labels.csv for lone CSVs: the healthy flight and motor 1 labelled truly, motor 2's flight
+    labelled motor 5. The report has per flight the true motor, the onset, the delay (alarm - onset,
+    s and 50 Hz steps) and right / wrong; without labels the same flights are unlabelled."""
+    folder, man = unlabelled
+    onset = {r.file: r.fault_onset_s for r in man.itertuples()}
+    labels = tmp_path / "labels.csv"
+    pd.DataFrame({"file": ["sim-2-0.csv", "sim-2-1.csv", "sim-2-2.csv"], "fault_motor": [0, 1, 5],
+                  "fault_onset_s": [None, onset["sim-2-1.csv"], onset["sim-2-2.csv"]]}).to_csv(labels, index=False)
+    out = tmp_path / "report.json"
+    assert main(["score", "--model", str(DETECTOR), "--labels", str(labels), "--out", str(out), str(folder)]) == 0
+    rep = json.loads(out.read_text())
+    by = {Path(r["file"]).name: r for r in rep["flights"]}
+    assert all(r["status"] == "scored" for r in by.values()), by
+    healthy, right, wrong = by["sim-2-0.csv"], by["sim-2-1.csv"], by["sim-2-2.csv"]
+    assert (healthy["true_motor"], healthy["verdict"], healthy["outcome"]) == (0, "healthy", "true_negative")
+    assert right["true_motor"] == 1 and right["alarm_motor"] == 1 and right["outcome"] == "correct"
+    assert right["onset_s"] == pytest.approx(onset["sim-2-1.csv"])
+    assert right["delay_s"] == pytest.approx(right["alarm_t_s"] - right["onset_s"])
+    assert right["delay_steps"] == round(right["delay_s"] * 50) and 0 < right["delay_s"] < 1.0
+    assert wrong["true_motor"] == 5 and wrong["alarm_motor"] == 2 and wrong["outcome"] == "wrong_motor"
+    assert wrong["delay_s"] == pytest.approx(wrong["alarm_t_s"] - onset["sim-2-2.csv"])   # timed, but not counted
+    s = rep["summary"]
+    assert (s["correct"], s["wrong_motor"], s["true_negatives"], s["missed"], s["false_alarms"]) == (1, 1, 1, 0, 0)
+    assert s["median_delay_steps"] == right["delay_steps"]               # the median of correct alarms only
+    out2 = tmp_path / "unlabelled.json"
+    assert main(["score", "--model", str(DETECTOR), "--out", str(out2), str(folder / "sim-2-1.csv")]) == 0
+    (r,) = json.loads(out2.read_text())["flights"]
+    assert r["outcome"] == "unlabelled" and r["true_motor"] is None and r["alarm_motor"] == 1
+
+
+@pytest.mark.parametrize("text, said", [
+    ("file,motor\nsim-2-0.csv,0\n", "labels need columns file, fault_motor, fault_onset_s; missing ['fault_motor']"),
+    ("file,fault_motor,fault_onset_s\nsim-2-0.csv,zero,\n", "fault_motor must be an integer (0 = healthy, 1..N the "
+                                                             "failed motor, -1 unknown), row 2 has 'zero'"),
+    ("file,fault_motor,fault_onset_s\nsim-2-0.csv,0,\nsim-2-1.csv,1.5,3\n", "fault_motor must be an integer "
+                                                                             "(0 = healthy, 1..N the failed motor, "
+                                                                             "-1 unknown), row 3 has '1.5'"),
+    ("file,fault_motor,fault_onset_s\nsim-2-1.csv,-3,3\n", "row 2 has '-3'"),
+    ("file,fault_motor,fault_onset_s\nsim-2-0.csv,0,\nsim-2-1.csv,1,soon\n",
+     "fault_onset_s must be a number or empty, row 3 has 'soon'"),
+    ("file,fault_motor,fault_onset_s\nsim-2-1.csv,1,inf\n", "fault_onset_s must be a number or empty, row 2 has 'inf'"),
+    ("file,fault_motor,fault_onset_s,fault_severity\nsim-2-1.csv,1,3,most\n",
+     "fault_severity must be a number or empty, row 2 has 'most'"),
+    ("file,fault_motor,fault_onset_s\nsim-2-0.csv,0,\n,1,3\n", "every row needs a file, row 3 has none"),
+    ("file,fault_motor,fault_onset_s\nsim-2-0.csv,0,\nsim-2-0.csv,1,3\n", "more than one row for sim-2-0.csv"),
+    ('"file,fault_motor\n', "cannot read labels: "),
+    (None, "cannot read labels: "),
+])
+def test_a_malformed_labels_file_is_refused_naming_it_and_the_problem(unlabelled, tmp_path, capsys, text, said):
+    folder, _ = unlabelled
+    labels = tmp_path / "labels.csv"
+    if text is not None:
+        labels.write_text(text)
+    out = tmp_path / "report.json"
+    line = _refused(capsys, ["score", "--model", str(DETECTOR), "--labels", str(labels), "--out", str(out),
+                             str(folder)], out)
+    assert line.startswith(f"hexfdi score: error: {labels}: ") and said in line, line

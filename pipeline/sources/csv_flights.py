@@ -78,10 +78,26 @@ def read_labels(path: str | os.PathLike) -> pd.DataFrame:
         df["fault_onset_s"] = np.nan
     if "fault_severity" not in df.columns:
         df["fault_severity"] = np.nan
-    bad = pd.to_numeric(df["fault_motor"], errors="coerce").isna()
+
+    def first_row(bad) -> int:               # the file's line number: the header is line 1
+        return int(np.argmax(np.asarray(bad))) + 2
+
+    no_file = df["file"].isna() | (df["file"].fillna("").str.strip() == "")
+    if no_file.any():
+        raise ValueError(f"{p}: every row needs a file, row {first_row(no_file)} has none")
+    motor = pd.to_numeric(df["fault_motor"], errors="coerce")
+    bad = motor.isna() | (motor != np.round(motor)) | (motor < -1)
     if bad.any():
-        raise ValueError(f"{p}: fault_motor must be an integer (0 = healthy), row {int(np.argmax(bad)) + 2}")
-    df["fault_motor"] = df["fault_motor"].astype(int)
+        raise ValueError(f"{p}: fault_motor must be an integer (0 = healthy, 1..N the failed motor, -1 unknown), "
+                         f"row {first_row(bad)} has {str(df['fault_motor'].iloc[first_row(bad) - 2])!r}")
+    df["fault_motor"] = motor.astype(int)
+    for col in ("fault_onset_s", "fault_severity"):
+        value = pd.to_numeric(df[col], errors="coerce")
+        bad = (value.isna() & df[col].notna()) | ~np.isfinite(value.fillna(0.0))
+        if bad.any():
+            raise ValueError(f"{p}: {col} must be a number or empty, row {first_row(bad)} has "
+                             f"{str(df[col].iloc[first_row(bad) - 2])!r}")
+        df[col] = value.astype(float)
     dup = df["file"][df["file"].duplicated()].tolist()
     if dup:
         raise ValueError(f"{p}: more than one row for {dup[0]}")
