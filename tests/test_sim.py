@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -224,6 +225,53 @@ def test_cli_simulate_and_bad_motor(tmp_path, capsys):
     assert rc == 2
     assert "fault_motor" in capsys.readouterr().err
     assert not (tmp_path / "x" / "manifest.csv").exists()
+
+
+def _simulate_refused(capsys, out: Path, *argv: str) -> str:
+    """``hexfdi simulate --out OUT ARGV`` exits 2 (argparse's exit too) and leaves ``out`` as it
+    was (a folder holding only ``keep.txt``); its last stderr line."""
+    from pipeline.cli import main
+
+    out.mkdir()
+    (out / "keep.txt").write_text("mine")
+    try:
+        rc = main(["simulate", "--out", str(out), "--flights", "2", *argv])
+    except SystemExit as exc:
+        rc = exc.code
+    assert rc == 2
+    assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    return err.strip().splitlines()[-1]
+
+
+def _params_file(tmp_path: Path, simulate: dict, airframes: dict | None = None) -> Path:
+    import yaml
+
+    p = tmp_path / "params.yaml"
+    p.write_text(yaml.safe_dump({"simulate": {**QUICK_SIM, "format": "csv", **simulate},
+                                 **({"airframes": airframes} if airframes else {})}))
+    return p
+
+
+def test_cli_simulate_unknown_airframe_lists_the_known_ones(tmp_path, capsys):
+    line = _simulate_refused(capsys, tmp_path / "x", "--airframe", "hexa_big")
+    assert line == "hexfdi simulate: error: parameter airframe: unknown airframe 'hexa_big' (known: ['quad_x', " \
+                   "'typhoon_h480'])"
+    octo = {"layout": "octo_x", "mass_kg": 3.0}
+    params = _params_file(tmp_path, {"airframe": "hexa_big"}, {"octo": octo})
+    line = _simulate_refused(capsys, tmp_path / "y", "--params", str(params))
+    assert "unknown airframe 'hexa_big' (known: ['octo', 'quad_x', 'typhoon_h480'])" in line, line
+
+
+def test_cli_simulate_bad_format_lists_the_known_ones(tmp_path, capsys):
+    line = _simulate_refused(capsys, tmp_path / "x", "--format", "parquet")
+    assert line == "hexfdi simulate: error: argument --format: invalid choice: 'parquet' (choose from 'csv', 'ulog')"
+    line = _simulate_refused(capsys, tmp_path / "y", "--format", "ULog")
+    assert "invalid choice: 'ULog' (choose from 'csv', 'ulog')" in line
+    params = _params_file(tmp_path, {"format": "parquet"})
+    line = _simulate_refused(capsys, tmp_path / "z", "--params", str(params))
+    assert line == "hexfdi simulate: error: simulate.format must be csv or ulog, got 'parquet'"
 
 
 # ------------------------------------------------------------------------ domain randomisation
