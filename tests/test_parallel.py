@@ -38,7 +38,8 @@ LOCAL1, LOCAL2 = ParallelConfig(n_jobs=1), ParallelConfig(n_jobs=2)
 @pytest.fixture(scope="module")
 def dask_address():
     """A Dask cluster of two single-threaded worker processes; its scheduler's address."""
-    distributed = pytest.importorskip("distributed")
+    import distributed
+
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
                                   worker_dashboard_address=None) as cluster:
         yield cluster.scheduler_address
