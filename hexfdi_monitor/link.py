@@ -41,8 +41,9 @@ def import_mavutil():
 
 
 class MavlinkLink:
-    """One MAVLink connection. ``on_event(kind, message)`` hears of open failures and reopens;
-    ``now`` is a real-time clock (s) for the reopen timer."""
+    """One MAVLink connection. ``on_event(kind, message)`` hears of every open (``link_open``: a
+    ``udpin`` port is bound and listening from then on), open failures and reopens; ``now`` is a
+    real-time clock (s) for the reopen timer. ``opens`` counts the connections made."""
 
     def __init__(self, connect: str, baud: int, on_event: Callable[[str, str], None], now: Callable[[], float]):
         self.mavutil = import_mavutil()
@@ -53,6 +54,7 @@ class MavlinkLink:
         self.conn = None
         self.source_system = 1
         self.next_open = 0.0
+        self.opens = 0
         self.open()
 
     def open(self) -> bool:
@@ -62,13 +64,15 @@ class MavlinkLink:
                 self.connect, baud=self.baud, source_system=self.source_system,
                 source_component=MAV_COMP_ID_ONBOARD_COMPUTER, autoreconnect=False, robust_parsing=True,
                 udp_timeout=UDP_CLIENT_TIMEOUT_S, retries=0)     # retries: tcp connects once, the loop retries
-            return True
         except Exception as e:                      # a missing serial device, a refused TCP port, a bad string
             self.conn = None
             self.next_open = self.now() + REOPEN_EVERY_S
             self.on_event("link_open_failed", f"cannot open {self.connect}: {type(e).__name__}: {e}; "
                           f"retrying every {REOPEN_EVERY_S:g} s")
             return False
+        self.opens += 1
+        self.on_event("link_open", f"opened {self.connect}")
+        return True
 
     def _failed(self, e: Exception) -> None:
         self.on_event("link_error", f"{self.connect}: {type(e).__name__}: {e}; reopening")
@@ -79,19 +83,22 @@ class MavlinkLink:
         self.conn = None
         self.next_open = self.now() + REOPEN_EVERY_S
 
-    def wait(self, timeout_s: float) -> None:
-        """Block until data may be waiting or ``timeout_s`` (real s) passes."""
+    def wait(self, timeout_s: float) -> bool:
+        """Block until data may be waiting or ``timeout_s`` (real s) passes; True when the
+        connection is readable (data, or an end the next :meth:`read` finds)."""
         timeout_s = max(timeout_s, 0.0)
         if self.conn is None:
             if self.now() >= self.next_open:
                 self.open()
             else:
                 select.select([], [], [], min(timeout_s, max(self.next_open - self.now(), 0.0)))
-            return
+            return False
         try:
-            select.select([self.conn.fd], [], [], timeout_s)
+            readable, _, _ = select.select([self.conn.fd], [], [], timeout_s)
         except (OSError, ValueError) as e:
             self._failed(e)
+            return False
+        return bool(readable)
 
     def read(self, limit: int = 1000):
         """The messages waiting now (at most ``limit``), each parsed by pymavlink: bad bytes come

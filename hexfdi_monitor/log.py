@@ -12,7 +12,7 @@ time), ``receipt_to_verdict_us`` (from the receipt of the rates to the verdict) 
 ``tick_to_verdict_us`` (from the grid time to the verdict), both real-time microseconds, and
 ``reason`` (why a sample was not usable).
 
-``FILE.events.jsonl``: one JSON object per event: ``t``, ``kind`` (link_up, link_lost, reboot,
+``FILE.events.jsonl``: one JSON object per event: ``t``, ``kind`` (link_open, link_up, link_lost, reboot,
 request, request_ack, request_not_honoured, inputs_unusable, inputs_ok, stream_reset, armed,
 disarmed, alarm, action, action_ack, action_no_ack, alarm_cleared, bad_message, ...), ``level``,
 ``message`` and the kind's data.

@@ -4,7 +4,9 @@
 message with its receipt time (running the grid steps that came before it first, so a step holds
 only values received at or before it), sends what the logic asks for, and stops on ``stop``
 (a :class:`threading.Event`; the command sets it on SIGINT / SIGTERM) or after ``duration_s``.
-It returns a summary: counts, alarms, the events by kind and the latency percentiles.
+It returns a summary: counts, alarms, the events by kind, the latency percentiles, and ``loop``:
+its ``iterations``, its ``empty_wakeups`` (the link was readable and held no message: a closed TCP
+peer, once per connection) and the link's ``opens``.
 """
 
 from __future__ import annotations
@@ -69,8 +71,9 @@ def run_monitor(model: str | os.PathLike, connect: str, *, baud: int = 57600, se
 
     rec = _Recorder(log_path, det.channels, echo)
     core = MonitorCore(det, cfg, rec, clock)
-    link = MavlinkLink(connect, baud, lambda kind, message: rec.event(clock(), kind, message, level="warning"),
-                       time.monotonic)
+    link = MavlinkLink(connect, baud, lambda kind, message: rec.event(
+        clock(), kind, message, level="info" if kind == "link_open" else "warning"), time.monotonic)
+    iterations = empty_wakeups = 0
     target_seen = None
     cpu0 = time.process_time()
 
@@ -88,10 +91,13 @@ def run_monitor(model: str | os.PathLike, connect: str, *, baud: int = 57600, se
             t = clock()
             if duration_s is not None and t / speed >= duration_s:
                 break
+            iterations += 1
             send(core.advance(t))
             due = core.next_tick * SAMPLE_DT_S if core.next_tick is not None else t + SAMPLE_DT_S
-            link.wait(min(due - clock(), core.next_heartbeat - clock(), SAMPLE_DT_S) / speed)
-            for msg in link.read():
+            readable = link.wait(min(due - clock(), core.next_heartbeat - clock(), SAMPLE_DT_S) / speed)
+            msgs = link.read()
+            empty_wakeups += readable and not msgs
+            for msg in msgs:
                 t_r = clock()
                 send(core.advance(t_r))
                 send(core.on_message(t_r, msg))
@@ -104,5 +110,6 @@ def run_monitor(model: str | os.PathLike, connect: str, *, baud: int = 57600, se
             "autopilot": list(core.target) if core.target else None, "wall_s": wall, "cpu_s": cpu,
             "cpu_share": cpu / wall if wall > 0 else math.nan, "rows": rec.n_rows, "verdicts": rec.verdicts,
             "counts": dict(core.counts), "events": dict(rec.kinds), "alarms": list(rec.alarms),
+            "loop": {"iterations": iterations, "empty_wakeups": empty_wakeups, "opens": link.opens},
             "receipt_to_verdict_us": percentiles(rec.r2v), "tick_to_verdict_us": percentiles(rec.k2v),
             "log": str(rec.path) if rec.path else None}

@@ -22,9 +22,11 @@ import pandas as pd
 import pytest
 from conftest import free_udp_port
 
+from hexfdi_monitor.link import REOPEN_EVERY_S
 from hexfdi_monitor.log import events_path
 from hexfdi_monitor.run import run_monitor
 from hexfdi_runtime import Detector
+from hexfdi_runtime.context import SAMPLE_DT_S
 
 ROOT = Path(__file__).resolve().parents[1]
 MODEL = ROOT / "tests" / "data" / "monitor" / "detector.npz"
@@ -43,12 +45,18 @@ class Monitor:
 
     def __init__(self, port: int, detector, log: Path, **settings):
         self.stop_event = threading.Event()
+        self.listening = threading.Event()          # set by the link_open event: the port is bound
         self.result: dict = {}
         self.log = log
+        connect = f"udpin:127.0.0.1:{port}"
+
+        def echo(line: str) -> None:
+            if f"info: opened {connect}" in line:
+                self.listening.set()
 
         def target():
-            self.result.update(run_monitor(MODEL, f"udpin:127.0.0.1:{port}", settings=settings, log_path=log,
-                                           stop=self.stop_event, detector=detector))
+            self.result.update(run_monitor(MODEL, connect, settings=settings, log_path=log, stop=self.stop_event,
+                                           detector=detector, echo=echo))
 
         self.thread = threading.Thread(target=target, daemon=True, name="hexfdi-monitor")
         self.thread.start()
@@ -88,6 +96,7 @@ def fly(tmp_path: Path, detector, config: dict, **settings):
     port = free_udp_port()
     summary = tmp_path / "autopilot.json"
     mon = Monitor(port, detector, tmp_path / "flight.csv", clock_speed=config.get("speed", 1.0), **settings)
+    assert mon.listening.wait(WAIT_S), "the monitor did not open its port"
     done = subprocess.run(autopilot_command(port, config, summary), cwd=ROOT, capture_output=True, text=True,
                           timeout=WAIT_S * 2)
     assert done.returncode == 0, done.stderr
@@ -215,6 +224,7 @@ def test_a_killed_and_restarted_autopilot_gives_a_fresh_stream(tmp_path):
 
     first = second = None
     try:
+        _wait_for(lambda: "link_open" in kinds(events()), "the monitor listening")
         first = subprocess.Popen(autopilot + ["--seed", "1"], cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
                                  stderr=subprocess.DEVNULL)
         _wait_for(lambda: verdicts() > 50, "verdicts from the first autopilot")
@@ -268,15 +278,17 @@ def test_a_flight_controller_reboot_in_flight_resets_and_asks_again(tmp_path, de
 
 
 def test_a_tcp_peer_that_closes_is_reopened_without_a_busy_loop(tmp_path, detector):
-    """A TCP autopilot port on 127.0.0.1 that accepts and closes at once: the monitor sees the
-    close, reopens about once a second, and idles (pymavlink reads a TCP EOF as 'no data')."""
+    """A TCP autopilot port on 127.0.0.1 that accepts and closes at once, until it has taken three
+    connections: the monitor sees each close, reopens no sooner than REOPEN_EVERY_S after it, and
+    waits on its timers in between (pymavlink reads a TCP EOF as 'no data', a busy loop if taken as
+    readable). Counted, not timed: connections, link events and the loop's wakeups."""
     server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
     server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
     server.bind(("127.0.0.1", 0))
     server.listen(8)
     server.settimeout(0.2)
     port = server.getsockname()[1]
-    done = threading.Event()
+    done, stop = threading.Event(), threading.Event()
     accepted = []
 
     def serve():
@@ -285,19 +297,33 @@ def test_a_tcp_peer_that_closes_is_reopened_without_a_busy_loop(tmp_path, detect
                 conn, _ = server.accept()
             except OSError:
                 continue
-            accepted.append(time.monotonic())
+            accepted.append(conn.getpeername())
             conn.close()
+            if len(accepted) >= 3:
+                stop.set()
 
+    result: dict = {}
     t = threading.Thread(target=serve, daemon=True)
     t.start()
+    mon = threading.Thread(target=lambda: result.update(run_monitor(
+        MODEL, f"tcp:127.0.0.1:{port}", log_path=tmp_path / "tcp.csv", stop=stop, detector=detector)), daemon=True)
+    mon.start()
     try:
-        s = run_monitor(MODEL, f"tcp:127.0.0.1:{port}", log_path=tmp_path / "tcp.csv", duration_s=3.0,
-                        detector=detector)
+        mon.join(WAIT_S)
     finally:
+        stop.set()
+        mon.join(WAIT_S)
         done.set()
         t.join(WAIT_S)
         server.close()
-    assert s["events"].get("link_error", 0) >= 1 and 2 <= len(accepted) <= 6
-    assert s["cpu_share"] < 0.3, s["cpu_share"]
+    assert not mon.is_alive() and len(accepted) >= 3, accepted
+    s, loop = result, result["loop"]
+    opens = loop["opens"]
+    assert opens == s["events"]["link_open"] and opens >= len(accepted)
+    assert s["events"]["link_error"] >= opens - 1                    # every close was seen, then reopened
+    assert opens <= s["wall_s"] / REOPEN_EVERY_S + 1                 # each reopen waited out its timer
+    assert loop["empty_wakeups"] <= opens                             # a closed peer wakes the loop once
+    # each wakeup is a timer (a 50 Hz step at most, by the monitor's own clock), data, or an open
+    assert loop["iterations"] <= 2 * s["wall_s"] / SAMPLE_DT_S + 2 * opens + 10, loop
     again = run_monitor(MODEL, "udpin:127.0.0.1:0", log_path=tmp_path / "tcp.csv", duration_s=0.1, detector=detector)
     assert again["log"] == str(tmp_path / "tcp-1.csv")                 # the first log is kept

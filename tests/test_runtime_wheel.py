@@ -10,6 +10,7 @@ import json
 import os
 import subprocess
 import sys
+import threading
 import time
 import zipfile
 from pathlib import Path
@@ -32,10 +33,19 @@ def run(cmd: list, timeout: float, **kw) -> subprocess.CompletedProcess:
     return subprocess.run([str(c) for c in cmd], capture_output=True, text=True, timeout=timeout, **kw)
 
 
+def no_index(reason: str) -> None:
+    """No package index: a skip on a developer's machine, a failure in CI (the ``CI`` variable set,
+    as GitHub Actions, GitLab CI and most runners set it)."""
+    if os.environ.get("CI", "").strip().lower() not in ("", "0", "false", "no"):
+        pytest.fail(f"CI is set, so this may not skip: {reason}")
+    pytest.skip(reason)
+
+
 def _venv(root: Path, *packages) -> tuple[Path, dict]:
     """A fresh venv (no system site packages) at root/venv holding numpy (this interpreter's
     version) and ``packages``; (its python, the environment to run it in). Skips without a
-    package index."""
+    package index on a developer's machine; fails in CI (``CI`` set), where a missing index is a
+    broken environment."""
     made = run([sys.executable, "-m", "venv", root / "venv"], timeout=180)
     assert made.returncode == 0, made.stderr
     # nothing from this interpreter's environment may leak into the venv's processes
@@ -44,15 +54,15 @@ def _venv(root: Path, *packages) -> tuple[Path, dict]:
     pip = [py, "-m", "pip", "--disable-pip-version-check", "--quiet"]
     numpy = run([*pip, "install", f"numpy=={np.__version__}"], timeout=600, env=env, cwd=root)
     if numpy.returncode != 0:
-        pytest.skip(f"numpy=={np.__version__} could not be installed into a fresh venv (no package index?): "
-                    f"{numpy.stderr[-500:]}")
+        no_index(f"numpy=={np.__version__} could not be installed into a fresh venv (no package index?): "
+                 f"{numpy.stderr[-500:]}")
     t0 = time.perf_counter()
     installed = run([*pip, "install", *packages], timeout=600, env=env, cwd=root)
     print(f"{[Path(str(p)).name for p in packages]} installed in {time.perf_counter() - t0:.1f} s")
     if installed.returncode != 0 and ("No matching distribution" in installed.stderr
                                       or "Could not find a version" in installed.stderr):
-        pytest.skip(f"{packages} could not be installed into a fresh venv (no package index?): "
-                    f"{installed.stderr[-500:]}")
+        no_index(f"{packages} could not be installed into a fresh venv (no package index?): "
+                 f"{installed.stderr[-500:]}")
     assert installed.returncode == 0, installed.stdout + installed.stderr
     return py, env
 
@@ -181,6 +191,38 @@ def test_the_command_prints_the_latency_table(vehicle):
     assert missing.returncode == 1 and "nowhere.npz" in missing.stderr
 
 
+class Lines:
+    """A process's stdout read line by line in a thread: a test can wait (bounded) for a line and
+    still have all of it at the end."""
+
+    def __init__(self, proc: subprocess.Popen):
+        self.proc, self.lines, self.new = proc, [], threading.Condition()
+        self.thread = threading.Thread(target=self._read, daemon=True)
+        self.thread.start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            with self.new:
+                self.lines.append(line)
+                self.new.notify_all()
+
+    def wait_for(self, text: str, timeout_s: float) -> bool:
+        """True once a line holds ``text``; False after ``timeout_s`` or when the process has ended without it."""
+        deadline = time.monotonic() + timeout_s
+        with self.new:
+            while not any(text in line for line in self.lines):
+                left = deadline - time.monotonic()
+                if left <= 0 or (self.proc.poll() is not None and not self.thread.is_alive()):
+                    return False
+                self.new.wait(min(left, 0.5))
+            return True
+
+    def text(self) -> str:
+        self.thread.join(60)
+        with self.new:
+            return "".join(self.lines)
+
+
 def test_with_the_monitor_extra_the_vehicle_monitors_a_simulated_autopilot(vehicle_with_monitor, tmp_path):
     """The wheel's [monitor] extra (pymavlink, at the lock's versions) in the numpy-only venv: its
     ``hexfdi-monitor`` names a stopped motor of the simulated autopilot (this interpreter, UDP on
@@ -193,20 +235,39 @@ def test_with_the_monitor_extra_the_vehicle_monitors_a_simulated_autopilot(vehic
                                    flight=SimFlight(mission="hover", seed=3, fault_motor=4, onset_s=6.0, duration_s=8.0)))
     ap.prepare()
     log = tmp_path / "vehicle.csv"
-    monitor = subprocess.Popen([str(vehicle["py"].parent / "hexfdi-monitor"), "--connect", f"udpin:127.0.0.1:{port}",
+    connect = f"udpin:127.0.0.1:{port}"
+    monitor = subprocess.Popen([str(vehicle["py"].parent / "hexfdi-monitor"), "--connect", connect,
                                 "--model", str(ROOT / "tests" / "data" / "monitor" / "detector.npz"), "--clock-speed",
                                 "2", "--log", str(log), "--summary", str(tmp_path / "summary.json")],
                                env=vehicle["env"], cwd=vehicle["root"], stdout=subprocess.PIPE,
                                stderr=subprocess.STDOUT, text=True)
+    output = Lines(monitor)
     try:
+        # the autopilot starts once the monitor's port is bound (its link_open event), not before
+        assert output.wait_for(f"info: opened {connect}", 60), output.text()
         ap.start()
         assert ap.finished.wait(120)
     finally:
         monitor.terminate()
-        out, _ = monitor.communicate(timeout=60)
+        monitor.wait(60)
+    out = output.text()
     assert monitor.returncode == 0, out
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert [a["motor"] for a in summary["alarms"]] == [4], out
     probe = run([vehicle["py"], "-c", "import importlib.util as u; print([m for m in ('pandas', 'torch', 'pipeline', "
                  "'pymavlink') if u.find_spec(m)])"], timeout=60, env=vehicle["env"], cwd=vehicle["root"])
     assert probe.stdout.strip() == "['pymavlink']"
+
+
+def test_without_a_package_index_ci_fails_where_a_developer_skips(monkeypatch):
+    for value in ("", "0", "false"):
+        monkeypatch.setenv("CI", value)
+        with pytest.raises(pytest.skip.Exception, match="no index here"):
+            no_index("no index here")
+    monkeypatch.delenv("CI")
+    with pytest.raises(pytest.skip.Exception):
+        no_index("no index here")
+    for value in ("true", "1"):
+        monkeypatch.setenv("CI", value)
+        with pytest.raises(pytest.fail.Exception, match="CI is set, so this may not skip: no index here"):
+            no_index("no index here")
