@@ -485,7 +485,7 @@ def assert_refused(r: subprocess.CompletedProcess, *said: str) -> None:
         assert s in errors[0], errors[0]
 
 
-@pytest.mark.parametrize("args, said", [
+BAD_ARGUMENTS = [
     (["bogus"], ["source must be sim, ulog:FILE or tlog:FILE", "'bogus'"]),
     (["ulog:"], ["source must be sim, ulog:FILE or tlog:FILE", "'ulog:'"]),
     (["sim:x"], ["source must be sim, ulog:FILE or tlog:FILE", "'sim:x'"]),
@@ -507,7 +507,10 @@ def assert_refused(r: subprocess.CompletedProcess, *said: str) -> None:
     (["--pid-mask", "9"], ["pid_mask must be 0..7", "got 9"]),
     (["--airframe", "nope"], ["unknown airframe 'nope'", "quad_x", "typhoon_h480"]),
     (["--mission", "nope"], ["unknown mission 'nope'", "hover"]),
-])
+]
+
+
+@pytest.mark.parametrize("args, said", BAD_ARGUMENTS, ids=[" ".join(args) for args, _ in BAD_ARGUMENTS])
 def test_bad_arguments_are_refused_with_the_reason(args, said):
     assert_refused(autopilot_cli(*args), *said)
 

@@ -318,7 +318,8 @@ def test_labels_give_the_delay_and_the_outcome_per_flight(unlabelled, tmp_path):
     ("file,fault_motor,fault_onset_s\nsim-2-0.csv,0,\nsim-2-0.csv,1,3\n", "more than one row for sim-2-0.csv"),
     ('"file,fault_motor\n', "cannot read labels: "),
     (None, "cannot read labels: "),
-])
+], ids=["no fault_motor column", "motor not a number", "motor fractional", "motor negative", "onset not a number",
+        "onset infinite", "severity not a number", "row without a file", "a file twice", "not CSV", "missing"])
 def test_a_malformed_labels_file_is_refused_naming_it_and_the_problem(unlabelled, tmp_path, capsys, text, said):
     folder, _ = unlabelled
     labels = tmp_path / "labels.csv"
