@@ -270,7 +270,11 @@ def test_a_flight_controller_reboot_in_flight_resets_and_asks_again(tmp_path, de
     assert "request" in after and "alarm" not in k
     asked = [c for c in ap["commands"] if c["name"] == "MAV_CMD_SET_MESSAGE_INTERVAL" and c["result"] == 0]
     assert {c["flight_s"] < 4.0 for c in asked} == {True, False}               # before and after the reboot
-    assert ap["boots"][-1]["sent"]["ATTITUDE"]["rate_hz"] == pytest.approx(50.0, rel=0.1)
+    again = [c for c in asked if c["flight_s"] >= 4.0 and int(c["params"][0]) == 30]     # ATTITUDE
+    assert again and again[-1]["params"][1] == 20000.0 and "interval now 20000 us" in again[-1]["note"]
+    # the boot's rate mixes PX4's 100 Hz default (until the request lands) with the 50 Hz asked for:
+    # between the two whatever the request's wall-clock delay
+    assert 50.0 * 0.95 <= ap["boots"][-1]["sent"]["ATTITUDE"]["rate_hz"] <= 100.0 * 1.05
     boot = rows["fc_time_boot_ms"].to_numpy()
     assert (boot[1:] < boot[:-1] - 1000).sum() == 1
     i_reboot = int((boot[1:] < boot[:-1] - 1000).nonzero()[0][0]) + 1
