@@ -110,7 +110,8 @@ def test_the_hexa_log_with_a_valid_motor_is_added(tmp_path, params, hexa_ulog):
 
 
 @pytest.mark.parametrize("text, problem", [
-    ("file,fault_motor,fault_onset_s\ngood.csv,zero,\n", "fault_motor must be an integer (0 = healthy), row 2"),
+    ("file,fault_motor,fault_onset_s\ngood.csv,zero,\n", "fault_motor must be an integer (0 = healthy, 1..N the failed motor, "
+     "-1 unknown), row 2 has 'zero'"),
     ("file,onset\ngood.csv,3.0\n", "labels need columns file, fault_motor, fault_onset_s; missing ['fault_motor']"),
     (HEADER + "good.csv,0,,\ngood.csv,2,3.0,\n", "more than one row for good.csv"),
 ])
