@@ -9,6 +9,7 @@ after the experiment and side by side with the baseline in `make exps`.
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 
@@ -128,12 +129,15 @@ def test_dvc_repro_end_to_end(pipeline_repo):
 
 
 @pytest.mark.slow
-def test_second_repro_does_nothing_and_a_forest_experiment_reruns_fit_on(pipeline_repo, tmp_path):
+def test_second_repro_an_experiment_and_the_study(pipeline_repo, tmp_path):
     """On a copy: `dvc repro` again does nothing; `dvc metrics show` is the headline; a forest
     change as `dvc exp run` reruns fit and later stages (not pretrain), registers a second model
     version behind the gate, names its MLflow run after the experiment, and `make exps`' table
     (python -m pipeline.reports.exps) fits an 80- and a 120-column terminal with the headline and the
-    changed param; `dvc metrics show` fits 200."""
+    changed param; `dvc metrics show` fits 200. Then the robustness study: each variant a DVC
+    experiment and an MLflow run (the same forest change, restored from DVC's run cache up to its
+    track stage), a bad variant refused before anything runs, a second study replacing its
+    experiments."""
     repo = pipeline_repo.copy(tmp_path / "hexfdi")
     git = lambda *a: subprocess.run(["git", *a], cwd=repo.path, check=True, capture_output=True)
     out2 = repo.run("dvc", "repro")
@@ -192,3 +196,58 @@ def test_second_repro_does_nothing_and_a_forest_experiment_reruns_fit_on(pipelin
 
     # Its MLflow run carries the experiment's name.
     assert latest.info.run_name == name == latest.data.tags["dvc_exp_name"]
+
+    # The robustness study on the same copy, back at its baseline: the default and the same forest
+    # change (its stages up to track come from DVC's run cache), each a DVC experiment and an MLflow run.
+    git("checkout", "--", ".")
+    repo.run("dvc", "checkout", "--force")
+    params = yaml.safe_load((repo.path / "params.yaml").read_text())
+    params["study"]["variants"] = {"default": {}, "forest": {"fit.n_estimators": n + 1}, "typo": {"alarm.kk": 1}}
+    (repo.path / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    status = repo.run("dvc", "status")                                    # track logs every param to MLflow
+    assert re.findall(r"^(\w+):", status, re.M) == ["track"], status
+    assert re.findall(r"Running stage '(\w+)'", repo.run("dvc", "repro")) == ["track"]
+    git("add", "-A")
+    git("commit", "-qm", "three variants")
+
+    # a variant naming no param is refused before anything runs
+    bad = subprocess.run([sys.executable, "-m", "pipeline.stages.study"], cwd=repo.path, env=repo.env,
+                         capture_output=True, text=True, timeout=600)
+    assert bad.returncode != 0 and "study.variants.typo.alarm.kk" in bad.stderr, bad.stderr[-2000:]
+    del params["study"]["variants"]["typo"]
+    (repo.path / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    git("commit", "-qam", "two variants")
+    before = (repo.path / "params.yaml").read_text()
+
+    out = repo.run(sys.executable, "-m", "pipeline.stages.study")
+    assert "2 of 2 variants" in out, out[-3000:]
+    assert (repo.path / "params.yaml").read_text() == before      # the workspace's params are untouched
+    study = json.loads((repo.path / "reports/study.json").read_text())
+    rows = study["rows"]
+    assert set(rows) == {"default", "forest"} and not study["errors"]
+    assert rows["default"]["k"] == rows["forest"]["k"] == params["alarm"]["k"]
+    assert rows["default"]["bacc_test"] == headline["bacc_test"]   # the default experiment is the workspace's run
+    assert "| forest | fit.n_estimators=" in (repo.path / "reports/study.md").read_text()
+    # the experiments are DVC's (dvc exp show, with the variant's param) and MLflow's (runs named after them,
+    # the forest's model registered apart from the shipped one)
+    shown = {e["name"]: e for base in json.loads(repo.run("dvc", "exp", "show", "--json"))
+             for exp in (base.get("experiments") or []) for e in exp.get("revs", [])}
+    assert {"study-default", "study-forest"} <= set(shown), sorted(shown)
+    assert shown["study-forest"]["data"]["params"]["params.yaml"]["data"]["fit"]["n_estimators"] == n + 1
+    study_runs = {r.info.run_name: r for r in client.search_runs([exp.experiment_id])}
+    assert study_runs["study-forest"].data.params["fit.n_estimators"] == str(n + 1)
+    assert study_runs["study-forest"].data.params["track.model_name"] == "hexfdi-detector-study"
+    assert str(client.get_model_version_by_alias("hexfdi-detector", "champion").version) == now   # not moved
+
+    # a second study on the same commit replaces its experiments instead of failing on their names
+    # (the default one alone)
+    params["study"]["variants"] = {"default": {}}
+    (repo.path / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    out = repo.run(sys.executable, "-m", "pipeline.stages.study")
+    assert "1 of 1 variants" in out, out[-3000:]
+    study = json.loads((repo.path / "reports/study.json").read_text())
+    assert set(study["rows"]) == {"default"} and not study["errors"]
+    assert study["rows"]["default"]["bacc_test"] == headline["bacc_test"]
+    revs = [e["name"] for base in json.loads(repo.run("dvc", "exp", "show", "--json"))
+            for exp in (base.get("experiments") or []) for e in exp.get("revs", [])]
+    assert revs.count("study-default") == 1 and "study-forest" in revs, revs   # the other one is kept

@@ -4,8 +4,6 @@ it should be (few windows, another kernel, two classes, bad input)."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -13,7 +11,6 @@ from pipeline.models.baselines import N_CHANNELS, SvmBaseline, flatten_windows
 from pipeline.models.baselines import svm as svm_module
 from pipeline.models.baselines.svm import _rbf_ovr_decision_function
 
-REAL_MODEL = Path(__file__).resolve().parents[1] / "models" / "baselines" / "svm.joblib"
 ATOL = 1e-9  # ovr values are votes (0 .. n_classes - 1) plus a term in (-1/3, 1/3)
 
 
@@ -110,12 +107,13 @@ def test_fallback_below_threshold_and_for_other_models(seven, monkeypatch):
     assert len(fast_calls) == 1
 
 
-def test_real_model_matches_sklearn():
-    if not REAL_MODEL.exists():
-        pytest.skip(f"{REAL_MODEL} not built")
-    import joblib
+@pytest.mark.slow
+def test_a_pipeline_trained_model_matches_sklearn(pipeline_repo):
+    """The SVM the baselines stage trained and saved (the shared tiny pipeline's), loaded as the
+    soak and generalize stages load it."""
+    from pipeline.models.baselines import load_saved
 
-    model = joblib.load(REAL_MODEL)
+    model = load_saved(pipeline_repo.path / "models/baselines/svm.joblib")
     n_features = model.model_.support_vectors_.shape[1]
     assert n_features % N_CHANNELS == 0
     rng = np.random.default_rng(0)
