@@ -7,7 +7,8 @@ export PATH := $(CURDIR)/$(VENV)/bin:$(PATH)
 export DVC_NO_ANALYTICS := 1
 export MLFLOW_DISABLE_TELEMETRY := true
 PYTEST_ARGS ?=
-TEST_WORKERS ?= 2   # pytest-xdist workers (the 2 cores; the shared builds run beside them: tests/shared_build.py)
+# pytest-xdist workers: the 2 cores (the shared tiny pipeline builds beside them: docs/testing.md)
+TEST_WORKERS ?= 2
 EXPS_ARGS ?=
 
 .PHONY: setup run test test-quick bench ui exps study wheel clean

@@ -127,7 +127,6 @@ def test_dvc_repro_end_to_end(pipeline_repo):
     assert tracked["run_id"] == run.info.run_id and tracked["promoted"] is True
 
 
-
 @pytest.mark.slow
 def test_second_repro_an_experiment_and_the_study(pipeline_repo, tmp_path):
     """On a copy: `dvc repro` again does nothing; `dvc metrics show` is the headline; a forest
