@@ -241,3 +241,14 @@ def test_a_flight_does_not_depend_on_the_flights_of_its_batch():
     together = simulate_flights([short, long], AF, cfg, progress=False)[0]
     np.testing.assert_array_equal(alone.rates_rad_s, together.rates_rad_s)
     assert alone.manifest_row()["manoeuvres"] == together.manifest_row()["manoeuvres"]
+
+
+def test_track_settings_are_one_per_flight(flown):
+    """Each flight of the shared batch flew its own block's tracks (the manoeuvres its mission
+    weights ask for), and a list of track settings of another length is refused before anything
+    is flown."""
+    assert {k for _, k, _ in json.loads(flown["yaw_spin"].manifest_row()["manoeuvres"])} == {"yaw_spin"}
+    assert flown["calm"].spec.mission == "hover" and flown["acro_roll"].spec.mission == "manual_acro"
+    cfg = sim_config_from_params(_sim_block("hover"))
+    with pytest.raises(ValueError, match="2 track settings for 1 flights"):
+        simulate_flights([draw_spec(11, 0, 0, AF.n_motors, cfg)], AF, cfg, track_cfgs=[cfg, cfg])
