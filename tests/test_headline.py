@@ -128,17 +128,16 @@ def test_headline_is_the_only_metrics_file_and_the_other_reports_are_outputs():
     assert "reports/headline.json" in _paths(stages["track"]["deps"])   # track logs it
 
 
-def test_report_stage_writes_the_headline_of_the_repos_reports(tmp_path, monkeypatch):
-    """The report stage on the reports of the last pipeline run (the committed ones): the headline
-    numbers are those reports' numbers."""
+@pytest.mark.slow
+def test_report_stage_writes_the_headline_of_the_pipelines_reports(pipeline_repo, tmp_path, monkeypatch):
+    """The report stage on the reports the shared tiny pipeline computed (the test run's own, not
+    the committed ones): the headline numbers are those reports' numbers."""
     from pipeline.stages import report
 
     names = ("metrics", "generalization", "latency", "export")
-    if not all((ROOT / f"reports/{n}.json").exists() for n in names):
-        pytest.skip("no pipeline reports in this checkout")
     (tmp_path / "reports").mkdir()
     for n in names:
-        shutil.copy(ROOT / f"reports/{n}.json", tmp_path / f"reports/{n}.json")
+        shutil.copy(pipeline_repo.path / f"reports/{n}.json", tmp_path / f"reports/{n}.json")
     monkeypatch.chdir(tmp_path)
     assert report.main() == 0
     h = json.loads(Path("reports/headline.json").read_text())
