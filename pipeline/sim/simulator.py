@@ -122,7 +122,7 @@ def simulate_flights(specs: Sequence[FlightSpec], airframe: Airframe, cfg: SimCo
     if track_cfgs is not None and len(track_cfgs) != len(specs):
         raise ValueError(f"{len(track_cfgs)} track settings for {len(specs)} flights")
     starts = np.cumsum([0] + [int(n) for n in batch_sizes])
-    batches = [(list(specs[a:b]), None if track_cfgs is None else list(track_cfgs[a:b]))
+    batches = [(list(specs[a:b]), None if track_cfgs is None else list(track_cfgs[a:b]), None)
                for a, b in zip(starts[:-1], starts[1:])]
     here = parallel is None or parallel.runs_here(len(batches))
     task = partial(_simulate_batch, af=airframe, cfg=cfg, progress=progress if here else False)
@@ -148,21 +148,10 @@ def simulate_responses(specs: Sequence[FlightSpec], responses: Sequence, airfram
     k = max(1, min(int(batches), n // 2))
     sizes = [n // k + (1 if i < n % k else 0) for i in range(k)]
     starts = np.cumsum([0] + sizes)
-    items = [(list(specs[a:b]), list(responses[a:b]), track_cfgs[a:b]) for a, b in zip(starts[:-1], starts[1:])]
-    task = partial(_respond_batch, af=airframe, cfg=cfg, closed_loop=closed_loop, keep_samples=keep_samples)
+    items = [(list(specs[a:b]), track_cfgs[a:b], list(responses[a:b])) for a, b in zip(starts[:-1], starts[1:])]
+    task = partial(_simulate_batch, af=airframe, cfg=cfg, progress=False, closed_loop=closed_loop,
+                   keep_samples=keep_samples)
     return [r for batch in map_tasks(task, items, parallel) for r in batch]
-
-
-def _respond_batch(item, af: Airframe, cfg: SimConfig, closed_loop, keep_samples: bool) -> list[FlightResult]:
-    """One batch of :func:`simulate_responses`: (specs, responses) integrated together, longest first."""
-    specs, responses, track_cfgs = item
-    order = sorted(range(len(specs)), key=lambda b: (-specs[b].end_s, b))
-    res = _integrate_batch([specs[b] for b in order], af, cfg, False, [responses[b] for b in order], closed_loop,
-                           keep_samples, [track_cfgs[b] for b in order])
-    out: list = [None] * len(specs)
-    for b, r in zip(order, res):
-        out[b] = r
-    return out
 
 
 def apply_domain(phys: Physics, ctrl: Px4LikeController, dom: list, af: Airframe, cfg: SimConfig, dt_c: float) -> None:
@@ -190,10 +179,11 @@ end (s): it is frozen from its end on and its log rows after it are not kept (th
 end + 1e-9 s), so nothing of it is computed any more."""
 
 
-def _simulate_batch(item: tuple[list[FlightSpec], list[SimConfig] | None], af: Airframe, cfg: SimConfig,
-                    progress: bool | None) -> list[FlightResult]:
-    """The flights of one batch (``item``: the specs and their track settings, None: ``cfg``)
-    integrated together; results in the order of the specs.
+def _simulate_batch(item: tuple, af: Airframe, cfg: SimConfig, progress: bool | None, closed_loop=None,
+                    keep_samples: bool = False) -> list[FlightResult]:
+    """The flights of one batch integrated together; results in the order of the specs. ``item``:
+    the specs, their track settings (None: ``cfg``) and their responses (None: no response; else
+    with ``closed_loop`` and ``keep_samples`` as :func:`_integrate_batch` takes them).
 
     The batch runs longest flight first, so that the flights still flying are always the first
     ones: each flight's rows leave every per-flight array (as views of its first rows) once it has
@@ -201,10 +191,11 @@ def _simulate_batch(item: tuple[list[FlightSpec], list[SimConfig] | None], af: A
     it goes. In a batch of two flights or more a flight's numbers do not depend on the others
     (every operation is per flight; a single row takes another numpy path), so neither the order
     nor the shrinking changes them."""
-    specs, track_cfgs = item
+    specs, track_cfgs, responses = item
     order = sorted(range(len(specs)), key=lambda b: (-specs[b].end_s, b))
-    res = _integrate_batch([specs[b] for b in order], af, cfg, progress,
-                           track_cfgs=None if track_cfgs is None else [track_cfgs[b] for b in order])
+    in_order = lambda xs: None if xs is None else [xs[b] for b in order]
+    res = _integrate_batch(in_order(specs), af, cfg, progress, in_order(responses), closed_loop, keep_samples,
+                           in_order(track_cfgs))
     out: list = [None] * len(specs)
     for b, r in zip(order, res):
         out[b] = r
