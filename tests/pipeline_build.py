@@ -19,13 +19,14 @@ ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 
 TINY = {
+    "parallel": {"n_jobs": 1},     # the other xdist worker has the second core (tests/test_parallel.py: the pools)
     "simulate": {"flights_per_motor": 2, "healthy_flights": 3,
                  "mission": {"onset_s": [1.0, 2.0], "post_fault_s": 1.5, "altitude_m": [2.0, 3.0]}},
     "pretrain": {"hidden_size": 8, "max_epochs": 1, "batch_size": 64, "threads": 1},
     "fit": {"n_estimators": 5, "n_jobs": 1},
-    "generalize": {"flights": 7, "in_distribution_flights": 7},
+    "generalize": {"flights": 4, "in_distribution_flights": 4},
     "soak": {"hours": 0.01, "flight_s": [15.0, 25.0]},
-    "recovery": {"flights_per_scenario": 1, "healthy_flights": 1, "healthy_flight_s": [5.0, 8.0], "post_fault_s": 6.0,
+    "recovery": {"flights_per_scenario": 1, "healthy_flights": 1, "healthy_flight_s": [3.0, 4.0], "post_fault_s": 3.0,
                  "policies": {"oracle_delays_ms": [0, 200]}},
     "profile": {"windows": 100, "baselines": False},
     "baselines": [

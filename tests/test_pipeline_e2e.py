@@ -2,7 +2,7 @@
 
 The user's day: the first repro (with a bad flight dropped into the raw data; the shared repo's,
 read here), then on a copy a second repro that does nothing, `dvc metrics show` as the headline,
-and a forest change as a DVC experiment that reruns fit and later stages only, named in MLflow
+and the robustness study: a forest change and the default as DVC experiments, named in MLflow
 after the experiment and side by side with the baseline in `make exps`.
 """
 
@@ -19,6 +19,7 @@ import yaml
 
 from pipeline.reports.headline import HEADLINE_KEYS, metrics_show_width
 from pipeline.soak.scoring import poisson_upper
+from pipeline_build import TINY
 
 STAGES = ("simulate", "ingest", "validate", "window", "weights", "augment", "pretrain", "fit", "baselines", "evaluate",
           "export", "profile", "simulate_tests", "generalize", "simulate_soak", "soak", "recovery", "report", "track")
@@ -68,7 +69,7 @@ def test_dvc_repro_end_to_end(pipeline_repo):
     for name, s in gen["ood"].items():
         assert s["changed"] and "balanced_accuracy" in s["models"]["lstm_rf"], name
     assert gen["lstm_rf_drop"] is not None and gen["lstm_rf_drop_fresh"] is not None
-    assert gen["in_distribution_fresh_flights"] == 7 and "balanced_accuracy" in gen["in_distribution_fresh"]["lstm_rf"]
+    assert gen["in_distribution_fresh_flights"] == TINY["generalize"]["in_distribution_flights"] and "balanced_accuracy" in gen["in_distribution_fresh"]["lstm_rf"]
     assert "in_distribution_fresh" in (project / "reports/generalization.md").read_text()
     assert gen["real_logs"]["refused"] and "4 motors" in gen["real_logs"]["refused"][0]["reason"]
 
@@ -128,15 +129,14 @@ def test_dvc_repro_end_to_end(pipeline_repo):
 
 
 @pytest.mark.slow
-def test_second_repro_an_experiment_and_the_study(pipeline_repo, tmp_path):
+def test_second_repro_and_the_study_as_dvc_experiments(pipeline_repo, tmp_path):
     """On a copy: `dvc repro` again does nothing; `dvc metrics show` is the headline; a forest
-    change as `dvc exp run` reruns fit and later stages (not pretrain), registers a second model
-    version behind the gate, names its MLflow run after the experiment, and `make exps`' table
+    change would rerun fit and later stages (not pretrain, not the simulations). Then the robustness
+    study: a bad variant refused before anything runs; the default and the forest change each a
+    DVC experiment (`dvc exp run --temp`) and an MLflow run named after it, the forest's model
+    version behind the study model's gate, the shipped champion untouched; `make exps`' table
     (python -m pipeline.reports.exps) fits an 80- and a 120-column terminal with the headline and the
-    changed param; `dvc metrics show` fits 200. Then the robustness study: each variant a DVC
-    experiment and an MLflow run (the same forest change, restored from DVC's run cache up to its
-    track stage), a bad variant refused before anything runs, a second study replacing its
-    experiments."""
+    changed params; `dvc metrics show` fits 200; a second study replaces its experiments."""
     repo = pipeline_repo.copy(tmp_path / "hexfdi")
     git = lambda *a: subprocess.run(["git", *a], cwd=repo.path, check=True, capture_output=True)
     out2 = repo.run("dvc", "repro")
@@ -149,58 +149,18 @@ def test_second_repro_an_experiment_and_the_study(pipeline_repo, tmp_path):
     assert list(files) == ["reports/headline.json"]
     headline = json.loads((repo.path / "reports/headline.json").read_text())
     assert sorted(files["reports/headline.json"]["data"]) == sorted(k for k in HEADLINE_KEYS if headline[k] is not None)
-
-    n = yaml.safe_load((repo.path / "params.yaml").read_text())["fit"]["n_estimators"]
-    out3 = repo.run("dvc", "exp", "run", "-S", f"fit.n_estimators={n + 1}")
-    assert "Running stage 'fit'" in out3 and "Running stage 'evaluate'" in out3 and "Running stage 'track'" in out3
-    for stage in ("simulate", "ingest", "validate", "window", "pretrain", "simulate_tests", "simulate_soak"):
-        assert f"Running stage '{stage}'" not in out3, stage
-    assert "Running stage 'generalize'" in out3        # scored again, on the test sets simulated once
-
-    # a second MLflow run and model version; the champion alias follows the gate
-    from mlflow.tracking import MlflowClient
-
-    uri = f"sqlite:///{repo.path / 'mlflow.db'}"
-    client = MlflowClient(tracking_uri=uri, registry_uri=uri)
-    exp = client.get_experiment_by_name("hexfdi")
-    assert len(client.search_runs([exp.experiment_id])) == 2
-    v2 = client.get_model_version("hexfdi-detector", "2")
-    assert v2.tags["gate.champion_version"] == "1"
-    promoted = v2.tags["gate.promoted"] == "true"
-    now = str(client.get_model_version_by_alias("hexfdi-detector", "champion").version)
-    assert now == ("2" if promoted else "1")
-    latest = client.search_runs([exp.experiment_id], order_by=["attributes.start_time DESC"])[0]
-    assert latest.data.tags["champion_version"] == now and latest.data.tags["gate.promoted"] == str(promoted).lower()
-    assert latest.data.params["fit.n_estimators"] == str(n + 1) and "params.yaml" in latest.data.tags["git_changed"]
-
-    # The default table shows every param and dependency (why make exps has its own table) ...
-    exps = json.loads(repo.run("dvc", "exp", "show", "--json"))
-    data = exps[0]["data"]
-    assert len(data["metrics"]) == 1 and len(data["params"]["params.yaml"]["data"]) > 10
-    # ... make exps' table fits an 80- and a 120-column terminal, nothing cut: every headline number and
-    # the changed param a row, no dependency; the workspace, the baseline and the experiment the columns.
-    name = json.loads((repo.path / "reports/mlflow.json").read_text())["run_name"]
-    for columns in (80, 120):
-        table = subprocess.run([sys.executable, "-m", "pipeline.reports.exps"], cwd=repo.path, capture_output=True,
-                               text=True, env={**repo.env, "COLUMNS": str(columns)}, check=True).stdout
-        lines = table.splitlines()
-        assert max(len(line) for line in lines) <= columns, table
-        assert "…" not in table and "not shown" not in table, table
-        labels = {line.split()[0] for line in lines if line.strip() and not line.startswith("-")}
-        assert {k for k in HEADLINE_KEYS if headline[k] is not None} <= labels, labels
-        assert "fit.n_estimators" in labels and not any("/" in label for label in labels), labels
-        names = [n for line in lines if line.startswith("Experiment ") for n in line.split()[1:]]
-        assert len(names) == 3 and names[0] == "workspace" and names.count(name) == 1, table
     assert metrics_show_width(headline) <= 200
 
-    # Its MLflow run carries the experiment's name.
-    assert latest.info.run_name == name == latest.data.tags["dvc_exp_name"]
-
-    # The robustness study on the same copy, back at its baseline: the default and the same forest
-    # change (its stages up to track come from DVC's run cache), each a DVC experiment and an MLflow run.
-    git("checkout", "--", ".")
-    repo.run("dvc", "checkout", "--force")
+    # A forest change: fit's params are the one thing DVC finds changed (what reads the forest follows
+    # once fit has run: the forest experiment's dvc.lock below).
     params = yaml.safe_load((repo.path / "params.yaml").read_text())
+    n = params["fit"]["n_estimators"]
+    forest = {**params, "fit": {**params["fit"], "n_estimators": n + 1}}
+    (repo.path / "params.yaml").write_text(yaml.safe_dump(forest, sort_keys=False))
+    assert re.findall(r"Running stage '(\w+)'", repo.run("dvc", "repro", "--dry")) == ["fit", "track"]
+    git("checkout", "--", "params.yaml")
+
+    # The study's variants: the default and the same forest change.
     params["study"]["variants"] = {"default": {}, "forest": {"fit.n_estimators": n + 1}, "typo": {"alarm.kk": 1}}
     (repo.path / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     status = repo.run("dvc", "status")                                    # track logs every param to MLflow
@@ -217,6 +177,11 @@ def test_second_repro_an_experiment_and_the_study(pipeline_repo, tmp_path):
     (repo.path / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     git("commit", "-qam", "two variants")
     before = (repo.path / "params.yaml").read_text()
+    from mlflow.tracking import MlflowClient
+
+    uri = f"sqlite:///{repo.path / 'mlflow.db'}"
+    client = MlflowClient(tracking_uri=uri, registry_uri=uri)
+    champion = client.get_model_version_by_alias("hexfdi-detector", "champion").version
 
     out = repo.run(sys.executable, "-m", "pipeline.stages.study")
     assert "2 of 2 variants" in out, out[-3000:]
@@ -227,16 +192,53 @@ def test_second_repro_an_experiment_and_the_study(pipeline_repo, tmp_path):
     assert rows["default"]["k"] == rows["forest"]["k"] == params["alarm"]["k"]
     assert rows["default"]["bacc_test"] == headline["bacc_test"]   # the default experiment is the workspace's run
     assert "| forest | fit.n_estimators=" in (repo.path / "reports/study.md").read_text()
-    # the experiments are DVC's (dvc exp show, with the variant's param) and MLflow's (runs named after them,
-    # the forest's model registered apart from the shipped one)
-    shown = {e["name"]: e for base in json.loads(repo.run("dvc", "exp", "show", "--json"))
-             for exp in (base.get("experiments") or []) for e in exp.get("revs", [])}
+
+    # the experiments are DVC's (dvc exp show, with the variant's param) ...
+    exps = json.loads(repo.run("dvc", "exp", "show", "--json"))
+    shown = {e["name"]: e for base in exps for exp in (base.get("experiments") or []) for e in exp.get("revs", [])}
     assert {"study-default", "study-forest"} <= set(shown), sorted(shown)
     assert shown["study-forest"]["data"]["params"]["params.yaml"]["data"]["fit"]["n_estimators"] == n + 1
-    study_runs = {r.info.run_name: r for r in client.search_runs([exp.experiment_id])}
-    assert study_runs["study-forest"].data.params["fit.n_estimators"] == str(n + 1)
-    assert study_runs["study-forest"].data.params["track.model_name"] == "hexfdi-detector-study"
-    assert str(client.get_model_version_by_alias("hexfdi-detector", "champion").version) == now   # not moved
+    # the forest experiment reran fit and the stages that read the forest, on the test sets simulated once:
+    # their lock entries differ from the baseline's, the simulations', data preparation's and pretrain's do not
+    lock = lambda rev: yaml.safe_load(repo.run("git", "show", f"{rev}:dvc.lock"))["stages"]
+    base, forest_lock = lock("HEAD"), lock(shown["study-forest"]["rev"])
+    reran = {stage for stage in base if base[stage] != forest_lock.get(stage)}
+    assert {"fit", "evaluate", "export", "profile", "generalize", "soak", "recovery", "report", "track"} <= reran, reran
+    assert not reran & {"simulate", "ingest", "validate", "window", "weights", "augment", "pretrain", "baselines",
+                        "simulate_tests", "simulate_soak"}, reran
+    # DVC's default table shows every param and dependency (why make exps has its own table)
+    data = exps[0]["data"]
+    assert len(data["metrics"]) == 1 and len(data["params"]["params.yaml"]["data"]) > 10
+    # ... and MLflow's: runs named after them, with the experiment's params and the changed file
+    exp = client.get_experiment_by_name("hexfdi")
+    runs = client.search_runs([exp.experiment_id])
+    assert len(runs) == 1 + 1 + 2     # the first repro, the repro of the study's params, the two variants
+    study_runs = {r.info.run_name: r for r in runs}
+    run = study_runs["study-forest"]
+    assert run.data.tags["dvc_exp_name"] == "study-forest"
+    assert run.data.params["fit.n_estimators"] == str(n + 1) and "params.yaml" in run.data.tags["git_changed"]
+    assert run.data.params["track.model_name"] == "hexfdi-detector-study"
+    # the variants' models are registered apart from the shipped one, the forest's behind that model's gate
+    v2 = client.get_model_version("hexfdi-detector-study", "2")
+    assert v2.run_id == run.info.run_id and v2.tags["gate.champion_version"] == "1"
+    promoted = v2.tags["gate.promoted"] == "true"
+    now = str(client.get_model_version_by_alias("hexfdi-detector-study", "champion").version)
+    assert now == ("2" if promoted else "1") and run.data.tags["gate.promoted"] == str(promoted).lower()
+    assert client.get_model_version_by_alias("hexfdi-detector", "champion").version == champion   # not moved
+
+    # make exps' table fits an 80- and a 120-column terminal, nothing cut: every headline number and
+    # the changed params a row, no dependency; the workspace, the baseline and the experiments the columns.
+    for columns in (80, 120):
+        table = subprocess.run([sys.executable, "-m", "pipeline.reports.exps"], cwd=repo.path, capture_output=True,
+                               text=True, env={**repo.env, "COLUMNS": str(columns)}, check=True).stdout
+        lines = table.splitlines()
+        assert max(len(line) for line in lines) <= columns, table
+        assert "…" not in table and "not shown" not in table, table
+        labels = {line.split()[0] for line in lines if line.strip() and not line.startswith("-")}
+        assert {k for k in HEADLINE_KEYS if headline[k] is not None} <= labels, labels
+        assert {"fit.n_estimators", "track.model_name"} <= labels and not any("/" in label for label in labels), labels
+        names = [n for line in lines if line.startswith("Experiment ") for n in line.split()[1:]]
+        assert len(names) == 4 and names[0] == "workspace" and names.count("study-forest") == 1, table
 
     # a second study on the same commit replaces its experiments instead of failing on their names
     # (the default one alone)
