@@ -44,7 +44,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 import pandas as pd
@@ -234,17 +234,9 @@ def _derive(table: pd.DataFrame, meta: pd.DataFrame, cfg: ValidationConfig
     """The rows frame for GE (the table plus derived per-row columns), the row -> flight code
     array (-1 for rows without a flight_id), the flight ids of the codes, and the flights frame."""
     rows = table.reset_index(drop=True).copy()
-    n = len(rows)
     step = 1.0 / cfg.sample_rate_hz
     cols = set(rows.columns)
-
-    if "flight_id" in cols:
-        codes, uniques = pd.factorize(rows["flight_id"], use_na_sentinel=True)
-        codes = np.asarray(codes, dtype=np.int64)
-        code_ids = [str(u) for u in uniques]
-    else:
-        codes, code_ids = np.full(n, -1, dtype=np.int64), []
-    has_id = codes >= 0
+    codes, code_ids = _flight_codes(rows)
     n_codes = len(code_ids)
 
     meta_ids = []
@@ -254,64 +246,117 @@ def _derive(table: pd.DataFrame, meta: pd.DataFrame, cfg: ValidationConfig
     fault_motor = _meta_lookup(meta, "fault_motor")
     onset = _meta_lookup(meta, "fault_onset_s")
 
-    def per_code(lookup: dict, default: float) -> np.ndarray:
-        out = np.array([lookup.get(fid, np.nan) for fid in code_ids] + [np.nan], dtype=float)
-        out[~np.isfinite(out)] = default
-        return out  # index -1 (no flight id) -> last entry = default
-
     t = pd.to_numeric(rows["t"], errors="coerce").to_numpy(dtype=float) if "t" in cols else None
     lab = pd.to_numeric(rows["label"], errors="coerce").to_numpy(dtype=float) if "label" in cols else None
     t_min = t_max = None
 
     if t is not None and n_codes:
-        ts = pd.Series(t)
-        g = ts.groupby(codes)
-        dt = (ts - g.shift(1)).to_numpy(dtype=float, copy=True)
-        t0 = g.transform("first").to_numpy(dtype=float)
-        x = (t - t0) * cfg.sample_rate_hz
-        resid = (x - np.round(x)) / cfg.sample_rate_hz
-        dt[~has_id] = np.nan
-        resid[~has_id] = np.nan
+        dt, resid, t_min, t_max = _time_columns(t, codes, n_codes, cfg.sample_rate_hz)
         rows[_d("dt_s")] = dt
         rows[_d("grid_offset_s")] = resid
-        t_min = g.min().reindex(range(n_codes)).to_numpy()
-        t_max = g.max().reindex(range(n_codes)).to_numpy()
 
     if lab is not None and n_codes:
         known = pd.Series((lab != UNKNOWN_LABEL) & ~np.isnan(lab))
-        any_known = known.groupby(codes).transform("any").to_numpy(dtype=bool)
-        rows[_d("unknown_in_labelled")] = (lab == UNKNOWN_LABEL) & any_known & has_id
-        prev = pd.Series(lab).groupby(codes).shift(1).to_numpy(dtype=float)
-        bad_step = (prev > 0) & (lab >= 0) & (lab != prev) & has_id
-        rows[_d("label_sequence_ok")] = ~bad_step
-        rows[_d("n_motors")] = per_code(n_motors, MAX_MOTORS)[codes]
-        fm = np.array([fault_motor.get(fid, np.nan) for fid in code_ids] + [np.nan], dtype=float)[codes]
-        ok = np.isnan(fm) | np.isnan(lab) | (lab == UNKNOWN_LABEL) | (lab == 0) | (lab == fm)
-        rows[_d("fault_motor_ok")] = ok
-
+        for name, col in _label_columns(lab, known, codes, code_ids, n_motors, fault_motor).items():
+            rows[_d(name)] = col
         if t is not None:
-            # Onset: the first faulty row must lie within one step of meta fault_onset_s. The error
-            # t_first_faulty - onset sits on that row (NaN elsewhere, which GE leaves out). A flight
-            # that meta says is faulty but whose labels never turn faulty gets the error of a
-            # virtual row one step past its end (0 when the onset lies beyond that) on its last row.
-            err = np.full(n, np.nan)
-            pos = np.arange(n)
-            faulty = (lab > 0) & has_id
-            first_faulty = pd.Series(pos[faulty]).groupby(codes[faulty]).min().to_dict()
-            last_pos = pd.Series(pos[has_id]).groupby(codes[has_id]).max().to_dict()
-            any_known_code = known.groupby(codes).any().to_dict()
-            for c, fid in enumerate(code_ids):
-                on = onset.get(fid, np.nan)
-                fmc = fault_motor.get(fid, np.nan)
-                if not np.isfinite(on) or not any_known_code.get(c, False) or fmc == 0:
-                    continue
-                if c in first_faulty:
-                    p = first_faulty[c]
-                    err[p] = t[p] - on
-                elif np.isfinite(fmc) and fmc > 0 and c in last_pos and np.isfinite(t_max[c]):
-                    err[last_pos[c]] = max(0.0, t_max[c] + step - on)
-            rows[_d("onset_error_s")] = err
+            rows[_d("onset_error_s")] = _onset_error(t, lab, known, codes, code_ids, onset, fault_motor, t_max, step)
 
+    flights = _flights_frame(code_ids, meta_ids, codes, t_min, t_max, n_motors, fault_motor)
+    return rows, codes, code_ids, flights
+
+
+def _flight_codes(rows: pd.DataFrame) -> tuple[np.ndarray, list[str]]:
+    """The row -> flight code array (int64, one per row; -1 for rows without a flight_id, and for
+    every row when the column is missing) and the flight ids of the codes, in order of appearance."""
+    if "flight_id" in rows.columns:
+        codes, uniques = pd.factorize(rows["flight_id"], use_na_sentinel=True)
+        return np.asarray(codes, dtype=np.int64), [str(u) for u in uniques]
+    return np.full(len(rows), -1, dtype=np.int64), []
+
+
+def _per_code(lookup: dict, code_ids: list[str], default: float) -> np.ndarray:
+    """The flights' values of a meta lookup by code, shape (n_codes + 1,): a missing or non-finite
+    value is ``default``, and so is the last entry, which code -1 (no flight id) indexes."""
+    out = np.array([lookup.get(fid, np.nan) for fid in code_ids] + [np.nan], dtype=float)
+    out[~np.isfinite(out)] = default
+    return out  # index -1 (no flight id) -> last entry = default
+
+
+def _time_columns(t: np.ndarray, codes: np.ndarray, n_codes: int, rate_hz: float
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The per-row time columns and the flights' time span: dt to the previous row of the same
+    flight (s, NaN on a flight's first row) and the offset from the flight's grid t0 + k/rate (s),
+    both shape (n_rows,) and NaN on rows without a flight id; t_min and t_max (s) per code, shape
+    (n_codes,)."""
+    has_id = codes >= 0
+    ts = pd.Series(t)
+    g = ts.groupby(codes)
+    dt = (ts - g.shift(1)).to_numpy(dtype=float, copy=True)
+    t0 = g.transform("first").to_numpy(dtype=float)
+    x = (t - t0) * rate_hz
+    resid = (x - np.round(x)) / rate_hz
+    dt[~has_id] = np.nan
+    resid[~has_id] = np.nan
+    t_min = g.min().reindex(range(n_codes)).to_numpy()
+    t_max = g.max().reindex(range(n_codes)).to_numpy()
+    return dt, resid, t_min, t_max
+
+
+def _label_columns(lab: np.ndarray, known: pd.Series, codes: np.ndarray, code_ids: list[str],
+                   n_motors: dict, fault_motor: dict) -> dict[str, np.ndarray]:
+    """The per-row label columns (unprefixed name -> shape (n_rows,)), in the order they join the
+    rows frame: a -1 label in a flight with known labels, the label step from the previous row
+    being allowed, the flight's n_motors (MAX_MOTORS when unknown) and the label agreeing with
+    meta fault_motor. ``known``: the rows whose label is neither -1 nor NaN."""
+    has_id = codes >= 0
+    any_known = known.groupby(codes).transform("any").to_numpy(dtype=bool)
+    out = {"unknown_in_labelled": (lab == UNKNOWN_LABEL) & any_known & has_id}
+    prev = pd.Series(lab).groupby(codes).shift(1).to_numpy(dtype=float)
+    bad_step = (prev > 0) & (lab >= 0) & (lab != prev) & has_id
+    out["label_sequence_ok"] = ~bad_step
+    out["n_motors"] = _per_code(n_motors, code_ids, MAX_MOTORS)[codes]
+    fm = np.array([fault_motor.get(fid, np.nan) for fid in code_ids] + [np.nan], dtype=float)[codes]
+    ok = np.isnan(fm) | np.isnan(lab) | (lab == UNKNOWN_LABEL) | (lab == 0) | (lab == fm)
+    out["fault_motor_ok"] = ok
+    return out
+
+
+def _onset_error(t: np.ndarray, lab: np.ndarray, known: pd.Series, codes: np.ndarray, code_ids: list[str],
+                 onset: dict, fault_motor: dict, t_max: np.ndarray, step: float) -> np.ndarray:
+    """The onset error column, shape (n_rows,): t_first_faulty - meta fault_onset_s (s) on the row
+    it concerns, NaN on every other row. ``t_max``: the flights' last t by code (s); ``step``: 1/rate (s)."""
+    # Onset: the first faulty row must lie within one step of meta fault_onset_s. The error
+    # t_first_faulty - onset sits on that row (NaN elsewhere, which GE leaves out). A flight
+    # that meta says is faulty but whose labels never turn faulty gets the error of a
+    # virtual row one step past its end (0 when the onset lies beyond that) on its last row.
+    n = len(t)
+    has_id = codes >= 0
+    err = np.full(n, np.nan)
+    pos = np.arange(n)
+    faulty = (lab > 0) & has_id
+    first_faulty = pd.Series(pos[faulty]).groupby(codes[faulty]).min().to_dict()
+    last_pos = pd.Series(pos[has_id]).groupby(codes[has_id]).max().to_dict()
+    any_known_code = known.groupby(codes).any().to_dict()
+    for c, fid in enumerate(code_ids):
+        on = onset.get(fid, np.nan)
+        fmc = fault_motor.get(fid, np.nan)
+        if not np.isfinite(on) or not any_known_code.get(c, False) or fmc == 0:
+            continue
+        if c in first_faulty:
+            p = first_faulty[c]
+            err[p] = t[p] - on
+        elif np.isfinite(fmc) and fmc > 0 and c in last_pos and np.isfinite(t_max[c]):
+            err[last_pos[c]] = max(0.0, t_max[c] + step - on)
+    return err
+
+
+def _flights_frame(code_ids: list[str], meta_ids: list[str], codes: np.ndarray, t_min: np.ndarray | None,
+                   t_max: np.ndarray | None, n_motors: dict, fault_motor: dict) -> pd.DataFrame:
+    """The flights frame for GE, one row per flight: its row count, its meta row count, its duration
+    t_max - t_min (s; NaN without t), meta fault_motor and the highest motor number it has."""
+    has_id = codes >= 0
+    n_codes = len(code_ids)
     # One row per flight (union of the table's and meta's ids, sorted).
     all_ids = sorted(set(code_ids) | set(meta_ids))
     n_rows = np.bincount(codes[has_id], minlength=n_codes) if n_codes else np.zeros(0, dtype=int)
@@ -321,7 +366,7 @@ def _derive(table: pd.DataFrame, meta: pd.DataFrame, cfg: ValidationConfig
     if t_min is not None:
         duration = dict(zip(code_ids, (t_max - t_min).tolist()))
     motors = np.array([n_motors.get(f, np.nan) for f in all_ids], dtype=float)
-    flights = pd.DataFrame({
+    return pd.DataFrame({
         "flight_id": pd.array(all_ids, dtype="string"),
         _d("n_rows"): np.array([rows_of.get(f, 0) for f in all_ids], dtype=np.int64),
         _d("n_meta_rows"): np.array([meta_count.get(f, 0) for f in all_ids], dtype=np.int64),
@@ -330,17 +375,11 @@ def _derive(table: pd.DataFrame, meta: pd.DataFrame, cfg: ValidationConfig
         _d("fault_motor"): np.array([fault_motor.get(f, np.nan) for f in all_ids], dtype=float),
         _d("max_motor"): np.where(np.isfinite(motors), motors, float(MAX_MOTORS)),
     })
-    return rows, codes, code_ids, flights
 
 
 def _checks(rows: pd.DataFrame, cfg: ValidationConfig, table_columns: list[str]) -> tuple[list, list[_Check]]:
     """The GE expectations (with meta {"hexfdi": name, "batch": "rows"|"flights"}) and their
     descriptions, in report order."""
-    import great_expectations.expectations as gxe
-
-    step = 1.0 / cfg.sample_rate_hz
-    tol = cfg.grid_tolerance_s
-    lim = cfg.rate_limit_rad_s
     present = set(table_columns)
     derived = [str(c) for c in rows.columns if str(c) not in present]  # added by _derive
     exps: list = []
@@ -350,6 +389,18 @@ def _checks(rows: pd.DataFrame, cfg: ValidationConfig, table_columns: list[str])
         exps.append(exp_cls(meta={"hexfdi": check.name, "batch": batch}, **kwargs))
         checks.append(check)
 
+    _table_checks(add, present, derived)
+    _row_checks(add, rows, present, cfg)
+    _label_checks(add, rows, present, cfg)
+    _flight_checks(add, present, cfg)
+    return exps, checks
+
+
+def _table_checks(add: Callable[..., None], present: set[str], derived: list[str]) -> None:
+    """Add the table-level expectations: the exact column set (the contract's columns plus the
+    ``derived`` ones) and each present contract column's dtype."""
+    import great_expectations.expectations as gxe
+
     add(gxe.ExpectTableColumnsToMatchSet,
         _Check("table_columns", "table", None, "columns differ from the flight-table contract"),
         column_set=TABLE_COLUMNS + derived, exact_match=True)
@@ -357,6 +408,17 @@ def _checks(rows: pd.DataFrame, cfg: ValidationConfig, table_columns: list[str])
         if c in present:
             add(gxe.ExpectColumnValuesToBeOfType,
                 _Check(f"dtype:{c}", "table", c, f"dtype is not {_GE_TYPES[c]}"), column=c, type_=_GE_TYPES[c])
+
+
+def _row_checks(add: Callable[..., None], rows: pd.DataFrame, present: set[str], cfg: ValidationConfig) -> None:
+    """Add the row-level expectations on values and time: no null in a contract column, the time
+    step dt (s) positive and 1/rate within the tolerance, t on the flight's grid, each rate within
+    +-rate_limit_rad_s."""
+    import great_expectations.expectations as gxe
+
+    step = 1.0 / cfg.sample_rate_hz
+    tol = cfg.grid_tolerance_s
+    lim = cfg.rate_limit_rad_s
     for c in TABLE_COLUMNS:
         if c in present:
             add(gxe.ExpectColumnValuesToNotBeNull,
@@ -378,6 +440,16 @@ def _checks(rows: pd.DataFrame, cfg: ValidationConfig, table_columns: list[str])
             add(gxe.ExpectColumnValuesToBeBetween,
                 _Check(f"range:{c}", "rows", c, f"{c} beyond +-{lim:g} rad/s", c, c),
                 column=c, min_value=-lim, max_value=lim)
+
+
+def _label_checks(add: Callable[..., None], rows: pd.DataFrame, present: set[str], cfg: ValidationConfig) -> None:
+    """Add the row-level expectations on labels: the allowed values, at most the flight's
+    n_motors, no -1 in a labelled flight, the 0.. then one motor sequence, meta's fault motor, and
+    the first faulty row within one step (1/rate, s, plus the tolerance) of meta's onset."""
+    import great_expectations.expectations as gxe
+
+    step = 1.0 / cfg.sample_rate_hz
+    tol = cfg.grid_tolerance_s
     if "label" in present:
         add(gxe.ExpectColumnValuesToBeInSet,
             _Check("label_values", "rows", "label", f"label not in {{-1, 0..{MAX_MOTORS}}}", "label", "label"),
@@ -405,6 +477,13 @@ def _checks(rows: pd.DataFrame, cfg: ValidationConfig, table_columns: list[str])
                    f"first faulty row not within one step ({step:g} s) of meta fault_onset_s",
                    _d("onset_error_s"), "t_first_faulty - onset"),
             column=_d("onset_error_s"), min_value=-(step + tol), max_value=step + tol)
+
+
+def _flight_checks(add: Callable[..., None], present: set[str], cfg: ValidationConfig) -> None:
+    """Add the flight-level expectations (batch "flights"): a meta flight has rows, exactly one
+    meta row, a duration of at least min_duration_s (s), and meta's fault motor is one it has."""
+    import great_expectations.expectations as gxe
+
     if "flight_id" in present:  # without the column no row belongs to a flight (table_columns says so)
         add(gxe.ExpectColumnValuesToBeBetween,
             _Check("flight_rows", "flights", None, "flight has no rows in the table", _d("n_rows")),
@@ -424,7 +503,6 @@ def _checks(rows: pd.DataFrame, cfg: ValidationConfig, table_columns: list[str])
                _d("fault_motor")),
         batch="flights", column_A=_d("max_motor"), column_B=_d("fault_motor"), or_equal=True,
         ignore_row_if="either_value_is_missing")
-    return exps, checks
 
 
 def _run_ge(rows: pd.DataFrame, flights: pd.DataFrame, exps: list) -> dict[str, Any]:
