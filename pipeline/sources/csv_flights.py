@@ -198,6 +198,31 @@ def read_flight_csv(path: str | os.PathLike, meta_row: dict | None = None, root:
     where the flight is cut (None: :class:`SegmentRule` defaults); see the module docstring."""
     p = Path(path)
     rule = segments or SegmentRule()
+    df = _read_flight_frame(p, root)
+    meta = dict(meta_row or {})
+    fid = str(meta.get("flight_id") or p.stem)
+    t = df["t"].to_numpy(dtype=np.float64)
+    check_increasing(t)
+    label, source = _flight_labels(df, t, meta)
+    out = pd.DataFrame({"flight_id": fid, "t": t, **{c: df[c].to_numpy(dtype=np.float32) for c in SIGNALS},
+                        "label": label})
+    kept, notes = _airborne_segments(df, t, meta, rule)
+    meta.setdefault("source", "csv")
+    meta.setdefault("airframe", "")
+    meta.setdefault("n_motors", np.nan)
+    meta.setdefault("fault_motor", np.nan)
+    meta.setdefault("fault_onset_s", np.nan)
+    meta.setdefault("fault_severity", np.nan)
+    meta.setdefault("split", "")
+    meta["label_source"] = source
+    meta["file"] = str(p)
+    rows, metas = _segment_rows(out, t, fid, kept, meta)
+    return rows, metas, notes
+
+
+def _read_flight_frame(p: Path, root: str | os.PathLike | None) -> pd.DataFrame:
+    """The CSV's frame, with ``t`` and the six rates numeric; ValueError when the file is empty,
+    not a CSV, has no rows, lacks one of those columns or holds a non-numeric value in one."""
     try:
         df = _read_csv_fast(in_root(p, root))
     except pd.errors.EmptyDataError:
@@ -216,20 +241,17 @@ def read_flight_csv(path: str | os.PathLike, meta_row: dict | None = None, root:
             if bad.any():
                 raise ValueError(f"column {c} has non-numeric values (row {int(np.argmax(bad.to_numpy())) + 2})")
             df[c] = num
-    meta = dict(meta_row or {})
-    fid = str(meta.get("flight_id") or p.stem)
-    t = df["t"].to_numpy(dtype=np.float64)
-    check_increasing(t)
+    return df
+
+
+def _flight_labels(df: pd.DataFrame, t: np.ndarray, meta: dict) -> tuple[np.ndarray, str]:
+    """The rows' labels (int8, one per row) and the label source (see the module docstring), from
+    the ``label`` column, else the metadata's fault_motor and fault_onset_s (s), else unknown (-1).
+    Where the column gives the fault motor or the onset, they are written into ``meta``."""
     fault_motor = finite_or_none(meta.get("fault_motor"))
     source = (meta.get("label_source") or "metadata") if fault_motor is not None else "none"
     if "label" in df.columns:
-        lab = pd.to_numeric(df["label"], errors="coerce")
-        if lab.isna().any():
-            raise ValueError(f"column label has missing or non-numeric values (row {int(np.argmax(lab.isna().to_numpy())) + 2})")
-        label = lab.to_numpy()
-        if np.any(label != np.round(label)) or np.any(np.abs(label) > 127):
-            raise ValueError("column label must hold small integers")
-        label = label.astype(np.int8)
+        label = _label_column(df)
         if fault_motor is None:
             fault_motor, onset = labels_from_column(t, label)
             if fault_motor is not None:
@@ -245,8 +267,27 @@ def read_flight_csv(path: str | os.PathLike, meta_row: dict | None = None, root:
         label = np.full(len(df), UNKNOWN_LABEL, dtype=np.int8)
     else:
         label = _label_from_row(t, int(fault_motor), float(meta.get("fault_onset_s", np.nan)))
-    out = pd.DataFrame({"flight_id": fid, "t": t, **{c: df[c].to_numpy(dtype=np.float32) for c in SIGNALS},
-                        "label": label})
+    return label, source
+
+
+def _label_column(df: pd.DataFrame) -> np.ndarray:
+    """The ``label`` column as int8, one per row; ValueError on a missing or non-numeric value or
+    one that is not a small integer."""
+    lab = pd.to_numeric(df["label"], errors="coerce")
+    if lab.isna().any():
+        raise ValueError("column label has missing or non-numeric values "
+                         f"(row {int(np.argmax(lab.isna().to_numpy())) + 2})")
+    label = lab.to_numpy()
+    if np.any(label != np.round(label)) or np.any(np.abs(label) > 127):
+        raise ValueError("column label must hold small integers")
+    return label.astype(np.int8)
+
+
+def _airborne_segments(df: pd.DataFrame, t: np.ndarray, meta: dict, rule: SegmentRule
+                       ) -> tuple[list[np.ndarray], list[str]]:
+    """The row positions of each segment kept (airborne, cut at gaps, at least min_segment_s long)
+    and the notes on the cuts and drops; ValueError when no row is airborne or no segment is kept.
+    Writes ``airborne_from`` into ``meta`` when the flight says which rows are airborne."""
     air, air_source = airborne_rows(df, t, meta)
     if air is not None:
         if not air.any():
@@ -258,15 +299,13 @@ def read_flight_csv(path: str | os.PathLike, meta_row: dict | None = None, root:
     if not kept:
         raise ValueError(f"split into {len(runs)} segments, none of at least min_segment_s={rule.min_segment_s:g} s "
                          f"({'; '.join(notes)})")
-    meta.setdefault("source", "csv")
-    meta.setdefault("airframe", "")
-    meta.setdefault("n_motors", np.nan)
-    meta.setdefault("fault_motor", np.nan)
-    meta.setdefault("fault_onset_s", np.nan)
-    meta.setdefault("fault_severity", np.nan)
-    meta.setdefault("split", "")
-    meta["label_source"] = source
-    meta["file"] = str(p)
+    return kept, notes
+
+
+def _segment_rows(out: pd.DataFrame, t: np.ndarray, fid: str, kept: list[np.ndarray], meta: dict
+                  ) -> tuple[pd.DataFrame, list[dict]]:
+    """The kept segments' rows, named ``<fid>-seg1``, ... when cut, and one metadata row each
+    (``meta`` with the segment's flight_id; healthy when it ends before the fault onset)."""
     parts, metas = [], []
     for sid, r in zip(segment_ids(fid, len(kept)), kept):
         m = {**meta, "flight_id": sid}
@@ -275,7 +314,7 @@ def read_flight_csv(path: str | os.PathLike, meta_row: dict | None = None, root:
         parts.append(out.iloc[r].assign(flight_id=sid))
         metas.append(m)
     rows = pd.concat(parts, ignore_index=True)
-    return rows, metas, notes
+    return rows, metas
 
 
 def _text(v) -> str | None:
