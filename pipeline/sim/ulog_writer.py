@@ -185,40 +185,69 @@ def _records(topic: str, n: int, msg_id: int) -> np.ndarray:
 
 def _topic_data(result: FlightResult, ids: dict[str, int]) -> list[tuple[str, np.ndarray]]:
     """Every topic's data messages as packed records (each holds its own 'D' header)."""
-    n, N = len(result.t_s), int(result.n_motors)
+    N = int(result.n_motors)
     ts = flight_timestamps_us(result)
-    t_end_us = int(ts[-1])
-    arm_us = LOG_START_US + ARM_OFFSET_US
     rates = np.asarray(result.rates_rad_s, dtype=np.float32)
     sps = np.asarray(result.rates_sp_rad_s, dtype=np.float32)
     u = np.asarray(result.u, dtype=np.float32)
+    on_ground = _landed_mask(result)
+    return [("vehicle_angular_velocity", _angular_velocity_records(result, ts, rates, ids["vehicle_angular_velocity"])),
+            ("vehicle_rates_setpoint", _rates_setpoint_records(ts, sps, u, ids["vehicle_rates_setpoint"])),
+            ("actuator_motors", _actuator_motors_records(ts, u, N, ids["actuator_motors"])),
+            ("vehicle_status", _vehicle_status_records(result, ts, on_ground, N, ids["vehicle_status"])),
+            ("vehicle_land_detected", _land_detected_records(ts, on_ground, ids["vehicle_land_detected"])),
+            ("vehicle_command", _vehicle_command_records(result, ids["vehicle_command"]))]
+
+
+def _landed_mask(result: FlightResult) -> np.ndarray:
+    """(n,) bool per sample: on the ground (the simulator's contact, or before lift-off)."""
     on_ground = np.asarray(result.on_ground, dtype=bool)
     # landed until the manifest's liftoff_s (the CSV's airborne rows start there too), then contact
     lift = result.liftoff_s if np.isfinite(result.liftoff_s) else np.inf
-    on_ground = on_ground | (np.asarray(result.t_s) < lift - 1e-9)
-    out = []
+    return on_ground | (np.asarray(result.t_s) < lift - 1e-9)
 
-    av = _records("vehicle_angular_velocity", n, ids["vehicle_angular_velocity"])
+
+def _angular_velocity_records(result: FlightResult, ts: np.ndarray, rates: np.ndarray, msg_id: int) -> np.ndarray:
+    """vehicle_angular_velocity at every sample: ``xyz`` the logged rates (n, 3) rad/s float32,
+    ``xyz_derivative`` their finite difference (rad/s^2; 0 at the first sample)."""
+    n = len(result.t_s)
+    av = _records("vehicle_angular_velocity", n, msg_id)
     av["timestamp"] = av["timestamp_sample"] = ts
     av["xyz"] = rates
     if n > 1:
         dt_s = np.diff(np.asarray(result.t_s, dtype=np.float64))[:, None]
         av["xyz_derivative"][1:] = (np.diff(rates.astype(np.float64), axis=0) / dt_s).astype(np.float32)
-    out.append(("vehicle_angular_velocity", av))
+    return av
 
-    rs = _records("vehicle_rates_setpoint", n, ids["vehicle_rates_setpoint"])
+
+def _rates_setpoint_records(ts: np.ndarray, sps: np.ndarray, u: np.ndarray, msg_id: int) -> np.ndarray:
+    """vehicle_rates_setpoint at every sample: roll, pitch, yaw from ``sps`` (n, 3) rad/s and the
+    collective thrust, the mean of the motor commands ``u`` (n, N), in ``thrust_body[2]``."""
+    rs = _records("vehicle_rates_setpoint", len(ts), msg_id)
     rs["timestamp"] = ts
     rs["roll"], rs["pitch"], rs["yaw"] = sps[:, 0], sps[:, 1], sps[:, 2]
     rs["thrust_body"][:, 2] = -u.mean(axis=1)  # collective thrust, up is -z (NED)
-    out.append(("vehicle_rates_setpoint", rs))
+    return rs
 
-    am = _records("actuator_motors", n, ids["actuator_motors"])
+
+def _actuator_motors_records(ts: np.ndarray, u: np.ndarray, N: int, msg_id: int) -> np.ndarray:
+    """actuator_motors at every sample: ``control`` the N motor commands ``u`` (n, N), 0..1, the
+    unused of the 12 slots NaN."""
+    n = len(ts)
+    am = _records("actuator_motors", n, msg_id)
     am["timestamp"] = am["timestamp_sample"] = ts
     control = np.full((n, NUM_MOTOR_CONTROLS), np.nan, dtype=np.float32)
     control[:, :N] = u
     am["control"] = control
-    out.append(("actuator_motors", am))
+    return am
 
+
+def _vehicle_status_records(result: FlightResult, ts: np.ndarray, on_ground: np.ndarray, N: int,
+                            msg_id: int) -> np.ndarray:
+    """vehicle_status messages: arming state, nav state (and since when) and take-off time, at the
+    heartbeats (every STATUS_PERIOD_S from the log start) and the events between them."""
+    t_end_us = int(ts[-1])
+    arm_us = LOG_START_US + ARM_OFFSET_US
     # vehicle_status: log start (disarmed), arming, 2 Hz, nav-state changes, take-off (as PX4's
     # commander sets takeoff_time: when the land detector first reports not landed)
     up = np.nonzero(~on_ground)[0]
@@ -232,7 +261,7 @@ def _topic_data(result: FlightResult, ids: dict[str, int]) -> list[tuple[str, np
     nav_since = np.empty(len(times), dtype=np.uint64)
     for i in range(len(times)):
         nav_since[i] = times[i] if i == 0 or nav[i] != nav[i - 1] else nav_since[i - 1]
-    vs = _records("vehicle_status", len(times), ids["vehicle_status"])
+    vs = _records("vehicle_status", len(times), msg_id)
     armed = times >= arm_us
     vs["timestamp"] = times.astype(np.uint64)
     vs["armed_time"] = np.where(armed, arm_us, 0)
@@ -246,26 +275,36 @@ def _topic_data(result: FlightResult, ids: dict[str, int]) -> list[tuple[str, np
     vs["system_type"] = MAV_TYPE_BY_MOTORS.get(N, 0)
     vs["system_id"] = vs["component_id"] = 1
     vs["pre_flight_checks_pass"] = True
-    out.append(("vehicle_status", vs))
+    return vs
 
+
+def _land_detected_records(ts: np.ndarray, on_ground: np.ndarray, msg_id: int) -> np.ndarray:
+    """vehicle_land_detected messages: ground contact / landed from ``on_ground`` (n,) at the
+    heartbeats (every LAND_PERIOD_S from the log start) and at every change."""
+    t_end_us = int(ts[-1])
     # vehicle_land_detected: log start, 1 Hz, and every change of on_ground
     change = np.nonzero(np.diff(on_ground.astype(np.int8)) != 0)[0] + 1
     beats = np.arange(LOG_START_US, t_end_us + 1, int(round(LAND_PERIOD_S * 1e6)), dtype=np.int64)
     times = np.unique(np.concatenate([beats, ts[change].astype(np.int64)]))
     # state of the latest sample at or before each message (before arming: the first sample's)
     idx = np.clip(np.searchsorted(ts.astype(np.int64), times, side="right") - 1, 0, None)
-    ld = _records("vehicle_land_detected", len(times), ids["vehicle_land_detected"])
+    ld = _records("vehicle_land_detected", len(times), msg_id)
     ld["timestamp"] = times.astype(np.uint64)
     ld["ground_contact"] = ld["maybe_landed"] = ld["landed"] = on_ground[idx]
-    out.append(("vehicle_land_detected", ld))
+    return ld
 
+
+def _vehicle_command_records(result: FlightResult, msg_id: int) -> np.ndarray:
+    """vehicle_command messages: the arming at t = 0 and, for a faulty flight, the failure
+    injection (motor off) at the onset."""
+    arm_us = LOG_START_US + ARM_OFFSET_US
     # vehicle_command: arming from a GCS, then the failure injection (faulty flights only)
     s = result.spec
     cmds = [(arm_us, VEHICLE_CMD_COMPONENT_ARM_DISARM, (1.0, 0.0, 0.0), True)]
     if s.fault_motor > 0:
         cmds.append((onset_timestamp_us(s.onset_s), VEHICLE_CMD_INJECT_FAILURE,
                      (FAILURE_UNIT_SYSTEM_MOTOR, FAILURE_TYPE_OFF, float(s.fault_motor)), False))
-    vc = _records("vehicle_command", len(cmds), ids["vehicle_command"])
+    vc = _records("vehicle_command", len(cmds), msg_id)
     vc["timestamp"] = [c[0] for c in cmds]
     vc["command"] = [c[1] for c in cmds]
     for j, name in enumerate(("param1", "param2", "param3")):
@@ -274,8 +313,7 @@ def _topic_data(result: FlightResult, ids: dict[str, int]) -> list[tuple[str, np
     vc["source_system"] = [255 if c[3] else 1 for c in cmds]  # a GCS (255/190) or PX4 itself (shell)
     vc["source_component"] = [190 if c[3] else 1 for c in cmds]
     vc["from_external"] = [c[3] for c in cmds]
-    out.append(("vehicle_command", vc))
-    return out
+    return vc
 
 
 def _info(result: FlightResult, px4_version: str) -> list[tuple[str, str, object]]:
