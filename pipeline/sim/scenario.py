@@ -262,13 +262,36 @@ def _knot_series(t: np.ndarray, kt: np.ndarray, kv: np.ndarray) -> tuple[np.ndar
 
 def make_tracks(spec: FlightSpec, cfg: SimConfig, t_end_s: float) -> Tracks:
     """Setpoints, wind and gyro noise for one flight, sampled at the rate-loop rate up to t_end_s."""
-    m, wc, sc = cfg.mission, cfg.wind, cfg.sensors
+    m = cfg.mission
     dom = spec.domain
     dt = 1.0 / cfg.timing.rate_loop_hz
     T = int(math.ceil(t_end_s / dt)) + 1
     t = np.arange(T) * dt
+    # One generator (stream 1) for the whole flight, drawn from in this order: yaw0, the mission's
+    # knots, the wind, the gyro; reordering the calls changes every flight.
     rng = flight_rng(spec.seed, spec.index, 1)
     yaw0 = float(rng.uniform(-math.pi, math.pi))
+    pk_t, pk, yk_t, yk = _mission_knots(rng, spec, m, t_end_s, yaw0)
+    pos, vel, yaw_sp, yawrate = _knot_tracks(t, pk_t, pk, yk_t, yk)
+    sticks, plan = None, []
+    if spec.mission.startswith("manual_"):
+        sticks, plan = _manual(spec, cfg, t, dt, pos, vel, yaw_sp, yawrate, yaw0)
+    land_s = float("nan")
+    if m.land_at_end and spec.fault_motor == 0:
+        land_s = _land(spec, m, t, pos, vel, yaw_sp, yawrate, sticks)
+    wind = _wind_track(rng, spec, cfg, t, dt, t_end_s)
+    noise, bias = _gyro_tracks(rng, cfg, dom, T, dt)
+    return Tracks(pos, vel, yaw_sp, yawrate, wind, noise, bias,
+                  sticks=sticks, q_manual=_stabilized_track(spec, sticks, yaw_sp), manoeuvres=plan,
+                  drift=make_drift(spec, cfg, t), land_s=land_s)
+
+
+def _mission_knots(rng: np.random.Generator, spec: FlightSpec, m, t_end_s: float,
+                   yaw0: float) -> tuple[list, list, list, list]:
+    """The mission's position knots (times s, NED points m) and yaw knots (times s, rad): on the
+    ground, climb, hold, then the mission's legs / lines / turns up to t_end_s + 1 s, each list
+    closed with a hold of its last value. Waypoints and yaw turns draw from ``rng`` (stream 1),
+    the survey from its own stream 5."""
     h = spec.altitude_m
     t_climb_end = m.arm_idle_s + h / m.takeoff_speed_ms
     # Position knots: on the ground, climb, then hold; waypoints add legs.
@@ -278,39 +301,62 @@ def make_tracks(spec: FlightSpec, cfg: SimConfig, t_end_s: float) -> Tracks:
     yk = [yaw0, yaw0]
     horizon = t_end_s + 1.0
     if spec.mission == "waypoints":
-        tt, (x, y), yaw = spec.mission_start_s, (0.0, 0.0), yaw0
-        while tt < horizon:
-            heading = float(rng.uniform(-math.pi, math.pi))
-            length, speed = _u(rng, m.leg_m), _u(rng, m.speed_ms)
-            yaw_rate = math.radians(_u(rng, m.yaw_rate_deg_s))
-            dyaw = (heading - yaw + math.pi) % (2 * math.pi) - math.pi
-            t_turn = abs(dyaw) / yaw_rate
-            yaw = yaw + dyaw
-            yk_t.append(tt + t_turn)
-            yk.append(yaw)
-            x2, y2 = x + length * math.cos(heading), y + length * math.sin(heading)
-            pk_t += [tt + t_turn, tt + t_turn + length / speed, tt + t_turn + length / speed + 1.0]
-            pk += [(x, y, -h), (x2, y2, -h), (x2, y2, -h)]
-            tt = pk_t[-1]
-            yk_t.append(tt)
-            yk.append(yaw)
-            x, y = x2, y2
+        _waypoint_knots(rng, m, spec.mission_start_s, horizon, yaw0, h, pk_t, pk, yk_t, yk)
     elif spec.mission == "survey":
         _survey_knots(flight_rng(spec.seed, spec.index, 5), m, spec.mission_start_s, horizon, yaw0, h,
                       pk_t, pk, yk_t, yk)
     elif spec.mission == "yaw_turns":
-        tt, yaw = spec.mission_start_s, yaw0
-        while tt < horizon:
-            step = math.radians(_u(rng, m.yaw_step_deg)) * (1 if rng.random() < 0.5 else -1)
-            rate = math.radians(_u(rng, m.yaw_rate_deg_s))
-            yaw += step
-            yk_t += [tt + abs(step) / rate, tt + abs(step) / rate + 1.0]
-            yk += [yaw, yaw]
-            tt = yk_t[-1]
+        _yaw_turn_knots(rng, m, spec.mission_start_s, horizon, yaw0, yk_t, yk)
     pk_t.append(max(horizon, pk_t[-1] + 1.0))
     pk.append(pk[-1])
     yk_t.append(max(horizon, yk_t[-1] + 1.0))
     yk.append(yk[-1])
+    return pk_t, pk, yk_t, yk
+
+
+def _waypoint_knots(rng: np.random.Generator, m, t0: float, horizon: float, yaw0: float, h: float, pk_t: list,
+                    pk: list, yk_t: list, yk: list) -> None:
+    """Waypoint legs from the take-off point until ``horizon`` (s): turn to a drawn heading at a drawn
+    yaw rate, fly a drawn length (m) at a drawn speed (m/s), hold 1 s. Appends to the knot lists in
+    place."""
+    tt, (x, y), yaw = t0, (0.0, 0.0), yaw0
+    while tt < horizon:
+        heading = float(rng.uniform(-math.pi, math.pi))
+        length, speed = _u(rng, m.leg_m), _u(rng, m.speed_ms)
+        yaw_rate = math.radians(_u(rng, m.yaw_rate_deg_s))
+        dyaw = (heading - yaw + math.pi) % (2 * math.pi) - math.pi
+        t_turn = abs(dyaw) / yaw_rate
+        yaw = yaw + dyaw
+        yk_t.append(tt + t_turn)
+        yk.append(yaw)
+        x2, y2 = x + length * math.cos(heading), y + length * math.sin(heading)
+        pk_t += [tt + t_turn, tt + t_turn + length / speed, tt + t_turn + length / speed + 1.0]
+        pk += [(x, y, -h), (x2, y2, -h), (x2, y2, -h)]
+        tt = pk_t[-1]
+        yk_t.append(tt)
+        yk.append(yaw)
+        x, y = x2, y2
+
+
+def _yaw_turn_knots(rng: np.random.Generator, m, t0: float, horizon: float, yaw0: float, yk_t: list,
+                    yk: list) -> None:
+    """Yaw turns in place until ``horizon`` (s): steps of a drawn size and sign at a drawn yaw rate,
+    each held 1 s. Appends to the yaw knot lists in place."""
+    tt, yaw = t0, yaw0
+    while tt < horizon:
+        step = math.radians(_u(rng, m.yaw_step_deg)) * (1 if rng.random() < 0.5 else -1)
+        rate = math.radians(_u(rng, m.yaw_rate_deg_s))
+        yaw += step
+        yk_t += [tt + abs(step) / rate, tt + abs(step) / rate + 1.0]
+        yk += [yaw, yaw]
+        tt = yk_t[-1]
+
+
+def _knot_tracks(t: np.ndarray, pk_t: list, pk: list, yk_t: list,
+                 yk: list) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The knots sampled at times t (T,): position (T, 3) m and velocity (T, 3) m/s, yaw (T,) rad
+    and yaw rate (T,) rad/s."""
+    T = len(t)
     kt, kp = np.asarray(pk_t), np.asarray(pk)
     # Knot times may repeat (zero-length turns): nudge to keep them increasing.
     kt = kt + np.arange(len(kt)) * 1e-9
@@ -320,13 +366,14 @@ def make_tracks(spec: FlightSpec, cfg: SimConfig, t_end_s: float) -> Tracks:
         pos[:, a], vel[:, a] = _knot_series(t, kt, kp[:, a])
     ykt = np.asarray(yk_t) + np.arange(len(yk_t)) * 1e-9
     yaw_sp, yawrate = _knot_series(t, ykt, np.asarray(yk))
-    sticks, plan = None, []
-    if spec.mission.startswith("manual_"):
-        sticks, plan = _manual(spec, cfg, t, dt, pos, vel, yaw_sp, yawrate, yaw0)
-    land_s = float("nan")
-    if m.land_at_end and spec.fault_motor == 0:
-        land_s = _land(spec, m, t, pos, vel, yaw_sp, yawrate, sticks)
+    return pos, vel, yaw_sp, yawrate
 
+
+def _wind_track(rng: np.random.Generator, spec: FlightSpec, cfg: SimConfig, t: np.ndarray, dt: float,
+                t_end_s: float) -> np.ndarray:
+    """The wind (T, 3) m/s NED at times t: the domain-scaled mean and turbulence plus the scaled gust."""
+    wc, dom = cfg.wind, spec.domain
+    T = len(t)
     # Wind: mean + Gauss-Markov turbulence + one (1 - cos) gust, NED, horizontal mean.
     w_speed = _u(rng, (0.0, wc.mean_max_ms))
     w_dir = float(rng.uniform(-math.pi, math.pi))
@@ -348,15 +395,19 @@ def make_tracks(spec: FlightSpec, cfg: SimConfig, t_end_s: float) -> Tracks:
         inside = (phase >= 0) & (phase <= 1)
         mag = np.where(inside, 0.5 * g_peak * (1 - np.cos(2 * math.pi * phase)), 0.0)
         gust[:, 0], gust[:, 1] = mag * math.cos(g_dir), mag * math.sin(g_dir)
-    wind = dom.wind_scale * (mean[None, :] + turb) + dom.gust_scale * gust
+    return dom.wind_scale * (mean[None, :] + turb) + dom.gust_scale * gust
 
+
+def _gyro_tracks(rng: np.random.Generator, cfg: SimConfig, dom: DomainDraw, T: int,
+                 dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """The gyro's noise (T, 3) rad/s (white noise plus random walk, domain-scaled) and turn-on bias
+    (3,) rad/s (domain-scaled)."""
+    sc = cfg.sensors
     # Gyro: turn-on bias, white noise at the sample rate, random walk.
     bias = rng.uniform(-sc.gyro_bias_max_rad_s, sc.gyro_bias_max_rad_s, 3) * dom.gyro_bias_scale
     white = rng.standard_normal((T, 3)) * sc.gyro_noise_density * math.sqrt(cfg.timing.rate_loop_hz)
     walk = np.cumsum(rng.standard_normal((T, 3)) * sc.gyro_random_walk * math.sqrt(dt), axis=0)
-    return Tracks(pos, vel, yaw_sp, yawrate, wind, (white + walk) * dom.gyro_noise_scale, bias,
-                  sticks=sticks, q_manual=_stabilized_track(spec, sticks, yaw_sp), manoeuvres=plan,
-                  drift=make_drift(spec, cfg, t), land_s=land_s)
+    return (white + walk) * dom.gyro_noise_scale, bias
 
 
 def _stabilized_track(spec: FlightSpec, sticks: np.ndarray | None, yaw_sp: np.ndarray) -> np.ndarray | None:
