@@ -249,7 +249,25 @@ def sim_config_from_params(block: Mapping[str, Any] | None, path: str = "simulat
 
 
 def _check(cfg: SimConfig, path: str) -> None:
-    t = cfg.timing
+    """Raise a ParamError for the first bad value of ``cfg`` (parameter names under ``path``); the blocks in a
+    fixed order: timing, mission, drift, the latest onset, faults, batch size, domain, flyability."""
+    _check_timing(cfg.timing, path)
+    m = cfg.mission
+    _check_mission(m, path)
+    _check_drift(cfg.drift, f"{path}.drift")
+    latest_onset = m.arm_idle_s + m.altitude_m[1] / m.takeoff_speed_ms + m.hover_settle_s + m.onset_s[1]
+    if latest_onset >= m.max_duration_s:
+        raise ParamError(f"{path}.mission.onset_s", f"the latest fault onset ({latest_onset:.2f} s after arming) "
+                         f"is after the end of the flight (max_duration_s {m.max_duration_s} s)")
+    _check_faults(cfg.faults, path)
+    if cfg.batch_size < 1:
+        raise ParamError(f"{path}.batch_size", "must be >= 1")
+    _check_domain(cfg.domain, path)
+    _check_flyability(cfg.flyability, f"{path}.flyability", 1.0 / cfg.timing.rate_loop_hz)
+
+
+def _check_timing(t: Timing, path: str) -> None:
+    """The loop rates (Hz): positive, each a whole multiple of the next (physics, rate loop, log)."""
     for name in ("physics_hz", "rate_loop_hz", "log_hz"):
         if getattr(t, name) <= 0:
             raise ParamError(f"{path}.timing.{name}", "must be > 0")
@@ -257,7 +275,11 @@ def _check(cfg: SimConfig, path: str) -> None:
         ratio = getattr(t, a) / getattr(t, b)
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise ParamError(f"{path}.timing.{a}", f"must be a whole multiple of {b}")
-    m = cfg.mission
+
+
+def _check_mission(m: Mission, path: str) -> None:
+    """The mission block: weights, [low, high] ranges (s, m, m/s, deg, kg), speeds and stick ranges (all
+    but the latest onset, checked after the drift block)."""
     if not m.weights or any(v < 0 for v in m.weights.values()) or sum(m.weights.values()) <= 0:
         raise ParamError(f"{path}.mission.weights", "needs non-negative weights with a positive sum")
     bad = set(m.weights) - set(MISSIONS)
@@ -293,20 +315,20 @@ def _check(cfg: SimConfig, path: str) -> None:
         raise ParamError(f"{path}.mission.log_start_fraction", f"must be in [0, 1], got {m.log_start_fraction}")
     if m.pilot_level_per_s < 0:
         raise ParamError(f"{path}.mission.pilot_level_per_s", "must be >= 0")
-    _check_drift(cfg.drift, f"{path}.drift")
-    latest_onset = m.arm_idle_s + m.altitude_m[1] / m.takeoff_speed_ms + m.hover_settle_s + m.onset_s[1]
-    if latest_onset >= m.max_duration_s:
-        raise ParamError(f"{path}.mission.onset_s", f"the latest fault onset ({latest_onset:.2f} s after arming) "
-                         f"is after the end of the flight (max_duration_s {m.max_duration_s} s)")
-    f = cfg.faults
+
+
+def _check_faults(f: Faults, path: str) -> None:
+    """The faults block: stop fraction and partial severity (remaining thrust fractions) within [0, 1)."""
     if not 0.0 <= f.stop_fraction <= 1.0:
         raise ParamError(f"{path}.faults.stop_fraction", "must be in [0, 1]")
     lo, hi = f.partial_severity
     if not (0.0 <= lo <= hi < 1.0):
         raise ParamError(f"{path}.faults.partial_severity", "must be [low, high] within [0, 1)")
-    if cfg.batch_size < 1:
-        raise ParamError(f"{path}.batch_size", "must be >= 1")
-    d = cfg.domain
+
+
+def _check_domain(d: Domain, path: str) -> None:
+    """The domain randomisation ranges: scales > 0, rotor spread, latencies (s), log noise (rad/s) and
+    topic rate (Hz)."""
     for name in Domain.SCALES:
         lo, hi = getattr(d, name)
         if not 0.0 < lo <= hi:
@@ -324,7 +346,6 @@ def _check(cfg: SimConfig, path: str) -> None:
     if not ((lo, hi) == (0.0, 0.0) or 1.0 <= lo <= hi):
         raise ParamError(f"{path}.domain.topic_rate_hz", f"must be [low, high] Hz with 1 <= low <= high, or [0, 0] "
                                                          f"(off), got {[lo, hi]}")
-    _check_flyability(cfg.flyability, f"{path}.flyability", 1.0 / t.rate_loop_hz)
 
 
 def _check_drift(d: Drift, path: str) -> None:
