@@ -115,6 +115,16 @@ def check_arrays(a: dict[str, np.ndarray], src: str) -> None:
     def bad(reason: str):
         raise DetectorFileError(src, reason)
 
+    _check_format(a, bad)
+    _check_entries(a, bad)
+    d, H = _check_lstm(a, bad)
+    C = _check_classes(a, bad)
+    _check_forest(a, bad, d, H, C)
+    _check_alarm(a, bad)
+
+
+def _check_format(a: dict[str, np.ndarray], bad) -> None:
+    """The file says it is a hexfdi detector (``format``) of the version this runtime reads."""
     if "format_version" not in a or "format" not in a:
         bad("not a hexfdi detector file (no 'format' / 'format_version' entry)")
     if a["format"].dtype.kind != "U" or str(a["format"]) != FORMAT:
@@ -125,12 +135,21 @@ def check_arrays(a: dict[str, np.ndarray], src: str) -> None:
     if version != FORMAT_VERSION:
         newer = " (written by a newer hexfdi; update hexfdi-runtime)" if version > FORMAT_VERSION else ""
         bad(f"format_version {version} is not supported, this runtime reads version {FORMAT_VERSION}{newer}")
+
+
+def _check_entries(a: dict[str, np.ndarray], bad) -> None:
+    """Every :data:`REQUIRED` entry is there, with its dtype kind and number of dimensions."""
     for key, (kinds, ndim) in REQUIRED.items():
         if key not in a:
             bad(f"missing entry {key!r}")
         if a[key].dtype.kind not in kinds or a[key].ndim != ndim:
             bad(f"entry {key!r} has dtype {a[key].dtype} and {a[key].ndim} dimensions, "
                 f"expected kind {kinds!r} and {ndim} dimensions")
+
+
+def _check_lstm(a: dict[str, np.ndarray], bad) -> tuple[int, int]:
+    """P, the LSTM's weights and biases ((4H, d), (4H, H), (4H,)), the normaliser ((d,), rad/s,
+    std > 0) and the input transform; returns (d channels, H hidden units)."""
     P = int(a["P"])
     d = len(a["channels"])
     wih, whh = a["lstm_weight_ih"], a["lstm_weight_hh"]
@@ -157,6 +176,12 @@ def check_arrays(a: dict[str, np.ndarray], src: str) -> None:
             bad(f"input_transform must be one of {list(INPUT_TRANSFORMS)}, got {tr!r}")
         if str(tr) == "rate_errors" and d != 6:
             bad(f"input_transform 'rate_errors' needs the 6 channels (3 rates, 3 setpoints), got {d}")
+    return d, H
+
+
+def _check_classes(a: dict[str, np.ndarray], bad) -> int:
+    """class_labels and class_names, both (C,) with C >= 1, the labels distinct in 0..n_motors;
+    returns C."""
     labels, names = a["class_labels"], a["class_names"]
     C = len(labels)
     n_motors = int(a["n_motors"])
@@ -164,6 +189,13 @@ def check_arrays(a: dict[str, np.ndarray], src: str) -> None:
         bad(f"class_labels {labels.shape} and class_names {names.shape} must be (C,) with C >= 1")
     if len(np.unique(labels)) != C or labels.min() < 0 or labels.max() > n_motors:
         bad(f"class_labels must be distinct values in 0..n_motors ({n_motors}), got {labels.tolist()}")
+    return C
+
+
+def _check_forest(a: dict[str, np.ndarray], bad, d: int, H: int, C: int) -> None:
+    """The forest's offsets ((T+1,), T >= 1 trees), node arrays ((N,)), leaf values ((L, C), >= 0),
+    children (each after its parent in its tree), features (within the H + d + context features of
+    ``[h | X_T | context]``), thresholds, and the leaves each tree's offsets count."""
     no, lo = a["forest_node_offsets"].astype(np.int64), a["forest_leaf_offsets"].astype(np.int64)
     T = len(no) - 1
     N = int(no[-1]) if T >= 0 else 0
@@ -187,6 +219,19 @@ def check_arrays(a: dict[str, np.ndarray], src: str) -> None:
     if np.any(right[leaf] != -1) or np.any((left[inner] <= local[inner]) | (left[inner] >= size[inner])) \
             or np.any((right[inner] <= local[inner]) | (right[inner] >= size[inner])):
         bad("forest children indices are out of range (each child must follow its parent in its tree)")
+    n_ctx = _context_features(a, bad, d)
+    if np.any((feat[inner] < 0) | (feat[inner] >= H + d + n_ctx)):
+        bad(f"forest_feature must index the {H + d + n_ctx} features [h | X_T | context] at internal nodes")
+    if not np.all(np.isfinite(a["forest_threshold"][inner])):
+        bad("forest_threshold holds non-finite values at internal nodes")
+    leaves_per_tree = np.add.reduceat(leaf.astype(np.int64), no[:-1])
+    if not np.array_equal(leaves_per_tree, np.diff(lo)):
+        bad("forest_leaf_offsets do not match the leaves (children_left == -1) of each tree")
+
+
+def _context_features(a: dict[str, np.ndarray], bad, d: int) -> int:
+    """The optional flight context's time constants (context_error_tau_s (k,), context_noise_tau_s
+    (m,), s > 0; only with the 6 channels); returns its number of features, 3 (k + m)."""
     n_ctx = 0
     for key in ("context_error_tau_s", "context_noise_tau_s"):
         if key in a:
@@ -196,13 +241,12 @@ def check_arrays(a: dict[str, np.ndarray], src: str) -> None:
             if d != 6:
                 bad(f"{key} (a flight context) needs the 6 channels (3 rates, 3 setpoints), got {d}")
             n_ctx += 3 * len(tau)
-    if np.any((feat[inner] < 0) | (feat[inner] >= H + d + n_ctx)):
-        bad(f"forest_feature must index the {H + d + n_ctx} features [h | X_T | context] at internal nodes")
-    if not np.all(np.isfinite(a["forest_threshold"][inner])):
-        bad("forest_threshold holds non-finite values at internal nodes")
-    leaves_per_tree = np.add.reduceat(leaf.astype(np.int64), no[:-1])
-    if not np.array_equal(leaves_per_tree, np.diff(lo)):
-        bad("forest_leaf_offsets do not match the leaves (children_left == -1) of each tree")
+    return n_ctx
+
+
+def _check_alarm(a: dict[str, np.ndarray], bad) -> None:
+    """The alarm rule (one of :data:`ALARM_RULES`), alarm_k >= 1, alarm_min_probability in [0, 1]
+    and the optional alarm_startup_s (a scalar in [0, 60] s)."""
     if str(a["alarm_rule"]) not in ALARM_RULES:
         bad(f"alarm_rule {str(a['alarm_rule'])!r} is not one of {ALARM_RULES}")
     if int(a["alarm_k"]) < 1 or not 0.0 <= float(a["alarm_min_probability"]) <= 1.0:
@@ -210,4 +254,3 @@ def check_arrays(a: dict[str, np.ndarray], src: str) -> None:
     if "alarm_startup_s" in a and not (a["alarm_startup_s"].shape == () and a["alarm_startup_s"].dtype.kind in "fiu"
                                        and 0.0 <= float(a["alarm_startup_s"]) <= 60.0):
         bad(f"alarm_startup_s must be a number of seconds in [0, 60], got {a['alarm_startup_s']!r}")
-
