@@ -694,26 +694,40 @@ def read_ulog_paths(paths: Iterable[str | os.PathLike], cfg: UlogConfig | None =
     quarantine: list[dict] = []
     warnings: list[dict] = []
     folder_labels: dict[Path, dict | None] = {}
-
-    def rows_of(frame: pd.DataFrame | None) -> dict:
-        if frame is None or not len(frame):
-            return {}
-        return {Path(str(r["file"])).name: r for r in frame.to_dict("records")}
-
-    given = rows_of(labels) if labels is not None else None
+    given = _label_rows_by_name(labels) if labels is not None else None
 
     def labels_beside(folder: Path) -> dict:
+        """The rows of ``folder``'s labels.csv by file name, read once ({} without a readable one)."""
         if folder not in folder_labels:
             lp = folder / LABELS
             rows = None
             if lp.is_file():
                 try:
-                    rows = rows_of(read_labels(lp))
+                    rows = _label_rows_by_name(read_labels(lp))
                 except ValueError as exc:
                     quarantine.append({"file": str(lp), "reason": str(exc)})
             folder_labels[folder] = rows
         return folder_labels[folder] or {}
 
+    files = _ulog_files(paths, given, labels_beside, quarantine, warnings)
+    jobs, labels_notes = _ulog_jobs(files, cfg, given, labels_beside, quarantine)
+    bar = tqdm(jobs, desc="ingest ulog", unit="log", disable=None if progress is None else not progress)
+    return _gather_ulogs(files, labels_notes, map_tasks(read_ulog_task, bar, parallel), quarantine, warnings)
+
+
+def _label_rows_by_name(frame: pd.DataFrame | None) -> dict:
+    """A labels.csv frame's rows (dicts) by the file name of their ``file`` column ({} for none)."""
+    if frame is None or not len(frame):
+        return {}
+    return {Path(str(r["file"])).name: r for r in frame.to_dict("records")}
+
+
+def _ulog_files(paths: Iterable[str | os.PathLike], given: dict | None, labels_beside, quarantine: list[dict],
+                warnings: list[dict]) -> list[Path]:
+    """The logs to read, in the order given, each once (by resolved path): a folder's ``*.ulg`` /
+    ``*.ulog`` files sorted, a file as it is. Missing paths (and, through ``labels_beside``, a
+    folder's unreadable labels.csv) go to ``quarantine``; an empty folder and (when ``given`` is
+    None) a folder's labels.csv rows naming no log there go to ``warnings``."""
     files: list[Path] = []
     seen: set[Path] = set()
     for item in paths:
@@ -738,7 +752,14 @@ def read_ulog_paths(paths: Iterable[str | os.PathLike], cfg: UlogConfig | None =
             if key not in seen:
                 seen.add(key)
                 files.append(q)
+    return files
 
+
+def _ulog_jobs(files: list[Path], cfg: UlogConfig, given: dict | None, labels_beside,
+               quarantine: list[dict]) -> tuple[list[tuple], list[list[dict]]]:
+    """One :func:`read_ulog_task` job per log (its labels row by file name, else by stem) and, per
+    log, what reading its folder's labels.csv quarantined (taken out of ``quarantine``, to be put
+    back just before that log's own entries)."""
     jobs, labels_notes = [], []  # labels_notes: what reading the log's labels.csv quarantined, per log
     root = os.getcwd()
     for q in files:
@@ -747,10 +768,17 @@ def read_ulog_paths(paths: Iterable[str | os.PathLike], cfg: UlogConfig | None =
         jobs.append((q, cfg, rows.get(q.name, rows.get(q.stem)), root))
         labels_notes.append(quarantine[before:])
         del quarantine[before:]
-    bar = tqdm(jobs, desc="ingest ulog", unit="log", disable=None if progress is None else not progress)
+    return jobs, labels_notes
+
+
+def _gather_ulogs(files: list[Path], labels_notes: list[list[dict]], results: Iterable[tuple],
+                  quarantine: list[dict], warnings: list[dict]) -> IngestResult:
+    """The logs' task results, in file order, as one :class:`IngestResult`: each log's
+    ``labels_notes`` go to ``quarantine`` first, then the log itself when it cannot be used or an
+    earlier log took one of its flight ids; the used logs' warnings go to ``warnings``."""
     tables, metas = [], []
     ids: dict[str, str] = {}
-    for q, notes, (table, meta, warn, reason) in zip(files, labels_notes, map_tasks(read_ulog_task, bar, parallel)):
+    for q, notes, (table, meta, warn, reason) in zip(files, labels_notes, results):
         quarantine.extend(notes)
         if reason is not None:
             quarantine.append({"file": str(q), "reason": reason})
