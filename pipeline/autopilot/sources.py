@@ -239,6 +239,41 @@ def tlog_telemetry(path: str | Path, start_s: float | None = None, end_s: float 
     from pymavlink import mavutil
 
     p = Path(path)
+    damage = _tlog_file_damage(p)
+    log = mavutil.mavlink_connection(str(p), dialect="ardupilotmega", robust_parsing=True)
+    rows, vehicle, first_ts = _tlog_rows(log)
+    if not rows["att"]:
+        raise InputFileError(p, "; ".join(["no ATTITUDE messages from the vehicle: no body rates to replay", *damage]))
+    sp = rows["tgt"] or rows["pid"]
+    if not sp:
+        raise InputFileError(p, "; ".join(["no ATTITUDE_TARGET or PID_TUNING messages: no rate setpoints to replay",
+                                           *damage]))
+    att = np.array(rows["att"], dtype=np.float64)
+    # recorded time (s) -> us since boot: the first ATTITUDE's time_boot_ms at its recorded time
+    boot0_us = int(round(att[0, 1] * 1000 - (att[0, 0] - first_ts) * US))
+
+    def clock(ts: np.ndarray) -> np.ndarray:
+        return boot0_us + np.round((ts - first_ts) * US).astype(np.int64)
+
+    sp_a = np.array(sp, dtype=np.float64)
+    t_att = clock(att[:, 0])
+    armed, landed, mav_type = _tlog_states(rows, clock, t_att)
+    rates, sps = Topic(t_att, att[:, 2:5]), Topic(clock(sp_a[:, 0]), sp_a[:, 1:4])
+    start, end = _cut(int(min(rates.t_us[0], sps.t_us[0])), int(max(rates.t_us[-1], sps.t_us[-1])),
+                      start_s, end_s, boot0_us)
+    return Telemetry(
+        rates=rates, setpoints=sps, armed=armed, landed=landed, attitude=Topic(t_att, att[:, 5:8]),
+        start_us=start, end_us=end, mav_type=mav_type,
+        source={"kind": "tlog", "file": str(p), "vehicle": list(vehicle) if vehicle else None,
+                "setpoints_from": "ATTITUDE_TARGET" if rows["tgt"] else "PID_TUNING",
+                "rates_hz": round(float(rates.rate_hz()), 3), "setpoints_hz": round(float(sps.rate_hz()), 3),
+                "notes": damage},
+        origin_us=boot0_us)
+
+
+def _tlog_file_damage(p: Path) -> list[str]:
+    """The notes of :func:`tlog_damage` on the file at ``p``; raises :class:`InputFileError` when
+    it cannot be read, is empty or is not a tlog."""
     try:
         raw = p.read_bytes()
     except OSError as exc:
@@ -246,10 +281,21 @@ def tlog_telemetry(path: str | Path, start_s: float | None = None, end_s: float 
     if not raw:
         raise InputFileError(p, "empty file")
     try:
-        damage = tlog_damage(raw)
+        return tlog_damage(raw)
     except ValueError as exc:
         raise InputFileError(p, str(exc)) from None
-    log = mavutil.mavlink_connection(str(p), dialect="ardupilotmega", robust_parsing=True)
+
+
+def _tlog_rows(log) -> tuple[dict[str, list], tuple[int, int] | None, float | None]:
+    """Read a pymavlink connection to its end, then close it: ``(rows, vehicle, first_ts)``.
+
+    rows: by kind, tuples starting with the recorded time (s): "att" ATTITUDE (time_boot_ms, 3
+    rates rad/s, roll, pitch, yaw rad), "tgt" ATTITUDE_TARGET (3 body rates rad/s), "pid"
+    PID_TUNING (the 3 axes' last ``desired``, one row per yaw-axis message), "hb" HEARTBEAT
+    (base_mode, system_status, type), "ext" EXTENDED_SYS_STATE (landed_state). vehicle: the
+    (system, component) of the first HEARTBEAT not from a GCS nor from an invalid autopilot, None
+    without one; once it is known only its messages count, and only its HEARTBEATs ever do.
+    first_ts: the first message's recorded time (s), None when there is none."""
     rows: dict[str, list] = {k: [] for k in ("att", "tgt", "pid", "hb", "ext")}
     pid = {1: (0.0, 0.0), 2: (0.0, 0.0), 3: (0.0, 0.0)}
     vehicle = None
@@ -283,22 +329,15 @@ def tlog_telemetry(path: str | Path, start_s: float | None = None, end_s: float 
                 rows["ext"].append((ts, m.landed_state))
     finally:
         log.close()
-    if not rows["att"]:
-        raise InputFileError(p, "; ".join(["no ATTITUDE messages from the vehicle: no body rates to replay", *damage]))
-    sp = rows["tgt"] or rows["pid"]
-    if not sp:
-        raise InputFileError(p, "; ".join(["no ATTITUDE_TARGET or PID_TUNING messages: no rate setpoints to replay",
-                                           *damage]))
-    att = np.array(rows["att"], dtype=np.float64)
-    # recorded time (s) -> us since boot: the first ATTITUDE's time_boot_ms at its recorded time
-    boot0_us = int(round(att[0, 1] * 1000 - (att[0, 0] - first_ts) * US))
+    return rows, vehicle, first_ts
 
-    def clock(ts: np.ndarray) -> np.ndarray:
-        return boot0_us + np.round((ts - first_ts) * US).astype(np.int64)
 
-    sp_a = np.array(sp, dtype=np.float64)
+def _tlog_states(rows: dict[str, list], clock, t_att: np.ndarray) -> tuple[Topic, Topic, int]:
+    """``(armed, landed, mav_type)`` from the rows of :func:`_tlog_rows`: armed from HEARTBEAT's
+    SAFETY_ARMED flag (else armed throughout), landed from EXTENDED_SYS_STATE (else HEARTBEAT
+    system_status STANDBY, else in the air throughout), MAV_TYPE from the first HEARTBEAT (else a
+    hexarotor). clock: recorded time (s) -> us since boot; t_att: the ATTITUDE times (us since boot)."""
     hb = np.array(rows["hb"], dtype=np.float64) if rows["hb"] else None
-    t_att = clock(att[:, 0])
     if hb is not None:
         armed = Topic(clock(hb[:, 0]), ((hb[:, 1].astype(int) & MAV_MODE_FLAG_SAFETY_ARMED) > 0).astype(float))
         mav_type = int(hb[0, 3])
@@ -311,17 +350,7 @@ def tlog_telemetry(path: str | Path, start_s: float | None = None, end_s: float 
         landed = Topic(clock(hb[:, 0]), (hb[:, 2] == MAV_STATE_STANDBY).astype(float))
     else:
         landed = Topic(t_att[:1], np.zeros((1, 1)))
-    rates, sps = Topic(t_att, att[:, 2:5]), Topic(clock(sp_a[:, 0]), sp_a[:, 1:4])
-    start, end = _cut(int(min(rates.t_us[0], sps.t_us[0])), int(max(rates.t_us[-1], sps.t_us[-1])),
-                      start_s, end_s, boot0_us)
-    return Telemetry(
-        rates=rates, setpoints=sps, armed=armed, landed=landed, attitude=Topic(t_att, att[:, 5:8]),
-        start_us=start, end_us=end, mav_type=mav_type,
-        source={"kind": "tlog", "file": str(p), "vehicle": list(vehicle) if vehicle else None,
-                "setpoints_from": "ATTITUDE_TARGET" if rows["tgt"] else "PID_TUNING",
-                "rates_hz": round(float(rates.rate_hz()), 3), "setpoints_hz": round(float(sps.rate_hz()), 3),
-                "notes": damage},
-        origin_us=boot0_us)
+    return armed, landed, mav_type
 
 
 def telemetry_from_source(source: str, flight: SimFlight = SimFlight(), start_s: float | None = None,
