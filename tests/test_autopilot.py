@@ -625,3 +625,18 @@ def test_tlog_damage_finds_the_cut_and_the_break(tmp_path):
     assert "no MAVLink frame at byte" in note and "skips" in note
     with pytest.raises(ValueError, match="not a MAVLink tlog"):
         tlog_damage(b"\x00" * 64)
+
+
+def test_a_tlog_cut_inside_its_first_frames_is_refused_naming_the_file(tmp_path):
+    """Every cut of a tlog's first 80 bytes (pymavlink itself fails on some, inside a frame's
+    header) is refused with an error naming the file, never pymavlink's own exception."""
+    from pipeline.autopilot.sources import tlog_telemetry
+    from pipeline.common.errors import InputFileError
+
+    write_tlog(tmp_path / "good.tlog")
+    raw = (tmp_path / "good.tlog").read_bytes()
+    for n in range(1, 80):
+        path = tmp_path / f"cut{n}.tlog"
+        path.write_bytes(raw[:n])
+        with pytest.raises(InputFileError, match=str(path)):
+            tlog_telemetry(path)

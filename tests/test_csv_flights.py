@@ -169,6 +169,18 @@ def test_labels_from_column_rules():
     assert labels_from_column(t[:0], np.array([], dtype=int)) == (None, None)
 
 
+@pytest.mark.parametrize("column", ["t", "pitch_rate"])
+def test_text_in_a_numeric_column_is_refused_naming_the_column_and_the_row(tmp_path, column):
+    bad = flight()
+    bad[column] = bad[column].astype(object)
+    bad.loc[40, column] = "abc"
+    folder = write(tmp_path, bad=bad, good=flight(seed=1))
+    res = read_csv_folder(folder)
+    (q,) = res.quarantine
+    assert q["file"] == str(folder / "bad.csv") and f"column {column} has non-numeric values (row 42)" in q["reason"]
+    assert list(res.meta["flight_id"]) == ["good"]  # the other file goes on
+
+
 # ------------------------------------------------------------------------------------ time
 
 @pytest.mark.parametrize("how", ["backwards", "repeated", "one_swap"])

@@ -235,7 +235,7 @@ def _read_flight_frame(p: Path, root: str | os.PathLike | None) -> pd.DataFrame:
     if missing:
         raise ValueError(f"missing columns {missing}")
     for c in ["t"] + SIGNALS:
-        if df[c].dtype == object or str(df[c].dtype).startswith("string"):
+        if not pd.api.types.is_numeric_dtype(df[c]):     # object, string or pandas 3's str: text in the column
             num = pd.to_numeric(df[c], errors="coerce")
             bad = num.isna() & df[c].notna()
             if bad.any():
