@@ -132,12 +132,6 @@ def pytest_configure(config):
         config._hexfdi_builds.append(shared_build.start("pipeline", [sys.executable, str(TESTS / "pipeline_build.py")]))
 
 
-def pytest_collection_modifyitems(config, items):
-    """The tests on the shared pipeline repo run last (a stable sort; the same order on every xdist
-    worker), so that the workers run the others while it builds instead of waiting for it."""
-    items.sort(key=lambda item: "pipeline_repo" in getattr(item, "fixturenames", ()))
-
-
 def pytest_unconfigure(config):
     if hasattr(config, "workerinput"):
         return
