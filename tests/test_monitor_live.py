@@ -259,8 +259,9 @@ def test_a_killed_and_restarted_autopilot_gives_a_fresh_stream(tmp_path):
 
 def test_a_flight_controller_reboot_in_flight_resets_and_asks_again(tmp_path, detector):
     """The autopilot reboots 4 s into a healthy hover, silent for 0.5 s (far less than the link-loss
-    timeout, 10 s of flight here: a stall of a loaded machine's processes cannot reach it), then its clock restarts and the 50 Hz intervals are forgotten: the monitor sees
-    time_boot_ms go back, resets, asks again, and scores a fresh stream at 50 Hz again."""
+    timeout, 10 s of flight here: a stall of a loaded machine's processes cannot reach it), then its
+    clock restarts and the 50 Hz intervals are forgotten: the monitor sees time_boot_ms go back,
+    resets, asks again, and scores a fresh stream at 50 Hz again."""
     flight = {"mission": "hover", "seed": 13, "fault_motor": 0, "duration_s": 12.0}
     ap, mon, events, rows = fly(tmp_path, detector, {"speed": 2.0, "reboot_at_s": 4.0, "reboot_silence_s": 0.5,
                                                      **flight}, heartbeat_timeout_s=10.0)

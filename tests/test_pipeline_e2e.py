@@ -19,7 +19,7 @@ import yaml
 
 from pipeline.reports.headline import HEADLINE_KEYS, metrics_show_width
 from pipeline.soak.scoring import poisson_upper
-from pipeline_build import TINY
+from conftest import TINY
 
 STAGES = ("simulate", "ingest", "validate", "window", "weights", "augment", "pretrain", "fit", "baselines", "evaluate",
           "export", "profile", "simulate_tests", "generalize", "simulate_soak", "soak", "recovery", "report", "track")
@@ -69,7 +69,8 @@ def test_dvc_repro_end_to_end(pipeline_repo):
     for name, s in gen["ood"].items():
         assert s["changed"] and "balanced_accuracy" in s["models"]["lstm_rf"], name
     assert gen["lstm_rf_drop"] is not None and gen["lstm_rf_drop_fresh"] is not None
-    assert gen["in_distribution_fresh_flights"] == TINY["generalize"]["in_distribution_flights"] and "balanced_accuracy" in gen["in_distribution_fresh"]["lstm_rf"]
+    assert gen["in_distribution_fresh_flights"] == TINY["generalize"]["in_distribution_flights"]
+    assert "balanced_accuracy" in gen["in_distribution_fresh"]["lstm_rf"]
     assert "in_distribution_fresh" in (project / "reports/generalization.md").read_text()
     assert gen["real_logs"]["refused"] and "4 motors" in gen["real_logs"]["refused"][0]["reason"]
 

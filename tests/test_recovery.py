@@ -132,7 +132,7 @@ def test_oracle_0_is_never_worse_than_none_and_the_study_is_deterministic_by_see
         assert sum(not o["crash"] for o in rows if o["policy"] == "oracle_0") >= \
             sum(not o["crash"] for o in rows if o["policy"] == "none")
     rows = lambda s: pd.DataFrame(s["rows"])
-    small = {**r, "flights_per_scenario": 1, "post_fault_s": 3.0}  # determinism needs no more than a short flight each
+    small = {**r, "flights_per_scenario": 1, "post_fault_s": 3.0}  # determinism needs a short flight each
     once = rows(_study(small))
     assert len(once) == 2 * 4 and once.equals(rows(_study(small)))   # the same seed: the same flights and outcomes
     assert not rows(_study({**small, "seed": r["seed"] + 7})).equals(once)

@@ -243,8 +243,10 @@ def tlog_telemetry(path: str | Path, start_s: float | None = None, end_s: float 
     try:
         log = mavutil.mavlink_connection(str(p), dialect="ardupilotmega", robust_parsing=True)
         rows, vehicle, first_ts = _tlog_rows(log)
-    except Exception as exc:  # pymavlink's own failure on a damaged file (e.g. a frame cut inside its header)
-        raise InputFileError(p, "; ".join([f"pymavlink cannot read it ({type(exc).__name__}: {exc})", *damage])) from None
+    except Exception as exc:  # pymavlink parses untrusted bytes (a frame cut inside its header fails in it)
+        msg = str(exc).splitlines()[0][:200] if str(exc) else ""
+        said = f"not a readable tlog: {type(exc).__name__}: {msg}".rstrip(": ")
+        raise InputFileError(p, "; ".join([said, *damage])) from exc
     if not rows["att"]:
         raise InputFileError(p, "; ".join(["no ATTITUDE messages from the vehicle: no body rates to replay", *damage]))
     sp = rows["tgt"] or rows["pid"]
